@@ -1,0 +1,23 @@
+# Two entry points, both self-contained on a fresh machine: `make run` and `make test`.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: run test lint clean
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+run: $(STAMP)  ## the main job on its built-in default
+	$(VENV)/bin/rtc demo
+
+test: $(STAMP)  ## lint + the whole test suite
+	$(VENV)/bin/ruff check src tests
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) rtc-results

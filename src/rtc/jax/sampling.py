@@ -1,0 +1,182 @@
+"""Flow sampling with and without real-time chunking, in JAX (paper sections 4.2-4.5).
+
+Time convention everywhere: tau = 0 is noise, tau = 1 is data, Euler steps of 1/n at
+tau = 0, 1/n, ..., (n-1)/n. A velocity field is any callable ``velocity_fn(obs, x_t, t) -> v``:
+``obs`` a pytree batched on axis 0, ``x_t`` and ``v`` ``[batch, horizon, action_dim]``, ``t``
+``[batch]`` (float32). Batch elements must be independent (no batch-norm across the batch): the
+guidance VJP is taken over the whole batch at once, which equals the per-example VJP exactly then.
+
+All samplers are pure and ``jax.jit``-able; ``inference_delay``, ``execution_horizon``,
+``num_steps`` and ``max_guidance_weight`` may be Python values or traced scalars (a traced
+``num_steps`` turns the loop into a ``while_loop``: fine for sampling, not differentiable).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
+from rtc.validation import (
+    check_chunk_args,
+    check_chunk_ndim,
+    check_guidance_weight,
+    check_num_steps,
+    check_shape,
+)
+
+VelocityFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
+# update(x, tau, dt) -> x at tau + dt
+EulerUpdate = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) -> jax.Array:
+    """Call the field at a scalar flow time, broadcast to ``t: [batch]``, and check its output."""
+    t = jnp.full((x.shape[0],), tau, dtype=jnp.float32)
+    v = velocity_fn(obs, x, t)
+    if tuple(v.shape) != tuple(x.shape):
+        raise ValueError(
+            f"velocity_fn must return an array shaped like x_t {tuple(x.shape)} "
+            f"[batch, horizon, action_dim], got {tuple(v.shape)}"
+        )
+    return v.astype(x.dtype)
+
+
+def integrate(update: EulerUpdate, noise: jax.Array, num_steps: Any) -> jax.Array:
+    """Run ``num_steps`` Euler updates from tau = 0; ``update`` sees tau and dt as float32 scalars."""
+    n = jnp.asarray(num_steps, dtype=jnp.float32)
+    dt = 1.0 / n
+
+    def body(i: jax.Array, x: jax.Array) -> jax.Array:
+        return update(x, i.astype(jnp.float32) * dt, dt).astype(x.dtype)
+
+    return jax.lax.fori_loop(0, num_steps, body, noise)
+
+
+def _check_common(noise: jax.Array, num_steps: Any) -> None:
+    check_chunk_ndim("noise", noise.shape)
+    check_num_steps(num_steps)
+
+
+def _check_guided(
+    noise: jax.Array, prev_chunk: jax.Array, inference_delay: Any, execution_horizon: Any, num_steps: Any
+) -> None:
+    _check_common(noise, num_steps)
+    check_shape("prev_chunk", prev_chunk.shape, noise.shape)
+    check_chunk_args(inference_delay, execution_horizon, noise.shape[1])
+
+
+def sample_flow(velocity_fn: VelocityFn, obs: Any, noise: jax.Array, num_steps: Any) -> jax.Array:
+    """Plain Euler flow sampling: ``A <- A + v(obs, A, tau) / n``. Returns ``[batch, horizon, action_dim]``."""
+    _check_common(noise, num_steps)
+
+    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        return x + dt * velocity(velocity_fn, obs, x, tau)
+
+    return integrate(update, noise, num_steps)
+
+
+def guided_velocity(
+    velocity_fn: VelocityFn,
+    obs: Any,
+    x: jax.Array,
+    tau: jax.Array,
+    target: jax.Array,
+    weights: jax.Array,
+    max_guidance_weight: Any,
+) -> jax.Array:
+    """The paper's eq. (2): ``v + min(beta, (1-tau)/(tau r^2)) * ((Y - A1_hat) * W)^T dA1_hat/dA_tau``.
+
+    ``A1_hat = A_tau + (1 - tau) v(A_tau)`` and the vector-Jacobian product goes through
+    ``velocity_fn`` by reverse-mode autodiff. ``weights``: ``[horizon]``. Entries of ``target``
+    where the weight is 0 are never read (they may be NaN: the runtime pads with anything).
+    """
+
+    def denoise(x_: jax.Array) -> tuple[jax.Array, jax.Array]:
+        v_ = velocity(velocity_fn, obs, x_, tau)
+        return x_ + (1.0 - tau) * v_, v_
+
+    x1_hat, vjp_fn, v = jax.vjp(denoise, x, has_aux=True)
+    w = weights[None, :, None]
+    error = jnp.where(w > 0, (target - x1_hat) * w, 0.0).astype(x1_hat.dtype)
+    (correction,) = vjp_fn(error)
+    scale = guidance_weight(tau, max_guidance_weight, xp=jnp).astype(x.dtype)
+    return v + scale * correction
+
+
+def sample_rtc(
+    velocity_fn: VelocityFn,
+    obs: Any,
+    noise: jax.Array,
+    prev_chunk: jax.Array,
+    inference_delay: Any,
+    execution_horizon: Any,
+    num_steps: Any,
+    schedule: Schedule = "exp",
+    max_guidance_weight: Any = 5.0,
+) -> jax.Array:
+    """Real-time chunking (paper Algorithm 1, GUIDEDINFERENCE): inpaint the new chunk so that it
+    continues ``prev_chunk``, with the soft mask of eq. (5) and guidance clipped at beta.
+
+    Args:
+        noise: ``[batch, horizon, action_dim]``, the initial A^0.
+        prev_chunk: ``[batch, horizon, action_dim]``; ``prev_chunk[:, i]`` is the previous chunk's
+            action planned for the same control step as the new chunk's index i (already shifted
+            by what was executed). Entries at ``i >= H - s`` are ignored.
+        inference_delay: d, the number of leading actions that will execute before the new chunk
+            is ready (weight 1).
+        execution_horizon: s; the last s actions of the chunk are free (weight 0).
+        schedule: ``"exp"`` (paper), ``"linear"``, ``"hard"`` or ``"ones"`` (see ``prefix_weights``).
+        max_guidance_weight: beta, the clip of the guidance weight (paper: 5).
+    """
+    _check_guided(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
+    check_schedule(schedule)
+    check_guidance_weight(max_guidance_weight)
+    weights = prefix_weights(inference_delay, execution_horizon, noise.shape[1], schedule, xp=jnp)
+    target = prev_chunk.astype(noise.dtype)
+
+    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        v = guided_velocity(velocity_fn, obs, x, tau, target, weights, max_guidance_weight)
+        return x + dt * v
+
+    return integrate(update, noise, num_steps)
+
+
+def sample_inpaint(
+    velocity_fn: VelocityFn,
+    obs: Any,
+    noise: jax.Array,
+    prev_chunk: jax.Array,
+    inference_delay: Any,
+    execution_horizon: Any,
+    num_steps: Any,
+    schedule: Schedule = "hard",
+) -> jax.Array:
+    """Diffuser-style inpainting (Janner et al. 2022; paper appendix, Fig. 8 right).
+
+    Before every Euler step the constrained actions are overwritten with the target noised to
+    the current flow time along the same linear path as training, ``(1 - tau) noise + tau Y``,
+    and the final chunk gets ``Y`` itself. No gradient, no guidance weight.
+
+    Choice: the overwrite is a blend ``W * Y_tau + (1 - W) * A_tau`` with the mask W of
+    ``prefix_weights``. The default ``"hard"`` schedule is Diffuser's exact overwrite of the
+    first d actions; ``"exp"`` gives the soft-mask variant compared in the paper's figure.
+    """
+    _check_guided(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
+    check_schedule(schedule)
+    w = prefix_weights(inference_delay, execution_horizon, noise.shape[1], schedule, xp=jnp)[None, :, None]
+    w = w.astype(noise.dtype)
+    target = jnp.where(w > 0, prev_chunk.astype(noise.dtype), 0.0)
+
+    def overwrite(x: jax.Array, tau: jax.Array) -> jax.Array:
+        y_tau = (1.0 - tau) * noise + tau * target
+        return w * y_tau + (1.0 - w) * x
+
+    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        x = overwrite(x, tau)
+        return x + dt * velocity(velocity_fn, obs, x, tau)
+
+    return overwrite(integrate(update, noise, num_steps), jnp.float32(1.0)).astype(noise.dtype)
