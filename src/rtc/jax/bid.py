@@ -31,7 +31,7 @@ def _sample_many(velocity_fn: VelocityFn, obs: Any, noise: jax.Array, num_steps:
     """``[num_samples, batch, H, A]`` noise -> as many chunks, in one batched call of the field."""
     n, b = noise.shape[:2]
     tiled_obs = jax.tree.map(lambda o: jnp.concatenate([o] * n, axis=0), obs)
-    flat = sample_flow(velocity_fn, tiled_obs, noise.reshape((n * b,) + noise.shape[2:]), num_steps)
+    flat = sample_flow(velocity_fn, tiled_obs, noise.reshape((n * b, *noise.shape[2:])), num_steps)
     return flat.reshape(noise.shape)
 
 
