@@ -1,0 +1,32 @@
+"""The real-time runtime: Algorithm 1 as a non-blocking controller, with every execution strategy.
+
+NumPy at its boundaries and no JAX import unless a ``VelocityPolicy`` is built, so a robot computer
+can run it against a remote policy with NumPy alone.
+"""
+
+from rtc.runtime.controller import RealTimeController
+from rtc.runtime.delay import DelayEstimator
+from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
+from rtc.runtime.policy import POLICY_METHODS, LatencyInjected, Policy, VelocityPolicy
+from rtc.runtime.simulated import SimulatedRun, simulate
+from rtc.runtime.strategies import GUIDED_METHODS, METHODS, Chunk, make_strategy, te_weights
+
+__all__ = [
+    "GUIDED_METHODS",
+    "METHODS",
+    "POLICY_METHODS",
+    "Chunk",
+    "DelayEstimator",
+    "ExecutionState",
+    "InferenceRecord",
+    "InferenceRequest",
+    "LatencyInjected",
+    "Policy",
+    "RealTimeController",
+    "SimulatedRun",
+    "StepRecord",
+    "VelocityPolicy",
+    "make_strategy",
+    "simulate",
+    "te_weights",
+]

@@ -1,0 +1,203 @@
+"""The clock-agnostic core of Algorithm 1: which action runs at each control step, when the next
+inference starts and with what (observation, rest of the current chunk, d, s).
+
+Both clocks drive this one object, so the simulated benchmark protocol and the threaded robot
+runtime cannot drift apart:
+
+- the *simulated* clock calls ``begin`` and, exactly d steps later, ``finish``;
+- the *wall* clock calls ``next_action`` from the robot's thread and ``begin``/``finish`` from the
+  inference thread, under one lock.
+
+Steps are counted from the first action (step 0). A chunk's index 0 belongs to the step at which
+its inference started (its observation's step), so swapping in a chunk that arrives after
+``observed_delay`` steps skips exactly the actions that ran meanwhile.
+
+Choices where Algorithm 1 is silent (and the inputs can violate ``d <= s <= H - d``):
+
+- the predicted delay is clamped to ``min(estimate, H // 2, H - s_exec)`` (cannot freeze more
+  than half the chunk, nor more than what is left of the current one); ``s_exec`` is the index
+  reached in the current chunk when inference starts;
+- the policy is handed ``s = min(max(s_exec, d, 1), H - d)``: its last ``s`` actions are free,
+  so the overlap never extends past what is left of the current chunk;
+- the rest of the current chunk is right-padded to ``[H, action_dim]`` by repeating its last
+  action (those entries are outside the overlap: a policy must ignore them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from rtc.runtime.delay import DelayEstimator
+from rtc.runtime.strategies import Chunk, Strategy
+
+
+@dataclasses.dataclass(frozen=True)
+class InferenceRequest:
+    chunk_id: int
+    start_step: int  # the step whose observation conditions the chunk
+    obs: Any
+    prev_chunk: np.ndarray | None  # [H, A]: rest of the current chunk (padded); None if unused
+    inference_delay: int  # d handed to the policy
+    execution_horizon: int  # s handed to the policy
+    predicted_delay: int  # the estimator's raw prediction
+    warmup: bool  # the first inference: no previous chunk, not recorded as a delay
+
+
+@dataclasses.dataclass(frozen=True)
+class InferenceRecord:
+    chunk_id: int
+    start_step: int
+    end_step: int  # the step at which it was swapped in
+    predicted_delay: int
+    inference_delay: int
+    execution_horizon: int
+    observed_delay: int  # actions that ran from older chunks while it was computed
+    latency_s: float
+    warmup: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class StepRecord:
+    step: int
+    time: float
+    action: np.ndarray  # [A]
+    chunk_id: int  # the (newest) chunk the action came from
+    index: int  # index into that chunk (>= H on an underrun)
+    inference_delay: int  # d in force (of the chunk being executed)
+    execution_horizon: int  # s in force
+    underrun: bool  # the chunk had run out: the last action was held
+    boundary_jump: float  # at the first step of a new chunk: ||action - old chunk's plan||; else NaN
+
+
+class ExecutionState:
+    """Chunks on a timeline, a strategy, and a delay estimator. Not thread-safe by itself."""
+
+    def __init__(
+        self,
+        horizon: int,
+        action_dim: int,
+        strategy: Strategy,
+        min_execution_horizon: int,
+        estimator: DelayEstimator,
+    ) -> None:
+        if horizon < 2:
+            raise ValueError(f"horizon must be >= 2, got {horizon}")
+        if not 1 <= min_execution_horizon <= horizon:
+            raise ValueError(f"min_execution_horizon must satisfy 1 <= s_min <= H = {horizon}, got {min_execution_horizon}")
+        self.horizon = horizon
+        self.action_dim = action_dim
+        self.strategy = strategy
+        self.min_execution_horizon = min_execution_horizon
+        self.estimator = estimator
+        self.step = 0
+        self.chunks: list[Chunk] = []
+        self.in_flight: InferenceRequest | None = None
+        self.underruns = 0
+        self.inferences: list[InferenceRecord] = []
+        self.steps: list[StepRecord] = []
+        self._last_start = 0
+        self._next_id = 0
+        self._last_action: np.ndarray | None = None
+        self._last_chunk: Chunk | None = None
+        self._in_force = (0, horizon)
+
+    @property
+    def has_chunk(self) -> bool:
+        return bool(self.chunks)
+
+    def ready_to_start(self) -> bool:
+        if self.in_flight is not None:
+            return False
+        if not self.chunks:
+            return True
+        return self.strategy.ready(self.step - self._last_start, self.min_execution_horizon)
+
+    def paused(self) -> bool:
+        """A blocking (synchronous) strategy emits nothing while inference runs; nor does any before the first chunk."""
+        return not self.chunks or (self.strategy.blocking and self.in_flight is not None)
+
+    def begin(self, obs: Any) -> InferenceRequest:
+        if self.in_flight is not None:
+            raise RuntimeError("an inference is already in flight")
+        h = self.horizon
+        warmup = not self.chunks
+        predicted = self.estimator.estimate()
+        current = self.chunks[-1] if self.chunks else None
+        s_exec = h if current is None else min(max(self.step - current.start_step, 0), h)
+        remaining = h - s_exec
+        d = min(predicted, h // 2, remaining)
+        s = min(max(s_exec, d, 1), h - d)
+        prev = None
+        if self.strategy.uses_prev_chunk and current is not None and remaining > 0:
+            rest = current.actions[s_exec:]
+            prev = np.concatenate([rest, np.repeat(rest[-1:], s_exec, axis=0)], axis=0)
+        req = InferenceRequest(self._next_id, self.step, obs, prev, d, s, predicted, warmup)
+        self._next_id += 1
+        self._last_start = self.step
+        self.in_flight = req
+        return req
+
+    def finish(self, req: InferenceRequest, actions: Any, latency_s: float = 0.0) -> InferenceRecord:
+        """Swap in (or, for ensembles, add) the chunk computed for ``req``."""
+        if self.in_flight is None or req.chunk_id != self.in_flight.chunk_id:
+            raise RuntimeError("finish() called for a request that is not in flight")
+        actions = np.asarray(actions)
+        expected = (self.horizon, self.action_dim)
+        if actions.shape != expected:
+            raise ValueError(f"policy.infer must return a chunk of shape {expected} [horizon, action_dim], got {actions.shape}")
+        if not np.all(np.isfinite(actions)):
+            raise ValueError("policy.infer returned a chunk with NaN or inf actions")
+        observed = self.step - req.start_step
+        if not req.warmup:
+            self.estimator.record(observed)
+        self.chunks.append(Chunk(req.chunk_id, req.start_step, actions))
+        if self.strategy.ensembles:
+            self.chunks = [c for c in self.chunks if c.start_step + self.horizon > self.step]
+        else:
+            self.chunks = self.chunks[-1:]
+        self.in_flight = None
+        self._in_force = (req.inference_delay, req.execution_horizon)
+        record = InferenceRecord(
+            req.chunk_id,
+            req.start_step,
+            self.step,
+            req.predicted_delay,
+            req.inference_delay,
+            req.execution_horizon,
+            observed,
+            latency_s,
+            req.warmup,
+        )
+        self.inferences.append(record)
+        return record
+
+    def next_action(self, time: float = math.nan) -> StepRecord:
+        """The action for the current step; advances the step. Holds the last action on an underrun."""
+        if not self.chunks:
+            raise RuntimeError("no chunk yet: the first inference has not finished")
+        picked = self.strategy.action(self.chunks, self.step)
+        underrun = picked is None
+        if picked is None:
+            self.underruns += 1
+            chunk = self._last_chunk if self._last_chunk is not None else self.chunks[-1]
+            action = self._last_action if self._last_action is not None else chunk.actions[-1]
+        else:
+            action, chunk = picked
+        action = np.array(action, copy=True)
+        jump = math.nan
+        if self._last_chunk is not None and chunk.chunk_id != self._last_chunk.chunk_id:
+            old = self._last_chunk
+            plan = old.at(self.step) if old.covers(self.step) else old.actions[-1]
+            jump = float(np.linalg.norm(action - plan))
+        d, s = self._in_force
+        rec = StepRecord(
+            self.step, time, action, chunk.chunk_id, self.step - chunk.start_step, d, s, underrun, jump
+        )
+        self.steps.append(rec)
+        self._last_action, self._last_chunk = action, chunk
+        self.step += 1
+        return rec

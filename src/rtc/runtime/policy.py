@@ -1,0 +1,146 @@
+"""What the runtime calls: the ``Policy`` protocol, an adapter from any velocity field, latency injection.
+
+A policy is any object with ``horizon``, ``action_dim`` and
+``infer(obs, prev_chunk, inference_delay, execution_horizon) -> chunk``: NumPy in, NumPy out,
+``chunk`` shaped ``[horizon, action_dim]``. ``prev_chunk`` is ``None`` for the first call and for
+methods that ignore it, else ``[horizon, action_dim]``: ``prev_chunk[i]`` is the current chunk's
+action for the same control step as the new chunk's index i; entries at ``i >= H - s`` are padding.
+JAX, torch and remote policies all plug in the same way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+POLICY_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "naive")
+_SCHEDULE_OF = {"rtc": "exp", "hard": "hard", "linear": "linear"}
+
+
+@runtime_checkable
+class Policy(Protocol):
+    horizon: int
+    action_dim: int
+
+    def infer(
+        self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
+    ) -> np.ndarray: ...
+
+
+class VelocityPolicy:
+    """Turns a JAX velocity field ``v(obs, x_t, t)`` and a method name into a runtime policy.
+
+    ``method``: ``"rtc"`` (exp soft mask), ``"hard"``, ``"linear"``, ``"inpaint"`` (Diffuser),
+    ``"bid"`` (``bid_samples`` candidates, optional ``weak_velocity_fn``) or ``"naive"`` (plain
+    sampling, ignores ``prev_chunk``). Any method samples plainly when ``prev_chunk`` is None.
+    ``obs`` is one unbatched observation (a pytree); each call draws fresh noise from ``seed``.
+    One jitted function per method serves every delay (d and s are traced).
+    """
+
+    def __init__(
+        self,
+        velocity_fn: Callable[..., Any],
+        horizon: int,
+        action_dim: int,
+        method: str = "rtc",
+        num_steps: int = 5,
+        max_guidance_weight: float = 5.0,
+        bid_samples: int = 32,
+        mode_size: int = 3,
+        weak_velocity_fn: Callable[..., Any] | None = None,
+        seed: int = 0,
+    ) -> None:
+        if method not in POLICY_METHODS:
+            raise ValueError(f"method must be one of {POLICY_METHODS}, got {method!r}")
+        import jax
+        import jax.numpy as jnp
+
+        from rtc import jax as rtc_jax
+
+        self.horizon, self.action_dim, self.method = horizon, action_dim, method
+        self._jax, self._jnp = jax, jnp
+        self._key = jax.random.key(seed)
+        shape = (1, horizon, action_dim)
+
+        def plain(obs: Any, key: Any) -> Any:
+            return rtc_jax.sample_flow(velocity_fn, obs, jax.random.normal(key, shape), num_steps)
+
+        def guided(obs: Any, key: Any, prev: Any, d: Any, s: Any) -> Any:
+            if method == "bid":
+                noise = jax.random.normal(key, (bid_samples, *shape))
+                return rtc_jax.sample_bid(
+                    velocity_fn, obs, noise, prev, d, s, num_steps, mode_size=mode_size, weak_velocity_fn=weak_velocity_fn
+                )
+            noise = jax.random.normal(key, shape)
+            if method == "inpaint":
+                return rtc_jax.sample_inpaint(velocity_fn, obs, noise, prev, d, s, num_steps)
+            return rtc_jax.sample_rtc(
+                velocity_fn, obs, noise, prev, d, s, num_steps, _SCHEDULE_OF[method], max_guidance_weight
+            )
+
+        self._plain = jax.jit(plain)
+        self._guided = jax.jit(guided)
+        self._compiled = False
+
+    def warmup(self, batched_obs: Any) -> None:
+        """Compile every path now, so no compilation spike lands in the delay buffer later
+        (the plain path serves the first chunk, the guided one every chunk after it)."""
+        jnp = self._jnp
+        key = self._jax.random.key(0)
+        self._plain(batched_obs, key).block_until_ready()
+        if self.method != "naive":
+            prev = jnp.zeros((1, self.horizon, self.action_dim), jnp.float32)
+            self._guided(batched_obs, key, prev, jnp.int32(0), jnp.int32(self.horizon)).block_until_ready()
+        self._compiled = True
+
+    def infer(
+        self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
+    ) -> np.ndarray:
+        jax, jnp = self._jax, self._jnp
+        self._key, key = jax.random.split(self._key)
+        batched = jax.tree.map(lambda x: jnp.asarray(x)[None], obs)
+        if not self._compiled:
+            self.warmup(batched)
+        if prev_chunk is None or self.method == "naive":
+            out = self._plain(batched, key)
+        else:
+            prev = jnp.asarray(prev_chunk, jnp.float32)[None]
+            out = self._guided(batched, key, prev, jnp.int32(inference_delay), jnp.int32(execution_horizon))
+        return np.asarray(out[0])
+
+
+class LatencyInjected:
+    """Adds latency to every ``infer`` call, as the paper does (+100 ms, +200 ms).
+
+    ``extra_latency_s``: seconds, or a callable ``rng -> seconds`` for a distribution, e.g.
+    ``lambda rng: rng.uniform(0.08, 0.12)``. ``sleep`` is injectable for tests.
+    """
+
+    def __init__(
+        self,
+        policy: Policy,
+        extra_latency_s: float | Callable[[np.random.Generator], float],
+        seed: int = 0,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if not callable(extra_latency_s) and extra_latency_s < 0:
+            raise ValueError(f"extra_latency_s must be >= 0, got {extra_latency_s}")
+        self.policy = policy
+        self.horizon, self.action_dim = policy.horizon, policy.action_dim
+        self.method = getattr(policy, "method", None)
+        self._latency = extra_latency_s
+        self._rng = np.random.default_rng(seed)
+        self._sleep = sleep
+        self.injected: list[float] = []
+
+    def infer(
+        self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
+    ) -> np.ndarray:
+        extra = float(self._latency(self._rng)) if callable(self._latency) else float(self._latency)
+        extra = max(0.0, extra)
+        self.injected.append(extra)
+        self._sleep(extra)
+        return self.policy.infer(obs, prev_chunk, inference_delay, execution_horizon)

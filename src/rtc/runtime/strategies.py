@@ -1,0 +1,119 @@
+"""Execution strategies: how chunks become executed actions (the paper's methods, section 5.2).
+
+Each strategy answers three questions for the clock-agnostic ``ExecutionState``:
+when may the next inference start, does the policy see the previous chunk, and which action runs
+at a step given the chunks that have arrived. Strategies are registered by name; the controller
+never branches on the method.
+
+- ``synchronous``: run s actions, then *pause* until the next chunk exists (the prior default).
+- ``naive``: asynchronous, ignore the previous chunk, switch as soon as the new one is ready.
+- ``rtc`` / ``hard`` / ``linear`` / ``inpaint`` / ``bid``: asynchronous, the policy sees the rest of
+  the current chunk (guided with that mask or sampler), switch as soon as ready.
+- ``te_sparse`` / ``te_dense``: temporal ensembling (ACT, Zhao et al. 2023): every arrived chunk
+  that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the oldest;
+  sparse infers every s steps like RTC, dense as often as it can.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Chunk:
+    """An action chunk placed on the control timeline."""
+
+    chunk_id: int
+    start_step: int  # control step of index 0 (the step whose observation conditioned it)
+    actions: np.ndarray  # [horizon, action_dim]
+
+    def covers(self, step: int) -> bool:
+        return 0 <= step - self.start_step < len(self.actions)
+
+    def at(self, step: int) -> np.ndarray:
+        return self.actions[step - self.start_step]
+
+
+def te_weights(num_chunks: int, decay: float) -> np.ndarray:
+    """Normalised ensembling weights, oldest chunk first: ``exp(-decay * k) / sum``."""
+    w = np.exp(-decay * np.arange(num_chunks, dtype=np.float64))
+    return w / w.sum()
+
+
+class Strategy(Protocol):
+    name: str
+    uses_prev_chunk: bool  # the policy is handed the rest of the current chunk
+    blocking: bool  # get_action waits while inference runs (synchronous only)
+    policy_method: str | None  # the VelocityPolicy method it needs, None if any works
+    ensembles: bool  # several arrived chunks stay alive and vote
+
+    def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool: ...
+
+    def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class Switch:
+    """Execute the newest chunk that has arrived; guided variants hand the policy the previous one."""
+
+    name: str
+    uses_prev_chunk: bool
+    policy_method: str | None
+    blocking: bool = False
+    ensembles: bool = False
+
+    def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
+        return steps_since_start >= min_execution_horizon
+
+    def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
+        newest = chunks[-1]
+        return (newest.at(step), newest) if newest.covers(step) else None
+
+
+@dataclasses.dataclass(frozen=True)
+class TemporalEnsemble:
+    """Average every arrived chunk that covers the step, ACT weights (oldest first)."""
+
+    name: str
+    dense: bool
+    decay: float = 0.01
+    uses_prev_chunk: bool = False
+    policy_method: str | None = None
+    blocking: bool = False
+    ensembles: bool = True
+
+    def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
+        # Dense: infer as often as possible (a new inference right after each arrival; >= 1 step
+        # apart so that a zero-delay simulated clock still advances).
+        return steps_since_start >= (1 if self.dense else min_execution_horizon)
+
+    def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
+        live = [c for c in chunks if c.covers(step)]
+        if not live:
+            return None
+        w = te_weights(len(live), self.decay)
+        mixed = np.einsum("k,ka->a", w, np.stack([c.at(step) for c in live]))
+        return mixed.astype(live[-1].actions.dtype), live[-1]
+
+
+GUIDED_METHODS = ("rtc", "hard", "linear", "inpaint", "bid")
+
+_REGISTRY: dict[str, Callable[[float], Strategy]] = {
+    "synchronous": lambda _: Switch("synchronous", uses_prev_chunk=False, policy_method=None, blocking=True),
+    "naive": lambda _: Switch("naive", uses_prev_chunk=False, policy_method=None),
+    "te_sparse": lambda decay: TemporalEnsemble("te_sparse", dense=False, decay=decay),
+    "te_dense": lambda decay: TemporalEnsemble("te_dense", dense=True, decay=decay),
+    **{m: (lambda _, m=m: Switch(m, uses_prev_chunk=True, policy_method=m)) for m in GUIDED_METHODS},
+}
+METHODS: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def make_strategy(method: str, ensemble_decay: float = 0.01) -> Strategy:
+    """The strategy registered under ``method`` (one of ``METHODS``)."""
+    if method not in _REGISTRY:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return _REGISTRY[method](ensemble_decay)
