@@ -28,7 +28,9 @@ class CountingPolicy:
     def infer(self, obs, prev_chunk, inference_delay, execution_horizon):
         with self._lock:
             n = len(self.calls)
-            self.calls.append((obs, None if prev_chunk is None else prev_chunk.copy(), inference_delay, execution_horizon))
+            self.calls.append(
+                (obs, None if prev_chunk is None else prev_chunk.copy(), inference_delay, execution_horizon)
+            )
         latency = self.first_latency_s if (n == 0 and self.first_latency_s is not None) else self.latency_s
         if latency:
             time.sleep(latency)

@@ -19,6 +19,8 @@ Choices where Algorithm 1 is silent (and the inputs can violate ``d <= s <= H - 
   reached in the current chunk when inference starts;
 - the policy is handed ``s = min(max(s_exec, d, 1), H - d)``: its last ``s`` actions are free,
   so the overlap never extends past what is left of the current chunk;
+- on an underrun (the executing chunk has run out) the last action is held and counted; if a
+  newer chunk has meanwhile landed already used up (latency > H dt), its last action is held;
 - the rest of the current chunk is right-padded to ``[H, action_dim]`` by repeating its last
   action (those entries are outside the overlap: a policy must ignore them).
 """
@@ -87,7 +89,9 @@ class ExecutionState:
         if horizon < 2:
             raise ValueError(f"horizon must be >= 2, got {horizon}")
         if not 1 <= min_execution_horizon <= horizon:
-            raise ValueError(f"min_execution_horizon must satisfy 1 <= s_min <= H = {horizon}, got {min_execution_horizon}")
+            raise ValueError(
+                f"min_execution_horizon must satisfy 1 <= s_min <= H = {horizon}, got {min_execution_horizon}"
+            )
         self.horizon = horizon
         self.action_dim = action_dim
         self.strategy = strategy
@@ -148,7 +152,9 @@ class ExecutionState:
         actions = np.asarray(actions)
         expected = (self.horizon, self.action_dim)
         if actions.shape != expected:
-            raise ValueError(f"policy.infer must return a chunk of shape {expected} [horizon, action_dim], got {actions.shape}")
+            raise ValueError(
+                f"policy.infer must return a chunk of shape {expected} [horizon, action_dim], got {actions.shape}"
+            )
         if not np.all(np.isfinite(actions)):
             raise ValueError("policy.infer returned a chunk with NaN or inf actions")
         observed = self.step - req.start_step
@@ -182,9 +188,12 @@ class ExecutionState:
         picked = self.strategy.action(self.chunks, self.step)
         underrun = picked is None
         if picked is None:
+            # Hold the last action; if a newer chunk has landed already used up (latency > H dt),
+            # hold *its* last action instead: the freshest plan we have.
             self.underruns += 1
-            chunk = self._last_chunk if self._last_chunk is not None else self.chunks[-1]
-            action = self._last_action if self._last_action is not None else chunk.actions[-1]
+            chunk = self.chunks[-1]
+            fresh = self._last_chunk is None or chunk.chunk_id != self._last_chunk.chunk_id
+            action = chunk.actions[-1] if fresh or self._last_action is None else self._last_action
         else:
             action, chunk = picked
         action = np.array(action, copy=True)
@@ -194,9 +203,7 @@ class ExecutionState:
             plan = old.at(self.step) if old.covers(self.step) else old.actions[-1]
             jump = float(np.linalg.norm(action - plan))
         d, s = self._in_force
-        rec = StepRecord(
-            self.step, time, action, chunk.chunk_id, self.step - chunk.start_step, d, s, underrun, jump
-        )
+        rec = StepRecord(self.step, time, action, chunk.chunk_id, self.step - chunk.start_step, d, s, underrun, jump)
         self.steps.append(rec)
         self._last_action, self._last_chunk = action, chunk
         self.step += 1

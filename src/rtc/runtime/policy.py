@@ -72,7 +72,15 @@ class VelocityPolicy:
             if method == "bid":
                 noise = jax.random.normal(key, (bid_samples, *shape))
                 return rtc_jax.sample_bid(
-                    velocity_fn, obs, noise, prev, d, s, num_steps, mode_size=mode_size, weak_velocity_fn=weak_velocity_fn
+                    velocity_fn,
+                    obs,
+                    noise,
+                    prev,
+                    d,
+                    s,
+                    num_steps,
+                    mode_size=mode_size,
+                    weak_velocity_fn=weak_velocity_fn,
                 )
             noise = jax.random.normal(key, shape)
             if method == "inpaint":

@@ -1,0 +1,150 @@
+"""The threaded controller with fake slow policies: never blocks, tracks delay, fails loudly, closes."""
+
+import threading
+import time
+import traceback
+
+import numpy as np
+import pytest
+
+from rtc.runtime import LatencyInjected, RealTimeController
+
+from .fakes import CountingPolicy
+
+
+def _drive(ctrl, steps, dt):
+    """A robot loop at period dt; returns per-call durations of get_action."""
+    durations, next_tick = [], time.monotonic()
+    for k in range(steps):
+        t0 = time.monotonic()
+        ctrl.get_action(np.array([k], dtype=np.float32))
+        durations.append(time.monotonic() - t0)
+        next_tick += dt
+        time.sleep(max(0.0, next_tick - time.monotonic()))
+    return np.array(durations)
+
+
+def test_get_action_never_waits_for_a_slow_policy():
+    policy = CountingPolicy(horizon=16, latency_s=0.05)
+    with RealTimeController(policy, method="rtc", dt=0.005, min_execution_horizon=4) as ctrl:
+        ctrl.get_action(np.zeros(1))  # warm-up: the only wait
+        durations = _drive(ctrl, 80, 0.005)
+    # inference takes 50 ms; a call that waited for it would take >= ~10x the bound below
+    assert durations.max() < 0.02, durations.max()
+    assert len(ctrl.inferences) >= 4
+    assert ctrl.waits == 1
+
+
+def test_delay_estimate_tracks_injected_latency():
+    dt, latency = 0.01, 0.06
+    policy = LatencyInjected(CountingPolicy(horizon=24), latency)
+    ctrl = RealTimeController(policy, method="rtc", dt=dt, min_execution_horizon=2)
+    ctrl.start(np.zeros(1))
+    try:
+        _drive(ctrl, 120, dt)
+    finally:
+        ctrl.close()
+    recs = [r for r in ctrl.inferences if not r.warmup]
+    observed = np.array([r.observed_delay for r in recs])
+    expected = latency / dt
+    assert len(recs) >= 5
+    assert np.median(observed) == pytest.approx(expected, abs=2), observed
+    assert recs[-1].predicted_delay == max(ctrl.delay_window)
+    # predicted and observed are both on record
+    assert all(r.latency_s >= latency for r in recs)
+
+
+def test_warmup_is_not_a_delay_sample():
+    policy = CountingPolicy(horizon=16, latency_s=0.0, first_latency_s=0.3)
+    with RealTimeController(policy, method="rtc", dt=0.005, min_execution_horizon=4) as ctrl:
+        _drive(ctrl, 40, 0.005)
+    recs = ctrl.inferences
+    assert recs[0].warmup and not any(r.warmup for r in recs[1:])
+    assert len(ctrl.delay_window) == min(10, len(recs) - 1)
+    assert max(ctrl.delay_window) <= 2  # the 300 ms warm-up (60 steps) left no trace
+
+
+def test_underrun_holds_last_action_and_keeps_going():
+    policy = CountingPolicy(horizon=4, action_dim=1, latency_s=0.08)
+    with RealTimeController(policy, method="naive", dt=0.005, min_execution_horizon=2) as ctrl:
+        _drive(ctrl, 60, 0.005)
+        steps = ctrl.steps
+    held = [s for s in steps if s.underrun]
+    assert ctrl.underruns == len(held) > 0
+    for s in held:
+        assert s.action[0] == pytest.approx(policy.chunk(s.chunk_id)[-1, 0])  # last action, never zeros
+    assert len({s.chunk_id for s in steps}) >= 2  # and later chunks still arrive
+
+
+def test_inference_exception_surfaces_with_its_traceback():
+    policy = CountingPolicy(horizon=8, fail_on=2)
+    ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1))
+    with pytest.raises(ZeroDivisionError, match="injected failure") as info:
+        for k in range(500):
+            ctrl.get_action(np.zeros(1))
+            time.sleep(0.002)
+    frames = [f.name for f in traceback.extract_tb(info.value.__traceback__)]
+    assert "infer" in frames  # the original frame inside the policy
+    assert k < 500
+    with pytest.raises(ZeroDivisionError):
+        ctrl.get_action(np.zeros(1))  # stays failed
+    t0 = time.monotonic()
+    ctrl.close()
+    assert time.monotonic() - t0 < 1.0
+    assert not any(t.name == "rtc-inference" and t.is_alive() for t in threading.enumerate())
+
+
+def test_close_never_hangs_on_a_stuck_policy():
+    policy = CountingPolicy(horizon=8, latency_s=5.0)
+    ctrl = RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=2, close_timeout_s=0.2)
+    ctrl.start()
+    threading.Thread(target=lambda: _safe_get(ctrl), daemon=True).start()  # warm-up blocks in there
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    ctrl.close()
+    assert time.monotonic() - t0 < 1.0
+
+
+def _safe_get(ctrl):
+    try:
+        ctrl.get_action(np.zeros(1))
+    except RuntimeError:
+        pass
+
+
+def test_synchronous_waits_for_each_chunk():
+    policy = CountingPolicy(horizon=8, latency_s=0.02)
+    with RealTimeController(policy, method="synchronous", dt=0.001, min_execution_horizon=4) as ctrl:
+        _drive(ctrl, 16, 0.001)
+    idx = [(s.chunk_id, s.index) for s in ctrl.steps]
+    assert idx == [(c, i) for c in range(4) for i in range(4)]
+    assert ctrl.waits == 4
+    assert all(r.observed_delay == 0 for r in ctrl.inferences)
+
+
+def test_thread_safe_get_action_from_two_threads():
+    policy = CountingPolicy(horizon=16, latency_s=0.01)
+    with RealTimeController(policy, method="rtc", dt=0.001, min_execution_horizon=4) as ctrl:
+        ctrl.get_action(np.zeros(1))
+        threads = [threading.Thread(target=_drive, args=(ctrl, 100, 0.001)) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        steps = ctrl.steps
+    assert [s.step for s in steps] == list(range(201))
+
+
+def test_usage_errors_are_clear():
+    policy = CountingPolicy(method="hard")
+    with pytest.raises(ValueError, match="needs a policy built for 'rtc'"):
+        RealTimeController(policy, method="rtc")
+    ctrl = RealTimeController(CountingPolicy(), method="naive")
+    with pytest.raises(RuntimeError, match="call start"):
+        ctrl.get_action(np.zeros(1))
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        RealTimeController(CountingPolicy(), dt=0)
+    ctrl.start(np.zeros(1))
+    ctrl.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        ctrl.get_action(np.zeros(1))
