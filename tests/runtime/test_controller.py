@@ -1,5 +1,6 @@
 """The threaded controller with fake slow policies: never blocks, tracks delay, fails loudly, closes."""
 
+import contextlib
 import threading
 import time
 import traceback
@@ -80,12 +81,11 @@ def test_inference_exception_surfaces_with_its_traceback():
     policy = CountingPolicy(horizon=8, fail_on=2)
     ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1))
     with pytest.raises(ZeroDivisionError, match="injected failure") as info:
-        for k in range(500):
+        for _ in range(500):  # raises long before the loop ends
             ctrl.get_action(np.zeros(1))
             time.sleep(0.002)
     frames = [f.name for f in traceback.extract_tb(info.value.__traceback__)]
     assert "infer" in frames  # the original frame inside the policy
-    assert k < 500
     with pytest.raises(ZeroDivisionError):
         ctrl.get_action(np.zeros(1))  # stays failed
     t0 = time.monotonic()
@@ -106,10 +106,8 @@ def test_close_never_hangs_on_a_stuck_policy():
 
 
 def _safe_get(ctrl):
-    try:
+    with contextlib.suppress(RuntimeError):
         ctrl.get_action(np.zeros(1))
-    except RuntimeError:
-        pass
 
 
 def test_synchronous_waits_for_each_chunk():

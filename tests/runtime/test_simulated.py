@@ -59,7 +59,7 @@ def test_each_chunk_runs_exactly_s_actions_after_its_delay(d, s_min):
 
 def test_policy_sees_the_rest_of_the_current_chunk():
     policy, _ = _run(d=2, s_min=3, steps=11)
-    obs, prev, d, s = policy.calls[1]
+    _obs, prev, d, s = policy.calls[1]
     chunk0 = policy.chunk(0)
     np.testing.assert_allclose(prev[:5], chunk0[3:])  # index 0 of the new chunk = step 3
     np.testing.assert_allclose(prev[5:], np.repeat(chunk0[-1:], 3, axis=0))  # padding
@@ -87,7 +87,7 @@ def test_underrun_holds_the_last_action_and_counts():
 
 
 def test_synchronous_pauses_the_world():
-    policy, run = _run(method="synchronous", d=3, s_min=4, steps=12)
+    _policy, run = _run(method="synchronous", d=3, s_min=4, steps=12)
     assert _timeline(run) == [(c, i) for c in range(3) for i in range(4)]
     assert run.pause_ticks == 3 * 2  # two inferences after warm-up, 3 ticks each
     assert run.ticks == 12 + 6
