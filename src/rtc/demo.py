@@ -32,6 +32,8 @@ class DemoConfig:
     bid_samples: int = 16  # candidates per BID decision
     prev_mode: int = 2  # the previous chunk's mode: above the obstacle, highest clearance
     seed: int = 0
+    episodes: int = 8  # closed-loop episodes per method (simulated clock)
+    episode_steps: int = 24  # control steps per episode: through the obstacle and out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +132,74 @@ def plot(result: DemoResult, path: Path, example: int = 0) -> None:
     plt.close(fig)
 
 
+CLOSED_LOOP_METHODS = ("naive", "rtc", "hard", "inpaint", "bid", "te_sparse", "te_dense", "synchronous")
+
+
+def closed_loop(cfg: DemoConfig) -> tuple[dict[str, dict[str, float]], dict[str, np.ndarray]]:
+    """Every runtime strategy on the simulated clock: the policy sees the phase, d and s_min fixed.
+
+    Returns per-method means over episodes of the runtime's smoothness metrics, and the executed
+    lateral action of the first episode per method ``[episode_steps]``.
+    """
+    from rtc.metrics import episode_metrics
+    from rtc.runtime import GUIDED_METHODS, VelocityPolicy, simulate
+
+    field = obstacle_field(cfg.horizon)
+    summary, traces = {}, {}
+    for method in CLOSED_LOOP_METHODS:
+        policy = VelocityPolicy(
+            field,
+            cfg.horizon,
+            2,
+            method=method if method in GUIDED_METHODS else "naive",
+            num_steps=cfg.num_steps,
+            bid_samples=cfg.bid_samples,
+            seed=cfg.seed,
+        )
+        rows = []
+        for episode in range(cfg.episodes):
+            phase = [0.0]
+
+            def advance(_action: np.ndarray, phase: list[float] = phase) -> np.float32:
+                phase[0] += 1.0
+                return np.float32(phase[0])
+
+            run = simulate(
+                policy, method, np.float32(0.0), advance, cfg.episode_steps, cfg.inference_delay, cfg.execution_horizon
+            )
+            rows.append(episode_metrics(run.steps, pauses=run.pause_ticks) | {"ticks": float(run.ticks)})
+            if episode == 0:
+                traces[method] = run.actions[:, 1]
+        summary[method] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    return summary, traces
+
+
+def format_closed_loop(summary: dict[str, dict[str, float]]) -> str:
+    cols = ("jump_mean", "jump_max", "acc_max", "underruns", "ticks")
+    lines = [f"{'method':<12} " + " ".join(f"{c:>10}" for c in cols)]
+    for method, m in summary.items():
+        lines.append(f"{method:<12} " + " ".join(f"{m[c]:>10.3f}" for c in cols))
+    return "\n".join(lines)
+
+
+def plot_traces(traces: dict[str, np.ndarray], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for method, y in traces.items():
+        axes[0].plot(y, label=method)
+        axes[1].plot(np.diff(y, n=2), label=method)
+    axes[0].set(title="executed lateral action (episode 0)", xlabel="control step", ylabel="y")
+    axes[1].set(title="its acceleration (2nd difference)", xlabel="control step")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:
     result = compare(cfg)
     print(
@@ -150,4 +220,14 @@ def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:
     ]
     csv.write_text("\n".join(rows) + "\n")
     print(f"wrote {png} and {csv}")
+    summary, traces = closed_loop(cfg)
+    print(
+        f"\nClosed loop on the simulated clock ({cfg.episodes} episodes x {cfg.episode_steps} steps, d={cfg.inference_delay}, "
+        f"s_min={cfg.execution_horizon}): means per episode"
+    )
+    print(format_closed_loop(summary))
+    print("jump: ||executed - old chunk's plan|| at each chunk switch; ticks: control periods incl. pauses")
+    trace_png = out_dir / "demo_closed_loop.png"
+    plot_traces(traces, trace_png)
+    print(f"wrote {trace_png}")
     return result

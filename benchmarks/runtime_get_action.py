@@ -1,0 +1,76 @@
+"""How long does ``RealTimeController.get_action`` take while inference runs in the background?
+
+Run: ``.venv/bin/python benchmarks/runtime_get_action.py [--calls 2000] [--dt 0.002]``
+
+For each method, a robot loop calls ``get_action`` every ``dt`` while a real JAX policy (the
+analytic obstacle field, H = 16, guided sampling with VJPs) runs in the inference thread. The
+baseline, measured in the same run, is the same controller logic with no thread at all
+(``ExecutionState.next_action`` alone); the ratio shows what threading and locking add.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rtc.runtime import DelayEstimator, ExecutionState, RealTimeController, VelocityPolicy, make_strategy
+from rtc.testing import obstacle_field
+
+H = 16
+
+
+def percentiles(samples: list[float]) -> tuple[float, float, float]:
+    us = np.asarray(samples) * 1e6
+    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())
+
+
+def baseline(method: str, policy: VelocityPolicy, calls: int) -> list[float]:
+    state = ExecutionState(H, 2, make_strategy(method), 4, DelayEstimator())
+    req = state.begin(np.float32(0.0))
+    state.finish(req, policy.infer(np.float32(0.0), None, 0, H))
+    out = []
+    for _ in range(calls):
+        if state.ready_to_start():  # keep it running: re-finish with the same chunk, no model call
+            req = state.begin(np.float32(state.step))
+            state.finish(req, state.chunks[-1].actions)
+        t0 = time.perf_counter()
+        state.next_action(0.0)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def threaded(method: str, policy: VelocityPolicy, calls: int, dt: float) -> tuple[list[float], int]:
+    out = []
+    with RealTimeController(policy, method=method, dt=dt, min_execution_horizon=4) as ctrl:
+        ctrl.get_action(np.float32(0.0))  # warm-up (compiles)
+        next_tick = time.perf_counter()
+        for k in range(calls):
+            t0 = time.perf_counter()
+            ctrl.get_action(np.float32(k))
+            out.append(time.perf_counter() - t0)
+            next_tick += dt
+            time.sleep(max(0.0, next_tick - time.perf_counter()))
+        n_inf = len(ctrl.inferences)
+    return out, n_inf
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=2000)
+    parser.add_argument("--dt", type=float, default=0.002)
+    args = parser.parse_args()
+    print(f"get_action latency, {args.calls} calls at dt = {args.dt * 1e3:.1f} ms, H = {H} (microseconds)")
+    print(f"{'method':<10} {'inferences':>10} {'p50':>8} {'p99':>8} {'max':>8} | {'base p50':>8} {'base p99':>8} | p50 ratio")
+    for method in ("rtc", "naive", "te_dense", "bid"):
+        policy_method = method if method in ("rtc", "bid") else "naive"
+        policy = VelocityPolicy(obstacle_field(H), H, 2, method=policy_method, bid_samples=16)
+        base = percentiles(baseline(method, policy, args.calls))
+        samples, n_inf = threaded(method, policy, args.calls, args.dt)
+        p50, p99, mx = percentiles(samples)
+        print(f"{method:<10} {n_inf:>10} {p50:>8.1f} {p99:>8.1f} {mx:>8.1f} | {base[0]:>8.1f} {base[1]:>8.1f} | {p50 / base[0]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
