@@ -30,6 +30,20 @@ def _demo(args: argparse.Namespace) -> None:
     demo.main(_config_from_args(demo.DemoConfig, args), Path(args.out))
 
 
+def _bench(args: argparse.Namespace) -> None:
+    import dataclasses as dc
+
+    from rtc.bench.pipeline import run_bench
+    from rtc.bench.presets import PRESETS
+
+    cfg = PRESETS[args.preset]
+    if args.tasks:
+        cfg = dc.replace(cfg, tasks=tuple(args.tasks.split(",")))
+    if args.rollouts:
+        cfg = dc.replace(cfg, rollouts=args.rollouts)
+    run_bench(cfg, Path(args.out), progress=not args.no_progress)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -39,6 +53,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(demo, DemoConfig)
     demo.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     demo.set_defaults(func=_demo)
+
+    from rtc.bench.presets import PRESETS
+
+    bench = sub.add_parser("bench", help="train flow policies on the task suite and sweep methods x delays")
+    bench.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~15 min on 2 cores), paper, smoke")
+    bench.add_argument("--tasks", default="", help="comma-separated subset of the preset's tasks")
+    bench.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
+    bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
+    bench.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bench.set_defaults(func=_bench)
     return parser
 
 

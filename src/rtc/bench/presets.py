@@ -1,0 +1,87 @@
+"""Named benchmark configurations: ``cpu`` (the default, minutes on 2 cores) and ``paper``."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from rtc.bench.sweep import Cell, valid_horizons
+from rtc.models import MixerConfig
+from rtc.training import TrainConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    name: str
+    tasks: tuple[str, ...] = ("obstacle", "catch", "swingup")
+    horizon: int = 8  # H (paper: 8)
+    model: MixerConfig = MixerConfig()
+    train: TrainConfig = TrainConfig()
+    episodes: int = 1000  # expert episodes collected per task
+    rollouts: int = 2048  # evaluation rollouts per cell (paper: 2048)
+    methods: tuple[str, ...] = ("naive", "rtc", "hard", "bid", "te_sparse", "te_dense", "synchronous")
+    delays: tuple[int, ...] = (0, 1, 2, 3, 4)  # d (paper: 0..4)
+    full_horizon_grid: bool = False  # every s in [max(1, d), H - d] for every method and d
+    horizon_sweep_methods: tuple[str, ...] = ("naive", "rtc", "hard")  # solve rate vs s at horizon_sweep_delay
+    horizon_sweep_delay: int = 1
+    betas: tuple[float, ...] = (5.0,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
+    schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
+    num_flow_steps: int = 5  # n (paper: 5)
+    bid_samples: int = 32  # BID candidates per decision (paper: 32)
+    seed: int = 0
+
+    def cells(self, task: str) -> list[Cell]:
+        """Every cell of this configuration for one task, without duplicates, in a stable order."""
+        h, out = self.horizon, []
+        for method in (*self.methods, *self.schedule_methods):
+            for d in self.delays:
+                horizons = valid_horizons(d, h) if self.full_horizon_grid else [max(1, d)]
+                out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in horizons]
+        for method in self.horizon_sweep_methods:
+            d = self.horizon_sweep_delay
+            out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in valid_horizons(d, h)]
+        if len(self.betas) > 1:
+            for beta in self.betas:
+                out += [Cell(task, "rtc", d, max(1, d), beta, self.num_flow_steps, self.seed) for d in self.delays]
+        return list(dict.fromkeys(out))
+
+
+CPU = BenchConfig(
+    name="cpu",
+    model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
+    train=TrainConfig(epochs=12, batch_size=256, snapshot_epochs=(3,)),
+    episodes=600,
+    rollouts=256,
+    methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous"),
+    horizon_sweep_methods=("naive", "rtc"),
+    bid_samples=8,
+)
+
+PAPER = BenchConfig(
+    name="paper",
+    train=TrainConfig(epochs=32, batch_size=512, snapshot_epochs=(8,)),
+    episodes=20_000,
+    rollouts=2048,
+    methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous"),
+    full_horizon_grid=True,
+    horizon_sweep_methods=(),
+    betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+    schedule_methods=("linear", "ones", "inpaint"),
+)
+
+# A minutes-long check of the whole pipeline (tests use it; also `rtc bench --preset smoke`).
+SMOKE = BenchConfig(
+    name="smoke",
+    tasks=("obstacle",),
+    model=MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2),
+    train=TrainConfig(epochs=2, batch_size=128, snapshot_epochs=(1,)),
+    episodes=60,
+    rollouts=16,
+    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous"),
+    delays=(0, 2),
+    horizon_sweep_methods=("rtc",),
+    betas=(1.0, 5.0),
+    schedule_methods=("inpaint",),
+    bid_samples=4,
+)
+
+PRESETS = {p.name: p for p in (CPU, PAPER, SMOKE)}

@@ -1,0 +1,238 @@
+"""Figures and the summary table, from the results CSV alone (paper Figs. 5, 7, 8).
+
+Every figure is a function of the CSV, so a sweep run elsewhere (a GPU box) is plotted here the
+same way. Bands are 95% Wilson intervals; averages over tasks pool successes and trials.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rtc.bench.stats import wilson_interval
+from rtc.bench.sweep import read_rows
+
+DEFAULT_BETA = 5.0
+COLORS = {
+    "rtc": "tab:red", "naive": "tab:orange", "hard": "tab:blue", "bid": "tab:purple", "bid_weak": "tab:pink",
+    "te_sparse": "tab:brown", "te_dense": "tab:olive", "synchronous": "tab:gray", "linear": "tab:cyan",
+    "ones": "tab:green", "inpaint": "tab:green", "training_time": "black",
+}  # fmt: skip
+
+
+def _typed(rows: Iterable[dict[str, str]]) -> list[dict[str, Any]]:
+    out = []
+    for r in rows:
+        t: dict[str, Any] = dict(r)
+        for k in ("d", "s", "num_steps", "seed", "rollouts", "successes"):
+            t[k] = int(r[k])
+        for k, v in r.items():
+            if k not in t or isinstance(t[k], str) and k not in ("task", "method"):
+                t[k] = float(v)
+        out.append(t)
+    return out
+
+
+def load(csv_path: Path) -> list[dict[str, Any]]:
+    return _typed(read_rows(csv_path))
+
+
+def main_grid(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The Figure-5-left cells: s = max(1, d), the default beta."""
+    return [r for r in rows if r["s"] == max(1, r["d"]) and r["beta"] == DEFAULT_BETA]
+
+
+def pooled(rows: list[dict[str, Any]], key: Callable[[dict[str, Any]], Any]) -> dict[Any, tuple[float, float, float, int]]:
+    """Group rows, pool successes/trials: key -> (rate, ci_low, ci_high, tasks)."""
+    groups: dict[Any, list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[key(r)].append(r)
+    out = {}
+    for k, rs in groups.items():
+        succ, trials = sum(r["successes"] for r in rs), sum(r["rollouts"] for r in rs)
+        out[k] = (succ / trials, *wilson_interval(succ, trials), len(rs))
+    return out
+
+
+def _plot_lines(ax: Any, series: dict[str, list[tuple[float, float, float, float]]], xlabel: str, ylabel: str = "solve rate") -> None:
+    for method, pts in series.items():
+        pts = sorted(pts)
+        x, y, lo, hi = (np.array(v) for v in zip(*pts, strict=True))
+        ax.plot(x, y, "-o", ms=3, color=COLORS.get(method), label=method)
+        ax.fill_between(x, lo, hi, color=COLORS.get(method), alpha=0.15)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+
+
+def _series(rows: list[dict[str, Any]], x: str) -> dict[str, list[tuple[float, float, float, float]]]:
+    stats = pooled(rows, lambda r: (r["method"], r[x]))
+    series: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
+    for (method, xv), (rate, lo, hi, _) in stats.items():
+        series[method].append((xv, rate, lo, hi))
+    return series
+
+
+def _per_task_figure(rows: list[dict[str, Any]], x: str, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in rows})
+    panels = [*tasks, "average"] if len(tasks) > 1 else tasks
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.4), squeeze=False)
+    for ax, panel in zip(axes[0], panels, strict=True):
+        _plot_lines(ax, _series(rows if panel == "average" else [r for r in rows if r["task"] == panel], x), x)
+        ax.set_title(panel)
+        ax.set_ylim(-0.02, 1.02)
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figures(rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    main = main_grid(rows)
+    core = [r for r in main if r["method"] not in ("linear", "ones", "inpaint")]
+    if core:
+        p = out_dir / "fig5_solve_vs_delay.png"
+        _per_task_figure(core, "d", "Solve rate vs inference delay (s = max(d, 1), 95% Wilson bands)", p)
+        written.append(p)
+    sweep = [r for r in rows if r["d"] == horizon_sweep_delay and r["beta"] == DEFAULT_BETA]
+    if len({r["s"] for r in sweep}) > 1:
+        p = out_dir / "fig5_solve_vs_horizon.png"
+        _per_task_figure(sweep, "s", f"Solve rate vs execution horizon (d = {horizon_sweep_delay})", p)
+        written.append(p)
+    beta_rows = [r for r in rows if r["method"] == "rtc" and r["s"] == max(1, r["d"])]
+    if len({r["beta"] for r in beta_rows}) > 1:
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+        stats = pooled(beta_rows, lambda r: (f"d={r['d']}", r["beta"]))
+        series: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
+        for (label, beta), (rate, lo, hi, _) in stats.items():
+            series[label].append((beta, rate, lo, hi))
+        _plot_lines(a1, series, "beta (guidance clip)")
+        acc: dict[str, list[tuple[float, float]]] = defaultdict(list)
+        for r in beta_rows:
+            acc[f"d={r['d']}"].append((r["beta"], r["acc_max"]))
+        for label, pts in sorted(acc.items()):
+            by_beta: dict[float, list[float]] = defaultdict(list)
+            for b, v in pts:
+                by_beta[b].append(v)
+            xs = sorted(by_beta)
+            a2.plot(xs, [np.mean(by_beta[b]) for b in xs], "-o", ms=3, label=label)
+        a2.set(xlabel="beta (guidance clip)", ylabel="max acceleration (mean over rollouts)")
+        a1.set_xscale("log")
+        a2.set_xscale("log")
+        a1.legend(fontsize=7)
+        fig.suptitle("RTC: effect of the guidance clip beta (paper Fig. 7, averaged over tasks)")
+        fig.tight_layout()
+        p = out_dir / "fig7_beta.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    ablation = [r for r in main if r["method"] in ("rtc", "linear", "ones", "hard", "inpaint")]
+    if len({r["method"] for r in ablation}) > 2 or any(r["method"] == "inpaint" for r in ablation):
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        _plot_lines(ax, _series(ablation, "d"), "d")
+        ax.set_title("Mask schedules and Diffuser inpainting (paper Fig. 8)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out_dir / "fig8_schedules.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    if core:
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        thr: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
+        for (method, d), vals in _mean_by(core, "throughput").items():
+            thr[method].append((d, vals, vals, vals))
+        _plot_lines(ax, thr, "d", "successes per 1000 control periods")
+        ax.set_title("Throughput (pauses count as time)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out_dir / "throughput_vs_delay.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def _mean_by(rows: list[dict[str, Any]], field: str) -> dict[tuple[str, int], float]:
+    groups: dict[tuple[str, int], list[float]] = defaultdict(list)
+    for r in rows:
+        groups[(r["method"], r["d"])].append(r[field])
+    return {k: float(np.mean(v)) for k, v in groups.items()}
+
+
+def summary_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: solve rate per method (rows) and delay (columns), pooled over tasks, with CIs."""
+    main = main_grid(rows)
+    stats = pooled(main, lambda r: (r["method"], r["d"]))
+    thr = _mean_by(main, "throughput")
+    acc = _mean_by(main, "acc_max")
+    methods = list(dict.fromkeys(r["method"] for r in main))
+    delays = sorted({r["d"] for r in main})
+    head = "| method | " + " | ".join(f"d={d}" for d in delays) + " | throughput (d=max) | max acc (d=max) |"
+    lines = [head, "|" + " --- |" * (len(delays) + 3)]
+    for m in methods:
+        cells = [f"{stats[(m, d)][0]:.3f} [{stats[(m, d)][1]:.2f}, {stats[(m, d)][2]:.2f}]" if (m, d) in stats else "" for d in delays]
+        dm = delays[-1]
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {thr.get((m, dm), float('nan')):.2f} | {acc.get((m, dm), float('nan')):.3f} |")
+    return "\n".join(lines)
+
+
+def per_task_table(rows: list[dict[str, Any]]) -> str:
+    main = main_grid(rows)
+    delays = sorted({r["d"] for r in main})
+    lines = ["| task | method | " + " | ".join(f"d={d}" for d in delays) + " |", "|" + " --- |" * (len(delays) + 2)]
+    index = {(r["task"], r["method"], r["d"]): r for r in main}
+    for task in sorted({r["task"] for r in main}):
+        for m in dict.fromkeys(r["method"] for r in main if r["task"] == task):
+            vals = [f"{index[(task, m, d)]['solve_rate']:.3f}" if (task, m, d) in index else "" for d in delays]
+            lines.append(f"| {task} | {m} | " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+def ranking_check(rows: list[dict[str, Any]]) -> str:
+    """Whether RTC >= naive > TE (sparse) holds at each delay, pooled over tasks: stated, not tuned for."""
+    stats = pooled(main_grid(rows), lambda r: (r["method"], r["d"]))
+    out = []
+    for d in sorted({k[1] for k in stats}):
+        rates = {m: stats[(m, d)][0] for m in ("rtc", "naive", "te_sparse") if (m, d) in stats}
+        if len(rates) == 3:
+            holds = rates["rtc"] >= rates["naive"] > rates["te_sparse"]
+            out.append(f"d={d}: rtc {rates['rtc']:.3f}, naive {rates['naive']:.3f}, te_sparse {rates['te_sparse']:.3f} -> "
+                       f"{'holds' if holds else 'does NOT hold'}")  # fmt: skip
+    return "\n".join(out)
+
+
+def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path:
+    rows = load(csv_path)
+    pngs = figures(rows, out_dir, cfg.horizon_sweep_delay)
+    table, tasks, ranking = summary_table(rows), per_task_table(rows), ranking_check(rows)
+    md = out_dir / f"summary-{cfg.name}.md"
+    md.write_text(
+        f"# rtc bench: preset `{cfg.name}`\n\n"
+        f"Reproduce: `rtc bench --preset {cfg.name}`. Tasks: {', '.join(cfg.tasks)}; {cfg.rollouts} rollouts per cell; "
+        f"H = {cfg.horizon}, n = {cfg.num_flow_steps} flow steps, beta = 5 unless swept.\n\n"
+        "## Solve rate, pooled over tasks (s = max(d, 1); 95% Wilson interval)\n\n"
+        f"{table}\n\nThroughput: successes per 1000 control periods, pauses included.\n\n"
+        f"## Per task\n\n{tasks}\n\n## RTC >= naive > TE?\n\n```\n{ranking}\n```\n\n"
+        "## Figures\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
+    )
+    log("\n" + table)
+    log("\n" + ranking)
+    log(f"\nwrote {csv_path}, {md} and {len(pngs)} figures in {out_dir}")
+    return md

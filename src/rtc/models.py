@@ -1,0 +1,117 @@
+"""The paper's action-chunking flow policy: an MLP-Mixer over the H action tokens (Flax NNX).
+
+Each token is one action of the chunk, concatenated with the observation; every block mixes across
+tokens, then across channels, both conditioned on the flow time by adaLN-zero (scale, shift and a
+zero-initialised gate from the time embedding, so each block starts as the identity). Beyond the
+paper:
+
+- the flow time may be per token (``t`` of shape ``[batch]`` or ``[batch, horizon]``), which is
+  what training-time RTC needs (clean prefix tokens at t = 1, the rest noisy);
+- every dense layer runs on a 2-D ``[rows, features]`` view: XLA's CPU gradients of 3-D batched
+  matmuls are about 2x slower.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import flax.nnx as nnx
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class MixerConfig:
+    channel_dim: int = 256  # paper: 256
+    channel_hidden_dim: int = 512  # paper: 512
+    token_hidden_dim: int = 64  # paper: 64
+    num_layers: int = 4  # paper: 4
+    horizon: int = 8  # H, actions per chunk (paper: 8)
+
+
+def dense(layer: nnx.Linear, x: jax.Array) -> jax.Array:
+    """Apply ``layer`` over the last axis through a 2-D reshape."""
+    lead = x.shape[:-1]
+    return layer(x.reshape(-1, x.shape[-1])).reshape(*lead, -1)
+
+
+def time_embedding(t: jax.Array, dim: int, min_period: float = 4e-3, max_period: float = 4.0) -> jax.Array:
+    """Sine-cosine features of flow times ``[...]`` -> ``[..., dim]`` over log-spaced periods."""
+    fraction = jnp.linspace(0.0, 1.0, dim // 2)
+    period = min_period * (max_period / min_period) ** fraction
+    angle = t[..., None] * (2 * jnp.pi / period)
+    return jnp.concatenate([jnp.sin(angle), jnp.cos(angle)], axis=-1)
+
+
+def _modulate(x: jax.Array, scale: jax.Array, shift: jax.Array) -> jax.Array:
+    return x * (1 + scale) + shift
+
+
+class MixerBlock(nnx.Module):
+    def __init__(self, cfg: MixerConfig, *, rngs: nnx.Rngs) -> None:
+        c, h = cfg.channel_dim, cfg.horizon
+        self.token_in = nnx.Linear(h, cfg.token_hidden_dim, rngs=rngs)
+        self.token_out = nnx.Linear(cfg.token_hidden_dim, h, rngs=rngs)
+        self.channel_in = nnx.Linear(c, cfg.channel_hidden_dim, rngs=rngs)
+        self.channel_out = nnx.Linear(cfg.channel_hidden_dim, c, rngs=rngs)
+        self.norm1 = nnx.LayerNorm(c, use_scale=False, use_bias=False, rngs=rngs)
+        self.norm2 = nnx.LayerNorm(c, use_scale=False, use_bias=False, rngs=rngs)
+        zeros = nnx.initializers.zeros_init()
+        self.ada = nnx.Linear(c, 6 * c, kernel_init=zeros, bias_init=zeros, rngs=rngs)
+
+    def __call__(self, x: jax.Array, cond: jax.Array) -> jax.Array:
+        """``x``: ``[batch, horizon, channel]``; ``cond``: ``[batch, horizon or 1, channel]``."""
+        s1, b1, g1, s2, b2, g2 = jnp.split(dense(self.ada, cond), 6, axis=-1)
+        y = _modulate(self.norm1(x), s1, b1).transpose(0, 2, 1)  # [B, C, H]: mix over tokens
+        y = dense(self.token_out, nnx.gelu(dense(self.token_in, y))).transpose(0, 2, 1)
+        x = x + g1 * y
+        y = _modulate(self.norm2(x), s2, b2)
+        y = dense(self.channel_out, nnx.gelu(dense(self.channel_in, y)))
+        return x + g2 * y
+
+
+class FlowMixer(nnx.Module):
+    """Velocity field ``v(obs [B, O], x_t [B, H, A], t [B] or [B, H]) -> [B, H, A]``."""
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: MixerConfig = MixerConfig(), *, rngs: nnx.Rngs) -> None:
+        c = cfg.channel_dim
+        self.cfg, self.obs_dim, self.action_dim = cfg, obs_dim, action_dim
+        self.in_proj = nnx.Linear(action_dim + obs_dim, c, rngs=rngs)
+        self.time1 = nnx.Linear(c, c, rngs=rngs)
+        self.time2 = nnx.Linear(c, c, rngs=rngs)
+        self.blocks = nnx.List([MixerBlock(cfg, rngs=rngs) for _ in range(cfg.num_layers)])
+        self.final_norm = nnx.LayerNorm(c, use_scale=False, use_bias=False, rngs=rngs)
+        zeros = nnx.initializers.zeros_init()
+        self.final_ada = nnx.Linear(c, 2 * c, kernel_init=zeros, bias_init=zeros, rngs=rngs)
+        self.out_proj = nnx.Linear(c, action_dim, rngs=rngs)
+
+    def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
+        b, h, a = x_t.shape
+        if (h, a) != (self.cfg.horizon, self.action_dim):
+            raise ValueError(f"x_t must be [batch, {self.cfg.horizon}, {self.action_dim}], got {x_t.shape}")
+        if obs.shape != (b, self.obs_dim):
+            raise ValueError(f"obs must be [batch={b}, obs_dim={self.obs_dim}], got {obs.shape}")
+        # Per-example time: condition once per example ([B, 1, C]) and broadcast over tokens, 8x
+        # cheaper than per token for the time MLP and every adaLN projection; same outputs.
+        t = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))).astype(jnp.float32)
+        cond = time_embedding(t, self.cfg.channel_dim)
+        cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
+        tokens = jnp.concatenate([x_t.astype(jnp.float32), jnp.broadcast_to(obs[:, None], (b, h, self.obs_dim))], -1)
+        x = dense(self.in_proj, tokens)
+        for block in self.blocks:
+            x = block(x, cond)
+        scale, shift = jnp.split(dense(self.final_ada, cond), 2, axis=-1)
+        return dense(self.out_proj, _modulate(self.final_norm(x), scale, shift)).astype(x_t.dtype)
+
+
+def as_velocity_fn(model: FlowMixer) -> tuple[Callable[[Any, Any, Any, Any], jax.Array], Any]:
+    """Split a model into ``(apply(params, obs, x_t, t), params)``: a pure function and its weights,
+    so one jitted sweep serves any checkpoint."""
+    graphdef, params = nnx.split(model)
+
+    def apply(p: Any, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
+        return nnx.merge(graphdef, p)(obs, x_t, t)
+
+    return apply, params

@@ -1,0 +1,103 @@
+"""The JAX engine reproduces the runtime's simulated clock exactly, and its statistics are right."""
+
+import flax.nnx as nnx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtc.bench.engine import make_rollout_fn, shift_chunk
+from rtc.jax import sample_flow, sample_rtc
+from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
+from rtc.runtime import simulate
+from rtc.tasks import Obstacle
+
+H = 8
+TASK = Obstacle(max_steps=30)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    model = FlowMixer(TASK.obs_dim, TASK.action_dim, MixerConfig(32, 64, 16, 2, H), rngs=nnx.Rngs(0))
+    # Zero-initialised adaLN gates make a fresh model almost constant: perturb all weights.
+    _, params = as_velocity_fn(model)
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(1), len(leaves))
+    params = jax.tree.unflatten(tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+    apply, _ = as_velocity_fn(model)
+    return apply, params
+
+
+class EngineNoisePolicy:
+    """A runtime policy that draws the engine's noise: inference at step t uses fold_in(k_policy, t)."""
+
+    def __init__(self, apply, params, k_policy, every, schedule, method):
+        self.horizon, self.action_dim = H, TASK.action_dim
+        self.apply, self.params, self.k_policy, self.every, self.schedule = apply, params, k_policy, every, schedule
+        self.method, self.calls = method, 0
+
+    def infer(self, obs, prev, d, s):
+        t = self.calls * self.every
+        self.calls += 1
+        field = lambda o, x, tt: self.apply(self.params, o, x, tt)  # noqa: E731
+        noise = jax.random.normal(jax.random.fold_in(self.k_policy, t), (1, H, self.action_dim))
+        o = jnp.asarray(obs)[None]
+        if prev is None:
+            return np.asarray(sample_flow(field, o, noise, 5)[0])
+        return np.asarray(sample_rtc(field, o, noise, jnp.asarray(prev)[None], d, s, 5, self.schedule, 5.0)[0])
+
+
+@pytest.mark.parametrize(
+    ("method", "d", "s"),
+    [("naive", 2, 3), ("rtc", 2, 3), ("rtc", 0, 1), ("hard", 3, 4), ("te_sparse", 1, 2), ("synchronous", 2, 3)],
+)
+def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
+    apply, params = policy
+    key = jax.random.key(42)
+    fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 1, record_actions=True)
+    _, actions, running = fn(params, params, key, d, s, 5.0, 5)
+    engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
+
+    k_reset, k_policy, k_env = jax.random.split(key, 3)
+    state, obs = TASK.reset(jax.random.split(k_reset, 1)[0])
+    box = {"state": state, "t": 0}
+
+    def env_step(action):
+        k = jax.random.split(jax.random.fold_in(k_env, box["t"]), 1)[0]
+        box["state"], o, _, _ = TASK.step(k, box["state"], jnp.asarray(action))
+        box["t"] += 1
+        return np.asarray(o)
+
+    schedule = {"rtc": "exp", "hard": "hard"}.get(method, "exp")
+    rt_policy = EngineNoisePolicy(apply, params, k_policy, s, schedule, None)
+    run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s)
+    # same executed actions up to float32 rounding (one is compiled batched, the other per call)
+    np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=1e-4)
+    assert len(engine_actions) >= 10
+
+
+def test_engine_statistics_are_consistent(policy):
+    apply, params = policy
+    fn = make_rollout_fn(TASK, apply, "synchronous", H, TASK.action_dim, 8, record_actions=True)
+    stats, actions, running = fn(params, params, jax.random.key(0), 2, 3, 5.0, 5)
+    n_steps = np.asarray(running).sum(0)
+    # synchronous: 2 pause periods per inference after the first (every 3 executed actions)
+    inferences = (n_steps - 1) // 3
+    np.testing.assert_allclose(np.asarray(stats.pauses), 2 * inferences)
+    np.testing.assert_allclose(np.asarray(stats.elapsed), n_steps + 2 * inferences)
+    a = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
+    vel = np.linalg.norm(np.diff(a, axis=0), axis=-1)
+    acc = np.linalg.norm(np.diff(a, n=2, axis=0), axis=-1)
+    assert float(stats.vel_max[0]) == pytest.approx(vel.max(), rel=1e-5)
+    assert float(stats.acc_rms[0]) == pytest.approx(np.sqrt(np.mean(acc**2)), rel=1e-5)
+
+
+def test_shift_chunk_pads_with_last_action():
+    chunk = jnp.arange(8.0)[None, :, None]
+    np.testing.assert_array_equal(shift_chunk(chunk, 3)[0, :, 0], [3, 4, 5, 6, 7, 7, 7, 7])
+
+
+def test_unknown_method(policy):
+    apply, _ = policy
+    with pytest.raises(ValueError, match="method must be one of"):
+        make_rollout_fn(TASK, apply, "fast", H, 2, 4)
