@@ -9,11 +9,11 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e ".[dev]"
+	$(PY) -m pip install -q -c constraints.txt -e ".[bench,torch,dev]"
 	touch $(STAMP)
 
-run: $(STAMP)  ## the main job on its built-in default
-	$(VENV)/bin/rtc demo
+run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset (~15 min on 2 cores)
+	$(VENV)/bin/rtc bench
 
 test: $(STAMP)  ## lint + the whole test suite
 	$(VENV)/bin/ruff check src tests

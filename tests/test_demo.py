@@ -4,7 +4,21 @@ from rtc import cli
 
 
 def test_demo_cli_writes_table_and_plot(tmp_path, capsys):
-    cli.main(["demo", "--batch", "64", "--bid-samples", "4", "--episodes", "2", "--episode-steps", "16", "--out", str(tmp_path)])
+    cli.main(
+        [
+            "demo",
+            "--batch",
+            "64",
+            "--bid-samples",
+            "4",
+            "--episodes",
+            "2",
+            "--episode-steps",
+            "16",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     out = capsys.readouterr().out
     assert "rtc" in out and "naive" in out
     assert (tmp_path / "demo_chunks.png").stat().st_size > 10_000

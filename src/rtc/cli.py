@@ -57,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rtc.bench.presets import PRESETS
 
     bench = sub.add_parser("bench", help="train flow policies on the task suite and sweep methods x delays")
-    bench.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~15 min on 2 cores), paper, smoke")
+    bench.add_argument(
+        "--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~15 min on 2 cores), paper, smoke"
+    )
     bench.add_argument("--tasks", default="", help="comma-separated subset of the preset's tasks")
     bench.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
     bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")

@@ -108,10 +108,11 @@ def obstacle_field(horizon: int = 16, std: float = 0.05, **course: Any) -> Gauss
 class NonlinearField:
     """``v = W2 tanh(W1 [vec(x_t), obs, t] + b1) - x_t``: dense, non-linear coupling across the chunk.
 
-    ``obs``: ``[batch, obs_dim]``. Built by ``NonlinearField.random``; parameters are NumPy.
+    ``obs``: ``[batch, obs_dim]``; ``t``: ``[batch]`` or per token ``[batch, horizon]`` (broadcast to
+    the latter), so it also serves training-time RTC. Built by ``NonlinearField.random``; NumPy params.
     """
 
-    w1: np.ndarray  # [H*A + obs_dim + 1, hidden]
+    w1: np.ndarray  # [H*A + obs_dim + H, hidden]
     b1: np.ndarray  # [hidden]
     w2: np.ndarray  # [hidden, H*A]
     horizon: int
@@ -120,7 +121,7 @@ class NonlinearField:
     @classmethod
     def random(cls, seed: int, horizon: int, action_dim: int, obs_dim: int, hidden: int = 32) -> NonlinearField:
         rng = np.random.default_rng(seed)
-        fan_in = horizon * action_dim + obs_dim + 1
+        fan_in = horizon * action_dim + obs_dim + horizon
         return cls(
             w1=(rng.standard_normal((fan_in, hidden)) / np.sqrt(fan_in)).astype(np.float32) * 2.0,
             b1=(rng.standard_normal(hidden) * 0.5).astype(np.float32),
@@ -131,6 +132,17 @@ class NonlinearField:
 
     def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
         b = x_t.shape[0]
-        inp = jnp.concatenate([x_t.reshape(b, -1).astype(jnp.float32), obs, t[:, None].astype(jnp.float32)], axis=-1)
+        t = jnp.broadcast_to(t[:, None] if t.ndim == 1 else t, (b, self.horizon)).astype(jnp.float32)
+        inp = jnp.concatenate([x_t.reshape(b, -1).astype(jnp.float32), obs, t], axis=-1)
         h = jnp.tanh(inp @ self.w1 + self.b1)
         return (h @ self.w2).reshape(x_t.shape).astype(x_t.dtype) - x_t
+
+
+def perturb(params: Any, seed: int = 0, scale: float = 0.2) -> Any:
+    """``params + scale * N(0, 1)`` leaf by leaf: a fresh adaLN-zero model is nearly constant in
+    time and observation, so tests that need a model that *does something* perturb it first."""
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(seed), len(leaves))
+    return jax.tree.unflatten(
+        tree, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+    )

@@ -22,6 +22,7 @@ import numpy as np
 import optax
 from flax import serialization
 
+from rtc.jax.training_time import training_time_loss
 from rtc.models import FlowMixer, MixerConfig
 from rtc.tasks.base import Task
 
@@ -45,11 +46,18 @@ def collect(task: Task, key: jax.Array, episodes: int, horizon: int) -> Dataset:
             action = task.expert(kk, state)
             new_state, new_obs, new_done, new_success = task.step(kk, state, action)
             keep = lambda old, new: jnp.where(done, old, new)  # noqa: E731
-            carry = (jax.tree.map(keep, state, new_state), keep(obs, new_obs), done | new_done, success | (new_success & ~done))
+            carry = (
+                jax.tree.map(keep, state, new_state),
+                keep(obs, new_obs),
+                done | new_done,
+                success | (new_success & ~done),
+            )
             return carry, (obs, action, ~done)
 
         init = (state, obs, jnp.bool_(False), jnp.bool_(False))
-        (_, _, _, success), (obs_seq, act_seq, valid) = jax.lax.scan(body, init, jax.random.split(k_run, task.max_steps))
+        (_, _, _, success), (obs_seq, act_seq, valid) = jax.lax.scan(
+            body, init, jax.random.split(k_run, task.max_steps)
+        )
         return obs_seq, act_seq, valid, success
 
     obs, act, valid, success = jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))
@@ -72,6 +80,8 @@ class TrainConfig:
     weight_decay: float = 1e-2
     seed: int = 0
     snapshot_epochs: tuple[int, ...] = (8,)  # weights kept after these epochs (paper's weak BID policy: 8)
+    training_time_max_delay: int = 0  # > 0: training-time RTC with d ~ {0 .. this}; 0: plain flow matching
+    delay_weighting: str = "exp"  # training-time RTC's P(d): "exp" (decreasing) or "uniform"
 
 
 def flow_matching_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array) -> jax.Array:
@@ -83,9 +93,22 @@ def flow_matching_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key
     return jnp.mean((model(obs, x_t, t) - (actions - noise)) ** 2)
 
 
-@nnx.jit
-def _train_step(model: FlowMixer, opt: nnx.Optimizer, obs: jax.Array, actions: jax.Array, key: jax.Array) -> jax.Array:
-    loss, grads = nnx.value_and_grad(flow_matching_loss)(model, obs, actions, key)
+@nnx.jit(static_argnames=("max_delay", "weighting"))
+def _train_step(
+    model: FlowMixer,
+    opt: nnx.Optimizer,
+    obs: jax.Array,
+    actions: jax.Array,
+    key: jax.Array,
+    max_delay: int,
+    weighting: str,
+) -> jax.Array:
+    def loss_fn(m: FlowMixer) -> jax.Array:
+        if max_delay > 0:
+            return training_time_loss(m, obs, actions, key, max_delay, weighting)  # type: ignore[arg-type]
+        return flow_matching_loss(m, obs, actions, key)
+
+    loss, grads = nnx.value_and_grad(loss_fn)(model)
     opt.update(model, grads)
     return loss
 
@@ -116,7 +139,11 @@ def train(
         epoch_loss = []
         for batch in perm:
             key, sub = jax.random.split(key)
-            epoch_loss.append(_train_step(model, opt, obs[batch], chunks[batch], sub))
+            epoch_loss.append(
+                _train_step(
+                    model, opt, obs[batch], chunks[batch], sub, cfg.training_time_max_delay, cfg.delay_weighting
+                )
+            )
             bar.update(1)
         losses.append(float(np.mean(jax.device_get(epoch_loss))))
         bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}")

@@ -11,6 +11,7 @@ from rtc.jax import sample_flow, sample_rtc
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.runtime import simulate
 from rtc.tasks import Obstacle
+from rtc.testing import perturb
 
 H = 8
 TASK = Obstacle(max_steps=30)
@@ -19,13 +20,8 @@ TASK = Obstacle(max_steps=30)
 @pytest.fixture(scope="module")
 def policy():
     model = FlowMixer(TASK.obs_dim, TASK.action_dim, MixerConfig(32, 64, 16, 2, H), rngs=nnx.Rngs(0))
-    # Zero-initialised adaLN gates make a fresh model almost constant: perturb all weights.
-    _, params = as_velocity_fn(model)
-    leaves, tree = jax.tree.flatten(params)
-    keys = jax.random.split(jax.random.key(1), len(leaves))
-    params = jax.tree.unflatten(tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
-    apply, _ = as_velocity_fn(model)
-    return apply, params
+    apply, params = as_velocity_fn(model)
+    return apply, perturb(params, seed=1, scale=0.3)
 
 
 class EngineNoisePolicy:

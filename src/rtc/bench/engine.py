@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc
+from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc, sample_training_time
 from rtc.tasks.base import Task
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
@@ -40,7 +40,7 @@ class MethodSpec:
     """How one benchmark method infers and executes."""
 
     name: str
-    sampler: str  # "flow", "rtc", "inpaint", "bid"
+    sampler: str  # "flow", "rtc", "inpaint", "bid", "training_time"
     schedule: str = "exp"
     ensemble: bool = False  # temporal ensembling of landed chunks
     dense: bool = False  # infer as often as possible (s = max(d, 1))
@@ -62,6 +62,7 @@ METHOD_SPECS: dict[str, MethodSpec] = {
         MethodSpec("te_sparse", "flow", ensemble=True),
         MethodSpec("te_dense", "flow", ensemble=True, dense=True),
         MethodSpec("synchronous", "flow", synchronous=True),
+        MethodSpec("training_time", "training_time"),  # needs a model trained with training-time RTC
     )
 }
 
@@ -108,7 +109,9 @@ def make_rollout_fn(
     spec = METHOD_SPECS[method]
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
 
-    def sample(params: Any, weak: Any, obs: Any, key: jax.Array, prev: jax.Array, d: Any, s: Any, beta: Any, steps: Any) -> jax.Array:
+    def sample(
+        params: Any, weak: Any, obs: Any, key: jax.Array, prev: jax.Array, d: Any, s: Any, beta: Any, steps: Any
+    ) -> jax.Array:
         field = lambda o, x, t: apply(params, o, x, t)  # noqa: E731
         if spec.sampler == "bid":
             noise = jax.random.normal(key, (bid_samples, n, h, a))
@@ -119,6 +122,8 @@ def make_rollout_fn(
             return sample_rtc(field, obs, noise, prev, d, s, steps, spec.schedule, beta)
         if spec.sampler == "inpaint":
             return sample_inpaint(field, obs, noise, prev, d, s, steps, spec.schedule)
+        if spec.sampler == "training_time":
+            return sample_training_time(field, obs, noise, prev, d, steps)
         return sample_flow(field, obs, noise, steps)
 
     def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
@@ -127,7 +132,12 @@ def make_rollout_fn(
         lands_after = jnp.int32(0) if spec.synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
-        first = sample_flow(lambda o, x, t: apply(params, o, x, t), obs, jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)), num_steps)
+        first = sample_flow(
+            lambda o, x, t: apply(params, o, x, t),
+            obs,
+            jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)),
+            num_steps,
+        )
         buf = jnp.zeros((n, k_buf, h, a)).at[:, 0].set(first)
         big = jnp.int32(1 << 30)
         starts = jnp.full((k_buf,), -big).at[0].set(0)
@@ -156,7 +166,9 @@ def make_rollout_fn(
             c = jax.lax.cond(inferring, infer, lambda c_, _t: c_, c, t)
             offset = t - c["starts"]  # [K]
             live = (offset >= 0) & (offset < h) & (c["lands"] <= t)
-            at_t = jnp.take_along_axis(c["buf"], jnp.clip(offset, 0, h - 1)[None, :, None, None], axis=2)[:, :, 0]  # [N, K, A]
+            at_t = jnp.take_along_axis(c["buf"], jnp.clip(offset, 0, h - 1)[None, :, None, None], axis=2)[
+                :, :, 0
+            ]  # [N, K, A]
             newest_live = jnp.argmax(jnp.where(live, c["starts"], -big))
             if spec.ensemble:
                 rank = jnp.argsort(jnp.argsort(jnp.where(live, c["starts"], big)))  # 0 = oldest live
@@ -171,7 +183,9 @@ def make_rollout_fn(
             old_plan = at_t[:, c["shown"]]  # the old chunk's plan for t (its last action once it has run out)
             jump = jnp.linalg.norm(action - old_plan, axis=-1)
             running = ~c["done"]
-            new_state, new_obs, ended, succeeded = jax.vmap(task.step)(jax.random.split(jax.random.fold_in(k_env, t), n), c["state"], action)
+            new_state, new_obs, ended, succeeded = jax.vmap(task.step)(
+                jax.random.split(jax.random.fold_in(k_env, t), n), c["state"], action
+            )
             keep = lambda old, new: jnp.where(running.reshape((n,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
             hist = jnp.concatenate([action[:, None], c["hist"][:, :2]], axis=1)  # newest first
             diffs = jnp.stack([hist[:, 0] - hist[:, 1], hist[:, 0] - 2 * hist[:, 1] + hist[:, 2],

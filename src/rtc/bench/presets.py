@@ -14,8 +14,8 @@ class BenchConfig:
     name: str
     tasks: tuple[str, ...] = ("obstacle", "catch", "swingup")
     horizon: int = 8  # H (paper: 8)
-    model: MixerConfig = MixerConfig()
-    train: TrainConfig = TrainConfig()
+    model: MixerConfig = dataclasses.field(default_factory=MixerConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     episodes: int = 1000  # expert episodes collected per task
     rollouts: int = 2048  # evaluation rollouts per cell (paper: 2048)
     methods: tuple[str, ...] = ("naive", "rtc", "hard", "bid", "te_sparse", "te_dense", "synchronous")
@@ -38,7 +38,9 @@ class BenchConfig:
                 out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in horizons]
         for method in self.horizon_sweep_methods:
             d = self.horizon_sweep_delay
-            out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in valid_horizons(d, h)]
+            out += [
+                Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in valid_horizons(d, h)
+            ]
         if len(self.betas) > 1:
             for beta in self.betas:
                 out += [Cell(task, "rtc", d, max(1, d), beta, self.num_flow_steps, self.seed) for d in self.delays]
@@ -47,13 +49,13 @@ class BenchConfig:
 
 CPU = BenchConfig(
     name="cpu",
-    model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
+    model=MixerConfig(channel_dim=64, channel_hidden_dim=128, token_hidden_dim=32),
     train=TrainConfig(epochs=12, batch_size=256, snapshot_epochs=(3,)),
     episodes=600,
     rollouts=256,
-    methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous"),
+    methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous", "training_time"),
     horizon_sweep_methods=("naive", "rtc"),
-    bid_samples=8,
+    bid_samples=4,
 )
 
 PAPER = BenchConfig(
@@ -61,7 +63,7 @@ PAPER = BenchConfig(
     train=TrainConfig(epochs=32, batch_size=512, snapshot_epochs=(8,)),
     episodes=20_000,
     rollouts=2048,
-    methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous"),
+    methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous", "training_time"),
     full_horizon_grid=True,
     horizon_sweep_methods=(),
     betas=(1.0, 2.0, 5.0, 10.0, 20.0),
@@ -76,7 +78,7 @@ SMOKE = BenchConfig(
     train=TrainConfig(epochs=2, batch_size=128, snapshot_epochs=(1,)),
     episodes=60,
     rollouts=16,
-    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous"),
+    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time"),
     delays=(0, 2),
     horizon_sweep_methods=("rtc",),
     betas=(1.0, 5.0),

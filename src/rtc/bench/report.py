@@ -31,7 +31,7 @@ def _typed(rows: Iterable[dict[str, str]]) -> list[dict[str, Any]]:
         for k in ("d", "s", "num_steps", "seed", "rollouts", "successes"):
             t[k] = int(r[k])
         for k, v in r.items():
-            if k not in t or isinstance(t[k], str) and k not in ("task", "method"):
+            if k not in t or (isinstance(t[k], str) and k not in ("task", "method")):
                 t[k] = float(v)
         out.append(t)
     return out
@@ -46,7 +46,9 @@ def main_grid(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [r for r in rows if r["s"] == max(1, r["d"]) and r["beta"] == DEFAULT_BETA]
 
 
-def pooled(rows: list[dict[str, Any]], key: Callable[[dict[str, Any]], Any]) -> dict[Any, tuple[float, float, float, int]]:
+def pooled(
+    rows: list[dict[str, Any]], key: Callable[[dict[str, Any]], Any]
+) -> dict[Any, tuple[float, float, float, int]]:
     """Group rows, pool successes/trials: key -> (rate, ci_low, ci_high, tasks)."""
     groups: dict[Any, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
@@ -58,7 +60,9 @@ def pooled(rows: list[dict[str, Any]], key: Callable[[dict[str, Any]], Any]) -> 
     return out
 
 
-def _plot_lines(ax: Any, series: dict[str, list[tuple[float, float, float, float]]], xlabel: str, ylabel: str = "solve rate") -> None:
+def _plot_lines(
+    ax: Any, series: dict[str, list[tuple[float, float, float, float]]], xlabel: str, ylabel: str = "solve rate"
+) -> None:
     for method, pts in series.items():
         pts = sorted(pts)
         x, y, lo, hi = (np.array(v) for v in zip(*pts, strict=True))
@@ -187,9 +191,16 @@ def summary_table(rows: list[dict[str, Any]]) -> str:
     head = "| method | " + " | ".join(f"d={d}" for d in delays) + " | throughput (d=max) | max acc (d=max) |"
     lines = [head, "|" + " --- |" * (len(delays) + 3)]
     for m in methods:
-        cells = [f"{stats[(m, d)][0]:.3f} [{stats[(m, d)][1]:.2f}, {stats[(m, d)][2]:.2f}]" if (m, d) in stats else "" for d in delays]
+        cells = [
+            f"{stats[(m, d)][0]:.3f} [{stats[(m, d)][1]:.2f}, {stats[(m, d)][2]:.2f}]" if (m, d) in stats else ""
+            for d in delays
+        ]
         dm = delays[-1]
-        lines.append(f"| {m} | " + " | ".join(cells) + f" | {thr.get((m, dm), float('nan')):.2f} | {acc.get((m, dm), float('nan')):.3f} |")
+        lines.append(
+            f"| {m} | "
+            + " | ".join(cells)
+            + f" | {thr.get((m, dm), float('nan')):.2f} | {acc.get((m, dm), float('nan')):.3f} |"
+        )
     return "\n".join(lines)
 
 

@@ -121,9 +121,13 @@ def run_cells(
         if cell.s not in valid_horizons(cell.d, horizon):
             raise ValueError(f"cell {cell}: s must satisfy max(1, d) <= s <= H - d = {horizon - cell.d}")
         if cell.method not in fns:
-            fns[cell.method] = make_rollout_fn(task, apply, cell.method, horizon, task.action_dim, rollouts, bid_samples)
+            fns[cell.method] = make_rollout_fn(
+                task, apply, cell.method, horizon, task.action_dim, rollouts, bid_samples
+            )
         t0 = time.perf_counter()
-        stats = fns[cell.method](params, weak_params, jax.random.key(cell.seed), cell.d, cell.s, cell.beta, cell.num_steps)
+        stats = fns[cell.method](
+            params, weak_params, jax.random.key(cell.seed), cell.d, cell.s, cell.beta, cell.num_steps
+        )
         stats = jax.block_until_ready(stats)
         row = summarise(cell, stats, time.perf_counter() - t0)
         append_row(csv_path, row)

@@ -2,5 +2,15 @@
 
 from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, guided_velocity, sample_flow, sample_inpaint, sample_rtc
+from rtc.jax.training_time import sample_training_time, training_time_loss
 
-__all__ = ["VelocityFn", "guided_velocity", "sample_bid", "sample_flow", "sample_inpaint", "sample_rtc"]
+__all__ = [
+    "VelocityFn",
+    "guided_velocity",
+    "sample_bid",
+    "sample_flow",
+    "sample_inpaint",
+    "sample_rtc",
+    "sample_training_time",
+    "training_time_loss",
+]

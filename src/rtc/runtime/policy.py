@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-POLICY_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "naive")
+POLICY_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "training_time", "naive")
 _SCHEDULE_OF = {"rtc": "exp", "hard": "hard", "linear": "linear"}
 
 
@@ -34,8 +34,9 @@ class VelocityPolicy:
     """Turns a JAX velocity field ``v(obs, x_t, t)`` and a method name into a runtime policy.
 
     ``method``: ``"rtc"`` (exp soft mask), ``"hard"``, ``"linear"``, ``"inpaint"`` (Diffuser),
-    ``"bid"`` (``bid_samples`` candidates, optional ``weak_velocity_fn``) or ``"naive"`` (plain
-    sampling, ignores ``prev_chunk``). Any method samples plainly when ``prev_chunk`` is None.
+    ``"bid"`` (``bid_samples`` candidates, optional ``weak_velocity_fn``), ``"training_time"`` (the
+    prefix held at time 1: the field must accept per-token ``t [batch, horizon]``) or ``"naive"``
+    (plain sampling, ignores ``prev_chunk``). Any method samples plainly when ``prev_chunk`` is None.
     ``obs`` is one unbatched observation (a pytree); each call draws fresh noise from ``seed``.
     One jitted function per method serves every delay (d and s are traced).
     """
@@ -85,6 +86,8 @@ class VelocityPolicy:
             noise = jax.random.normal(key, shape)
             if method == "inpaint":
                 return rtc_jax.sample_inpaint(velocity_fn, obs, noise, prev, d, s, num_steps)
+            if method == "training_time":
+                return rtc_jax.sample_training_time(velocity_fn, obs, noise, prev, d, num_steps)
             return rtc_jax.sample_rtc(
                 velocity_fn, obs, noise, prev, d, s, num_steps, _SCHEDULE_OF[method], max_guidance_weight
             )

@@ -7,8 +7,9 @@ never branches on the method.
 
 - ``synchronous``: run s actions, then *pause* until the next chunk exists (the prior default).
 - ``naive``: asynchronous, ignore the previous chunk, switch as soon as the new one is ready.
-- ``rtc`` / ``hard`` / ``linear`` / ``inpaint`` / ``bid``: asynchronous, the policy sees the rest of
-  the current chunk (guided with that mask or sampler), switch as soon as ready.
+- ``rtc`` / ``hard`` / ``linear`` / ``inpaint`` / ``bid`` / ``training_time``: asynchronous, the
+  policy sees the rest of the current chunk (guided with that mask or sampler, or conditioned on
+  its prefix for training-time RTC), switch as soon as ready.
 - ``te_sparse`` / ``te_dense``: temporal ensembling (ACT, Zhao et al. 2023): every arrived chunk
   that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the oldest;
   sparse infers every s steps like RTC, dense as often as it can.
@@ -100,7 +101,7 @@ class TemporalEnsemble:
         return mixed.astype(live[-1].actions.dtype), live[-1]
 
 
-GUIDED_METHODS = ("rtc", "hard", "linear", "inpaint", "bid")
+GUIDED_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "training_time")
 
 _REGISTRY: dict[str, Callable[[float], Strategy]] = {
     "synchronous": lambda _: Switch("synchronous", uses_prev_chunk=False, policy_method=None, blocking=True),

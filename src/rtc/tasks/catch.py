@@ -46,7 +46,9 @@ class Catch:
         y = 1.0 + jax.random.uniform(k_y, (2,), minval=0.0, maxval=0.1)
         vx = jax.random.uniform(k_v, (2,), minval=-0.2, maxval=0.2)
         balls = jnp.stack([x, y, vx, jnp.zeros(2)], axis=-1)
-        s = CatchState(jnp.zeros(2), balls, jnp.zeros(2, bool), jnp.bool_(False), jax.random.randint(k_t, (), 0, 2), jnp.int32(0))
+        s = CatchState(
+            jnp.zeros(2), balls, jnp.zeros(2, bool), jnp.bool_(False), jax.random.randint(k_t, (), 0, 2), jnp.int32(0)
+        )
         return s, self._obs(s)
 
     def step(self, key: jax.Array, s: CatchState, action: jax.Array):

@@ -1,0 +1,73 @@
+"""A torch velocity field as a runtime policy (NumPy in and out), like ``rtc.runtime.VelocityPolicy``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from rtc.runtime.policy import POLICY_METHODS
+from rtc.torch import sampling
+
+
+class TorchVelocityPolicy:
+    """``method``: as ``VelocityPolicy``. ``obs`` (one, unbatched) is turned into tensors on ``device``
+    by ``obs_to_tensor`` (default: ``torch.as_tensor(obs)[None]``); noise comes from a seeded generator."""
+
+    def __init__(
+        self,
+        velocity_fn: sampling.VelocityFn,
+        horizon: int,
+        action_dim: int,
+        method: str = "rtc",
+        num_steps: int = 5,
+        max_guidance_weight: float = 5.0,
+        bid_samples: int = 32,
+        mode_size: int = 3,
+        weak_velocity_fn: sampling.VelocityFn | None = None,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        obs_to_tensor: Callable[[Any], Any] | None = None,
+        seed: int = 0,
+    ) -> None:
+        if method not in POLICY_METHODS:
+            raise ValueError(f"method must be one of {POLICY_METHODS}, got {method!r}")
+        self.velocity_fn, self.horizon, self.action_dim, self.method = velocity_fn, horizon, action_dim, method
+        self.num_steps, self.beta, self.bid_samples, self.mode_size = (
+            num_steps,
+            max_guidance_weight,
+            bid_samples,
+            mode_size,
+        )
+        self.weak_velocity_fn, self.device, self.dtype = weak_velocity_fn, torch.device(device), dtype
+        self.obs_to_tensor = obs_to_tensor or (lambda o: torch.as_tensor(np.asarray(o), device=self.device)[None])
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def _noise(self, *lead: int) -> torch.Tensor:
+        shape = (*lead, 1, self.horizon, self.action_dim)
+        return torch.randn(shape, generator=self.generator, device=self.device, dtype=torch.float32).to(self.dtype)
+
+    @torch.no_grad()
+    def infer(
+        self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
+    ) -> np.ndarray:
+        o = self.obs_to_tensor(obs)
+        fn, d, s, n = self.velocity_fn, inference_delay, execution_horizon, self.num_steps
+        if prev_chunk is None or self.method == "naive":
+            out = sampling.sample_flow(fn, o, self._noise(), n)
+        else:
+            prev = torch.as_tensor(prev_chunk, device=self.device, dtype=self.dtype)[None]
+            if self.method == "bid":
+                out = sampling.sample_bid(
+                    fn, o, self._noise(self.bid_samples), prev, d, s, n, self.mode_size, self.weak_velocity_fn
+                )
+            elif self.method == "inpaint":
+                out = sampling.sample_inpaint(fn, o, self._noise(), prev, d, s, n)
+            elif self.method == "training_time":
+                out = sampling.sample_training_time(fn, o, self._noise(), prev, d, n)
+            else:
+                schedule = {"rtc": "exp", "hard": "hard", "linear": "linear"}[self.method]
+                out = sampling.sample_rtc(fn, o, self._noise(), prev, d, s, n, schedule, self.beta)
+        return out[0].float().cpu().numpy()
