@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e ".[bench,torch,dev]"
+	# the real openpi client, for the wire-compatibility test (its numpy<2 pin is stale: no deps)
+	$(PY) -m pip install -q --no-deps openpi-client==0.1.2
 	touch $(STAMP)
 
 run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset (~15 min on 2 cores)

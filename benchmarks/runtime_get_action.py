@@ -62,14 +62,18 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.002)
     args = parser.parse_args()
     print(f"get_action latency, {args.calls} calls at dt = {args.dt * 1e3:.1f} ms, H = {H} (microseconds)")
-    print(f"{'method':<10} {'inferences':>10} {'p50':>8} {'p99':>8} {'max':>8} | {'base p50':>8} {'base p99':>8} | p50 ratio")
+    print(
+        f"{'method':<10} {'inferences':>10} {'p50':>8} {'p99':>8} {'max':>8} | {'base p50':>8} {'base p99':>8} | p50 ratio"
+    )
     for method in ("rtc", "naive", "te_dense", "bid"):
         policy_method = method if method in ("rtc", "bid") else "naive"
         policy = VelocityPolicy(obstacle_field(H), H, 2, method=policy_method, bid_samples=16)
         base = percentiles(baseline(method, policy, args.calls))
         samples, n_inf = threaded(method, policy, args.calls, args.dt)
         p50, p99, mx = percentiles(samples)
-        print(f"{method:<10} {n_inf:>10} {p50:>8.1f} {p99:>8.1f} {mx:>8.1f} | {base[0]:>8.1f} {base[1]:>8.1f} | {p50 / base[0]:.2f}x")
+        print(
+            f"{method:<10} {n_inf:>10} {p50:>8.1f} {p99:>8.1f} {mx:>8.1f} | {base[0]:>8.1f} {base[1]:>8.1f} | {p50 / base[0]:.2f}x"
+        )
 
 
 if __name__ == "__main__":

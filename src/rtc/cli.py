@@ -44,6 +44,19 @@ def _bench(args: argparse.Namespace) -> None:
     run_bench(cfg, Path(args.out), progress=not args.no_progress)
 
 
+def _serve(args: argparse.Namespace) -> None:
+    import logging
+
+    from rtc.serving.server import PolicyServer, ServerConfig, build_factory
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    factory, horizon, action_dim, name = build_factory(args.policy, args.checkpoint, args.num_steps)
+    cfg = ServerConfig(args.host, args.port, args.token, int(args.max_message_mb * 2**20), args.inject_latency)
+    server = PolicyServer(factory, horizon, action_dim, name, cfg)
+    print(f"serving {name} (H={horizon}, action_dim={action_dim}) on ws://{args.host}:{args.port} (GET /healthz)")
+    server.serve_forever()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -65,6 +78,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
     bench.set_defaults(func=_bench)
+
+    serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")
+    serve.add_argument("--policy", choices=("obstacle", "checkpoint"), default="obstacle")
+    serve.add_argument("--checkpoint", default=None, help="a policy.msgpack written by rtc bench")
+    serve.add_argument("--host", default="127.0.0.1", help="bind address (default: loopback only)")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--token", default=None, help="require 'Authorization: Api-Key TOKEN'")
+    serve.add_argument("--max-message-mb", type=float, default=16.0)
+    serve.add_argument("--inject-latency", type=float, default=0.0, metavar="MS", help="extra latency per reply")
+    serve.add_argument("--num-steps", type=int, default=5, help="flow steps")
+    serve.set_defaults(func=_serve)
     return parser
 
 

@@ -69,6 +69,7 @@ def policy_for(
 
     weak = with_params(result.model, result.snapshots[weak_epoch])
     meta = {"config": cfg.name, "task": task.name, "losses": result.losses, "weak_epoch": weak_epoch,
+            "model": dataclasses.asdict(cfg.model), "obs_dim": task.obs_dim, "action_dim": task.action_dim,
             "transitions": len(data.obs), "expert_success": data.expert_success, "versions": versions()}  # fmt: skip
     save_checkpoint(strong_path, result.model, meta)
     save_checkpoint(weak_path, weak, meta)

@@ -1,0 +1,67 @@
+"""What does remote inference cost on top of the model? Loopback round trips vs in-process calls.
+
+Run: ``.venv/bin/python benchmarks/remote_overhead.py [--calls 300]``
+
+A constant policy returning H = 50 x 14 float32 chunks (the paper's real-world shape) isolates the
+transport: msgpack encode/decode, WebSocket framing and loopback sockets. The same policy is called
+in-process in the same run as the baseline. RTC requests also carry ``prev_chunk`` (another
+50 x 14 array) upstream.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rtc.serving import RemotePolicy
+from rtc.serving.server import PolicyServer, ServerConfig
+
+H, A = 50, 14
+
+
+class Constant:
+    horizon, action_dim, method = H, A, None
+
+    def infer(self, obs, prev_chunk, inference_delay, execution_horizon):
+        return np.zeros((H, A), np.float32)
+
+
+def measure(fn, calls: int) -> np.ndarray:
+    fn()
+    out = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return np.asarray(out) * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=300)
+    args = parser.parse_args()
+    local = Constant()
+    obs = {"image": np.zeros((224, 224, 3), np.uint8), "state": np.zeros(14, np.float32)}
+    prev = np.zeros((H, A), np.float32)
+    with PolicyServer(lambda method: local, H, A, "constant", ServerConfig(port=0)) as server:
+        remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method="rtc")
+        rows = {
+            "in-process": measure(lambda: local.infer(obs, prev, 6, 25), args.calls),
+            "remote, plain": measure(lambda: remote.infer({"state": obs["state"]}, None, 0, H), args.calls),
+            "remote, RTC (+prev_chunk)": measure(
+                lambda: remote.infer({"state": obs["state"]}, prev, 6, 25), args.calls
+            ),
+            "remote, RTC + 224x224 image": measure(lambda: remote.infer(obs, prev, 6, 25), args.calls),
+        }
+        remote.close()
+    base = np.median(rows["in-process"])
+    print(f"H={H} x A={A} float32 chunks over loopback, {args.calls} calls each (ms)")
+    print(f"{'path':<30} {'p50':>8} {'p99':>8} {'p50 - in-process':>17}")
+    for name, t in rows.items():
+        print(f"{name:<30} {np.median(t):>8.3f} {np.percentile(t, 99):>8.3f} {np.median(t) - base:>17.3f}")
+
+
+if __name__ == "__main__":
+    main()

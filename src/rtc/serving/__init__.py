@@ -1,0 +1,7 @@
+"""Remote inference: ``rtc serve`` (server) and ``RemotePolicy`` (client), openpi-wire-compatible.
+
+The client side imports only NumPy, msgpack and websockets, so a robot computer stays light."""
+
+from rtc.serving.client import CallTiming, RemotePolicy, timing_table
+
+__all__ = ["CallTiming", "RemotePolicy", "timing_table"]

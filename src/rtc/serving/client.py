@@ -1,0 +1,133 @@
+"""``RemotePolicy``: a runtime policy whose model runs behind ``rtc serve`` (NumPy + websockets only).
+
+Every call is timed: the round trip measured here, the server's own breakdown (decode, queue,
+model, encode, injected) from the reply; ``timing_table`` prints the paper's Table 2 from them. If
+the server goes away, ``infer`` reconnects with exponential backoff for up to
+``reconnect_timeout_s``; meanwhile the real-time controller keeps executing (and then holds) the
+current chunk, as the runtime defines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+
+from rtc.serving import wire
+
+
+@dataclasses.dataclass(frozen=True)
+class CallTiming:
+    round_trip_ms: float
+    injected_client_ms: float
+    server: dict[str, float]
+
+    @property
+    def network_ms(self) -> float:
+        """Round trip minus everything the server accounted for: wire, sockets, client encode/decode."""
+        accounted = sum(
+            self.server.get(k, 0.0) for k in ("decode_ms", "queue_ms", "infer_ms", "encode_ms", "injected_ms")
+        )
+        return self.round_trip_ms - self.injected_client_ms - accounted
+
+
+class RemotePolicy:
+    """``infer(obs, prev_chunk, d, s)`` over the network. ``method`` is sent with every RTC request."""
+
+    def __init__(
+        self,
+        url: str,
+        method: str = "rtc",
+        token: str | None = None,
+        inject_latency_ms: float = 0.0,
+        reconnect_timeout_s: float = 30.0,
+        max_message_bytes: int = 16 * 1024 * 1024,
+    ) -> None:
+        self.url, self.method, self.token = url, method, token
+        self.inject_latency_ms, self.reconnect_timeout_s, self.max_message_bytes = (
+            inject_latency_ms,
+            reconnect_timeout_s,
+            max_message_bytes,
+        )
+        self.timings: list[CallTiming] = []
+        self.reconnects = 0
+        self._conn, self.metadata = self._connect(deadline=time.monotonic() + reconnect_timeout_s)
+        self.horizon, self.action_dim = int(self.metadata["horizon"]), int(self.metadata["action_dim"])
+        if method not in self.metadata["methods"]:
+            raise ValueError(f"method must be one of the server's {self.metadata['methods']}, got {method!r}")
+
+    def _connect(self, deadline: float) -> tuple[ClientConnection, dict[str, Any]]:
+        headers = {"Authorization": f"Api-Key {self.token}"} if self.token else None
+        delay = 0.05
+        while True:
+            try:
+                conn = connect(
+                    self.url,
+                    additional_headers=headers,
+                    compression=None,
+                    max_size=self.max_message_bytes,
+                    open_timeout=5,
+                    legacy=True,
+                )
+                return conn, wire.unpackb(conn.recv())
+            except InvalidStatus:
+                raise  # e.g. 401: retrying will not help
+            except OSError:
+                if time.monotonic() + delay > deadline:
+                    raise
+                time.sleep(delay)
+                delay = min(delay * 2, 2.0)
+
+    def _request(self, frame: bytes) -> Any:
+        self._conn.send(frame)
+        reply = self._conn.recv()
+        if isinstance(reply, str):
+            raise RuntimeError(f"inference server refused the request: {reply}")
+        return wire.unpackb(reply)
+
+    def infer(
+        self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
+    ) -> np.ndarray:
+        msg: dict[str, Any] = {"state": obs}
+        if prev_chunk is not None:
+            msg["rtc"] = {"prev_chunk": np.asarray(prev_chunk, np.float32), "inference_delay": int(inference_delay),
+                          "execution_horizon": int(execution_horizon), "method": self.method}  # fmt: skip
+        t0 = time.perf_counter()
+        if self.inject_latency_ms > 0:
+            time.sleep(self.inject_latency_ms / 1e3)
+        frame = wire.packb(msg)
+        deadline = time.monotonic() + self.reconnect_timeout_s
+        while True:
+            try:
+                reply = self._request(frame)
+                break
+            except (ConnectionClosed, OSError):
+                self._conn, self.metadata = self._connect(deadline)
+                self.reconnects += 1
+        self.timings.append(
+            CallTiming((time.perf_counter() - t0) * 1e3, self.inject_latency_ms, dict(reply["server_timing"]))
+        )
+        return np.asarray(reply["actions"])
+
+    def close(self) -> None:
+        self._conn.close()
+
+
+def timing_table(timings: list[CallTiming], skip_first: int = 1) -> str:
+    """The paper's Table 2 (model / network / other / total, mean +- std in ms) for a run."""
+    rows = timings[skip_first:] or timings
+    cols = {
+        "Model": [t.server["infer_ms"] for t in rows],
+        "Queue": [t.server["queue_ms"] for t in rows],
+        "Network": [t.network_ms for t in rows],
+        "Injected": [t.injected_client_ms + t.server.get("injected_ms", 0.0) for t in rows],
+        "Other (encode/decode)": [t.server["decode_ms"] + t.server["encode_ms"] for t in rows],
+        "Total": [t.round_trip_ms for t in rows],
+    }
+    lines = [f"{'component':<22} {'time (ms)':>18}"]
+    lines += [f"{k:<22} {np.mean(v):>9.2f} +- {np.std(v):>5.2f}" for k, v in cols.items()]
+    return "\n".join(lines)

@@ -1,0 +1,258 @@
+"""``rtc serve``: a policy server over WebSocket, wire-compatible with openpi's ``WebsocketClientPolicy``.
+
+Protocol (openpi's, extended): on connect the server sends a metadata frame (horizon, action_dim,
+methods, model name). Each request is one binary msgpack frame, a map with the observation under
+``"state"`` (any pytree of arrays) and, for real-time chunking, an optional ``"rtc"`` map:
+``prev_chunk [H, A]``, ``inference_delay``, ``execution_horizon``, ``method``, ``schedule``/beta
+are implied by the method. The reply is ``{"actions": [H, A], "server_timing": {...}}`` with
+decode / queue / model / encode milliseconds. A bad request gets a *text* frame with the error and
+the connection is closed with 1011 (what openpi's client expects); other clients are unaffected.
+``GET /healthz`` answers 200.
+
+Concurrency: one asyncio task per client; the model runs in one worker thread, so requests from
+all clients queue FIFO in front of the model and nothing else; each client's requests are answered
+in order. Guided inference (the VJP) runs here, next to the model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import dataclasses
+import hmac
+import http
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+import rtc
+from rtc.runtime.policy import POLICY_METHODS, Policy
+from rtc.serving import wire
+
+log = logging.getLogger("rtc.serve")
+
+PolicyFactory = Callable[[str], Policy]  # method -> policy
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerConfig:
+    host: str = "127.0.0.1"  # loopback unless told otherwise
+    port: int = 8000
+    token: str | None = None  # clients must send "Authorization: Api-Key <token>"
+    max_message_bytes: int = 16 * 1024 * 1024
+    inject_latency_ms: float = 0.0  # added before every reply, as the paper's +100/+200 ms
+    default_method: str = "rtc"
+
+
+class RequestError(ValueError):
+    pass
+
+
+class PolicyServer:
+    """Serves one model to many robots. ``factory(method)`` builds the policy for a method (once)."""
+
+    def __init__(
+        self,
+        factory: PolicyFactory,
+        horizon: int,
+        action_dim: int,
+        model_name: str,
+        config: ServerConfig = ServerConfig(),
+    ):
+        self.factory, self.horizon, self.action_dim, self.model_name, self.config = (
+            factory,
+            horizon,
+            action_dim,
+            model_name,
+            config,
+        )
+        self._policies: dict[str, Policy] = {}
+        self._model = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="rtc-model")
+        self._server: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self.port: int | None = None
+        self.requests = 0
+
+    # --- validation and inference (model thread) -------------------------------------------
+    def metadata(self) -> dict[str, Any]:
+        return {"horizon": self.horizon, "action_dim": self.action_dim, "methods": list(POLICY_METHODS),
+                "model": self.model_name, "server": f"rtc {rtc.__version__}", "default_method": self.config.default_method}  # fmt: skip
+
+    def _parse(self, msg: Any) -> tuple[Any, np.ndarray | None, int, int, str]:
+        if not isinstance(msg, dict) or "state" not in msg:
+            raise RequestError('request must be a map with the observation under "state"')
+        opts = msg.get("rtc") or {}
+        if not isinstance(opts, dict):
+            raise RequestError('"rtc" must be a map')
+        method = opts.get("method", self.config.default_method if "prev_chunk" in opts else "naive")
+        if method not in POLICY_METHODS:
+            raise RequestError(f"method must be one of {POLICY_METHODS}, got {method!r}")
+        _check_finite("state", msg["state"])
+        prev = opts.get("prev_chunk")
+        d, s = int(opts.get("inference_delay", 0)), int(opts.get("execution_horizon", self.horizon))
+        if prev is not None:
+            if not isinstance(prev, np.ndarray) or prev.dtype.kind != "f":
+                raise RequestError("prev_chunk must be a float array")
+            if prev.shape != (self.horizon, self.action_dim):
+                raise RequestError(f"prev_chunk must have shape {(self.horizon, self.action_dim)}, got {prev.shape}")
+            if not np.all(np.isfinite(prev[: self.horizon - s])):
+                raise RequestError("prev_chunk has NaN or inf inside the overlap")
+            try:
+                rtc.validation.check_chunk_args(d, s, self.horizon)
+            except ValueError as exc:
+                raise RequestError(str(exc)) from exc
+        return msg["state"], prev, d, s, method
+
+    def _infer(self, msg: Any, received: float) -> dict[str, Any]:
+        start = time.perf_counter()
+        obs, prev, d, s, method = self._parse(msg)
+        if method not in self._policies:
+            self._policies[method] = self.factory(method)
+        chunk = np.asarray(self._policies[method].infer(obs, prev, d, s), dtype=np.float32)
+        done = time.perf_counter()
+        return {
+            "actions": chunk,
+            "method": method,
+            "server_timing": {"queue_ms": (start - received) * 1e3, "infer_ms": (done - start) * 1e3},
+        }
+
+    # --- the network side (event loop) ------------------------------------------------------
+    async def _health_and_auth(self, conn: ServerConnection, request: Request) -> Response | None:
+        if request.path == "/healthz":
+            return conn.respond(http.HTTPStatus.OK, "ok\n")
+        if self.config.token is not None:
+            given = request.headers.get("Authorization", "")
+            if not hmac.compare_digest(given, f"Api-Key {self.config.token}"):
+                return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
+        return None
+
+    async def _handle(self, conn: ServerConnection) -> None:
+        loop = asyncio.get_running_loop()
+        await conn.send(wire.packb(self.metadata()))
+        try:
+            async for frame in conn:
+                t0 = time.perf_counter()
+                try:
+                    if not isinstance(frame, bytes):
+                        raise RequestError("requests must be binary msgpack frames")
+                    msg = wire.unpackb(frame)
+                    t1 = time.perf_counter()
+                    reply = await loop.run_in_executor(self._model, self._infer, msg, t1)
+                except (wire.WireError, RequestError, ValueError) as exc:
+                    log.warning("bad request from %s: %s", conn.remote_address, exc)
+                    await conn.send(f"rtc server error: {exc}")
+                    await conn.close(1011, "bad request")
+                    return
+                if self.config.inject_latency_ms > 0:
+                    await asyncio.sleep(self.config.inject_latency_ms / 1e3)
+                reply["server_timing"]["decode_ms"] = (t1 - t0) * 1e3
+                reply["server_timing"]["injected_ms"] = self.config.inject_latency_ms
+                t2 = time.perf_counter()
+                wire.packb(reply)  # timed once so the reply can carry its own encode time
+                reply["server_timing"]["encode_ms"] = (time.perf_counter() - t2) * 1e3
+                self.requests += 1
+                await conn.send(wire.packb(reply))
+        except ConnectionClosed:
+            return
+
+    async def _serve(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        async with serve(self._handle, self.config.host, self.config.port, process_request=self._health_and_auth,
+                         max_size=self.config.max_message_bytes, compression=None) as server:  # fmt: skip
+            self._server = server
+            self.port = server.sockets[0].getsockname()[1]
+            self._ready.set()
+            await server.serve_forever()
+
+    def serve_forever(self) -> None:
+        """Block and serve (``rtc serve``)."""
+        try:
+            asyncio.run(self._serve())
+        except asyncio.CancelledError:
+            pass
+
+    def start(self) -> PolicyServer:
+        """Serve from a background thread (tests, benchmarks); ``port=0`` picks a free port."""
+        self._thread = threading.Thread(target=self.serve_forever, name="rtc-serve", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(10):
+            raise RuntimeError("server did not start within 10 s")
+        return self
+
+    def stop(self) -> None:
+        if self._loop is not None and self._server is not None:
+            self._loop.call_soon_threadsafe(self._server.close)
+        if self._thread is not None:
+            self._thread.join(5)
+        self._model.shutdown(wait=False, cancel_futures=True)
+
+    def __enter__(self) -> PolicyServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _check_finite(name: str, tree: Any) -> None:
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            _check_finite(f"{name}.{k}", v)
+    elif isinstance(tree, (list, tuple)):
+        for i, v in enumerate(tree):
+            _check_finite(f"{name}[{i}]", v)
+    elif isinstance(tree, np.ndarray):
+        if tree.dtype.kind not in "fiub":
+            raise RequestError(f"{name} has unsupported dtype {tree.dtype}")
+        if tree.dtype.kind == "f" and not np.all(np.isfinite(tree)):
+            raise RequestError(f"{name} contains NaN or inf")
+    elif isinstance(tree, float) and not math.isfinite(tree):
+        raise RequestError(f"{name} is not finite")
+
+
+def build_factory(
+    policy: str, checkpoint: str | None = None, num_steps: int = 5
+) -> tuple[PolicyFactory, int, int, str]:
+    """``(factory, horizon, action_dim, model name)`` for ``rtc serve``'s model choices.
+
+    ``policy="obstacle"``: the analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = phase).
+    ``policy="checkpoint"``: a ``rtc bench`` checkpoint (``state`` = the task observation).
+    """
+    from rtc.runtime.policy import VelocityPolicy
+
+    if policy == "obstacle":
+        from rtc.testing import obstacle_field
+
+        field, horizon, action_dim, name = obstacle_field(16), 16, 2, "analytic-obstacle"
+    elif policy == "checkpoint":
+        import json
+        from pathlib import Path
+
+        from rtc.models import MixerConfig
+        from rtc.training import load_checkpoint
+
+        if checkpoint is None:
+            raise ValueError("--checkpoint is required with --policy checkpoint")
+        path = Path(checkpoint)
+        if not path.exists():
+            raise ValueError(f"checkpoint {path} does not exist (rtc bench writes them under <out>/checkpoints/)")
+        meta = json.loads(path.with_suffix(".json").read_text())
+        cfg = MixerConfig(**meta["model"])
+        model = load_checkpoint(path, meta["obs_dim"], meta["action_dim"], cfg)
+        field, horizon, action_dim, name = model, cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
+    else:
+        raise ValueError(f"policy must be 'obstacle' or 'checkpoint', got {policy!r}")
+
+    def factory(method: str) -> Policy:
+        return VelocityPolicy(field, horizon, action_dim, method=method, num_steps=num_steps)
+
+    return factory, horizon, action_dim, name

@@ -1,0 +1,175 @@
+"""Server and client over loopback: RTC fields, openpi-client compatibility, errors, many clients."""
+
+import threading
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from rtc.runtime import RealTimeController
+from rtc.serving import RemotePolicy, timing_table, wire
+from rtc.serving.server import PolicyServer, ServerConfig, build_factory
+
+H, A = 16, 2
+
+
+def _server(**kw):
+    factory, h, a, name = build_factory("obstacle")
+    return PolicyServer(factory, h, a, name, ServerConfig(port=0, **kw)).start()
+
+
+@pytest.fixture(scope="module")
+def server():
+    srv = _server()
+    yield srv
+    srv.stop()
+
+
+def _url(srv):
+    return f"ws://127.0.0.1:{srv.port}"
+
+
+def test_wire_round_trip_and_refusals():
+    msg = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.int64(3), "c": [1, "x"], "d": np.zeros((0, 2))}
+    back = wire.unpackb(wire.packb(msg))
+    np.testing.assert_array_equal(back["a"], msg["a"])
+    assert back["a"].dtype == np.float32 and back["b"] == 3 and back["c"] == [1, "x"] and back["d"].shape == (0, 2)
+    with pytest.raises(wire.WireError, match="unsupported dtype"):
+        wire.packb({"x": np.array([object()])})
+    with pytest.raises(wire.WireError, match="malformed"):
+        wire.unpackb(b"\xc1\xff\x00")
+
+
+def test_remote_rtc_continues_the_previous_chunk(server):
+    policy = RemotePolicy(_url(server))
+    assert (policy.horizon, policy.action_dim) == (H, A)
+    first = policy.infer(np.float32(4.0), None, 0, H)
+    assert first.shape == (H, A)
+    prev = np.concatenate([first[5:], np.repeat(first[-1:], 5, axis=0)])
+    chunk = policy.infer(np.float32(9.0), prev, 3, 5)
+    assert np.linalg.norm(chunk[:3] - prev[:3], axis=-1).mean() < 0.2  # frozen prefix honoured
+    t = policy.timings[-1]
+    assert t.round_trip_ms >= t.server["infer_ms"] > 0
+    assert "Model" in timing_table(policy.timings)
+    policy.close()
+
+
+def test_unmodified_openpi_client_gets_plain_chunks(server):
+    from openpi_client.websocket_client_policy import WebsocketClientPolicy
+
+    client = WebsocketClientPolicy(host="127.0.0.1", port=server.port)
+    meta = client.get_server_metadata()
+    assert meta["horizon"] == H and "rtc" in meta["methods"]
+    out = client.infer({"state": np.float32(2.0)})
+    assert out["actions"].shape == (H, A) and out["method"] == "naive"
+
+
+@pytest.mark.parametrize(
+    ("frame", "match"),
+    [
+        (b"\xc1\xff", "malformed"),
+        (wire.packb({"nostate": 1}), '"state"'),
+        (
+            wire.packb(
+                {"state": np.float32(1.0), "rtc": {"prev_chunk": np.zeros((H, A), np.float32), "method": "zap"}}
+            ),
+            "method must be one of",
+        ),
+        (wire.packb({"state": np.array([np.nan], np.float32)}), "NaN"),
+        (
+            wire.packb({"state": np.float32(1.0), "rtc": {"prev_chunk": np.zeros((3, A), np.float32)}}),
+            "prev_chunk must have shape",
+        ),
+        (
+            wire.packb(
+                {
+                    "state": np.float32(1.0),
+                    "rtc": {"prev_chunk": np.zeros((H, A), np.float32), "inference_delay": 6, "execution_horizon": 2},
+                }
+            ),
+            "max\\(1, d\\)",
+        ),
+    ],
+)
+def test_bad_requests_get_an_error_frame_and_1011(server, frame, match):
+    with connect(_url(server)) as ws:
+        ws.recv()  # metadata
+        ws.send(frame)
+        reply = ws.recv()
+        assert isinstance(reply, str)
+        assert pytest.importorskip("re").search(match, reply), reply
+        with pytest.raises(Exception):  # noqa: B017 - the server closed the connection
+            ws.recv(timeout=5)
+        assert ws.close_code == 1011
+    # and it keeps serving everyone else
+    assert RemotePolicy(_url(server)).infer(np.float32(1.0), None, 0, H).shape == (H, A)
+
+
+def test_healthz_and_token():
+    srv = _server(token="s3cret")
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=5) as r:
+            assert r.status == 200
+        with pytest.raises(Exception, match="401"):
+            RemotePolicy(_url(srv), token="wrong", reconnect_timeout_s=1)
+        assert RemotePolicy(_url(srv), token="s3cret").infer(np.float32(1.0), None, 0, H).shape == (H, A)
+    finally:
+        srv.stop()
+
+
+def test_many_clients_in_order(server):
+    results, errors = {}, []
+
+    def client(k):
+        try:
+            p = RemotePolicy(_url(server))
+            outs = [p.infer(np.float32(k + i), None, 0, H) for i in range(5)]
+            results[k] = outs
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=client, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors and len(results) == 4
+    for k, outs in results.items():  # the chunk's x coordinate encodes the phase we sent: order kept
+        starts = [o[0, 0] for o in outs]
+        np.testing.assert_allclose(starts, [(k + i) / 16 for i in range(5)], atol=0.2)
+        assert starts == sorted(starts)
+
+
+def test_controller_over_the_network_with_injected_latency(server):
+    policy = RemotePolicy(_url(server), method="rtc", inject_latency_ms=30)
+    policy.infer(np.float32(0.0), np.zeros((H, A), np.float32), 1, 2)  # compile the guided path
+    with RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=4) as ctrl:
+        for k in range(60):
+            ctrl.get_action(np.float32(k))
+            time.sleep(0.01)
+    recs = [r for r in ctrl.inferences if not r.warmup]
+    assert len(recs) >= 3 and all(r.observed_delay >= 3 for r in recs)  # >= 30 ms at dt = 10 ms
+
+
+def test_client_reconnects_after_server_restart():
+    srv = _server()
+    port = srv.port
+    policy = RemotePolicy(f"ws://127.0.0.1:{port}", reconnect_timeout_s=20)
+    policy.infer(np.float32(1.0), None, 0, H)
+    srv.stop()
+    factory, h, a, name = build_factory("obstacle")
+    restarted = {}
+
+    def restart():
+        time.sleep(0.5)
+        restarted["srv"] = PolicyServer(factory, h, a, name, ServerConfig(port=port)).start()
+
+    threading.Thread(target=restart).start()
+    try:
+        out = policy.infer(np.float32(2.0), None, 0, H)  # waits, reconnects with backoff
+        assert out.shape == (H, A) and policy.reconnects == 1
+    finally:
+        time.sleep(0.1)
+        restarted["srv"].stop()
