@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import dataclasses
 import hmac
 import http
@@ -176,10 +177,8 @@ class PolicyServer:
 
     def serve_forever(self) -> None:
         """Block and serve (``rtc serve``)."""
-        try:
+        with contextlib.suppress(asyncio.CancelledError):
             asyncio.run(self._serve())
-        except asyncio.CancelledError:
-            pass
 
     def start(self) -> PolicyServer:
         """Serve from a background thread (tests, benchmarks); ``port=0`` picks a free port."""
