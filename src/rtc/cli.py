@@ -57,6 +57,28 @@ def _serve(args: argparse.Namespace) -> None:
     server.serve_forever()
 
 
+def _realtime(args: argparse.Namespace) -> None:
+    from rtc import realtime
+
+    cfg = realtime.RealtimeConfig(
+        task=args.task,
+        methods=tuple(args.methods.split(",")),
+        latencies_ms=tuple(float(x) for x in args.latencies.split(",")),
+        dt=args.dt,
+        episodes=args.episodes,
+        min_execution_horizon=args.min_execution_horizon,
+        remote=args.remote,
+        preset=args.preset,
+    )
+    out = Path(args.out)
+    episodes = realtime.run(cfg, out)
+    print(realtime.format_summary(realtime.summary(episodes)))
+    print("compared with the simulated clock at the observed delay:")
+    print(realtime.format_agreement(realtime.agreement(cfg, episodes, out)))
+    for p in realtime.plots(episodes, out, cfg.dt):
+        print(f"wrote {p}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -89,6 +111,18 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--inject-latency", type=float, default=0.0, metavar="MS", help="extra latency per reply")
     serve.add_argument("--num-steps", type=int, default=5, help="flow steps")
     serve.set_defaults(func=_serve)
+
+    rt = sub.add_parser("realtime", help="wall-clock closed loop: simulator at 1/dt Hz, real threads, injected latency")
+    rt.add_argument("--task", default="obstacle")
+    rt.add_argument("--methods", default="synchronous,naive,te_sparse,te_dense,rtc")
+    rt.add_argument("--latencies", default="0,100,200", help="injected latencies in ms, comma-separated")
+    rt.add_argument("--dt", type=float, default=0.02, help="control period in seconds (default 0.02: 50 Hz)")
+    rt.add_argument("--episodes", type=int, default=8, help="episodes per method and latency")
+    rt.add_argument("--min-execution-horizon", type=int, default=4)
+    rt.add_argument("--remote", action="store_true", help="run the policy behind rtc serve on loopback")
+    rt.add_argument("--preset", default="cpu", help="the rtc bench preset whose cached policy is used")
+    rt.add_argument("--out", default="rtc-results")
+    rt.set_defaults(func=_realtime)
     return parser
 
 

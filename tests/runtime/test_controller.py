@@ -120,6 +120,18 @@ def test_synchronous_waits_for_each_chunk():
     assert all(r.observed_delay == 0 for r in ctrl.inferences)
 
 
+def test_synchronous_non_blocking_returns_none_while_paused():
+    policy = CountingPolicy(horizon=8, latency_s=0.05)
+    with RealTimeController(policy, method="synchronous", dt=0.001, min_execution_horizon=4) as ctrl:
+        assert ctrl.get_action(np.zeros(1)) is not None  # warm-up (blocking) + step 0
+        got = [ctrl.get_action(np.zeros(1), block=False) for _ in range(3)]  # steps 1..3
+        assert all(a is not None for a in got)
+        assert ctrl.get_action(np.zeros(1), block=False) is None  # s = 4 ran: paused, the caller holds
+        time.sleep(0.15)
+        assert ctrl.get_action(np.zeros(1), block=False) is not None  # the next chunk has landed
+    assert [s.chunk_id for s in ctrl.steps] == [0, 0, 0, 0, 1]
+
+
 def test_thread_safe_get_action_from_two_threads():
     policy = CountingPolicy(horizon=16, latency_s=0.01)
     with RealTimeController(policy, method="rtc", dt=0.001, min_execution_horizon=4) as ctrl:

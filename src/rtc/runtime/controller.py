@@ -118,15 +118,19 @@ class RealTimeController:
         self.close()
 
     # --- the robot's side ------------------------------------------------------------------
-    def get_action(self, obs: Any) -> np.ndarray:
+    def get_action(self, obs: Any, block: bool = True) -> np.ndarray | None:
         """The action to apply now, ``[action_dim]``. Thread-safe; never waits for inference
-        except for the warm-up and the pauses of ``synchronous``."""
+        except for the warm-up and the pauses of ``synchronous``. With ``block=False`` those
+        return ``None`` instead (no action consumed): a simulator that must not wait holds the
+        previous action, as a robot holds position while the model thinks."""
         with self._cond:
             self._check_alive()
             if self._state.ready_to_start():
                 self._pending = self._state.begin(obs)
                 self._cond.notify_all()
             if self._state.paused():
+                if not block:
+                    return None
                 self.waits += 1
                 self._cond.wait_for(lambda: not self._state.paused() or self._error is not None or self._closing)
                 self._check_alive()
