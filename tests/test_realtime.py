@@ -14,7 +14,7 @@ def test_realtime_small_run(tmp_path):
     sync = [e for e in episodes if e.method == "synchronous" and e.latency_ms == 40.0]
     assert all(e.pauses > 0 for e in sync)  # it paused while the world ran on
     rtc_slow = [e for e in episodes if e.method == "rtc" and e.latency_ms == 40.0]
-    delays = sum((e.observed_delays for e in rtc_slow), [])
+    delays = [x for e in rtc_slow for x in e.observed_delays]
     assert delays and np.median(delays) >= 4  # >= 40 ms at 10 ms per step
     assert all(e.pauses == 0 for e in episodes if e.method == "rtc")
     rows = realtime.summary(episodes)

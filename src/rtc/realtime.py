@@ -131,7 +131,7 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
                     episodes.append(e)
                 done = [e for e in episodes if e.method == method and e.latency_ms == latency]
                 log(f"[{method} +{latency:.0f} ms] success {np.mean([e.success for e in done]):.2f}, "
-                    f"median d {np.median(sum((e.observed_delays for e in done), []) or [0]):.0f}, "
+                    f"median d {np.median([x for e in done for x in e.observed_delays] or [0]):.0f}, "
                     f"pauses {np.mean([e.pauses for e in done]):.1f}, excess acc {np.mean([e.excess_acc for e in done]):.1f}")  # fmt: skip
     finally:
         if server is not None:
@@ -168,7 +168,7 @@ def summary(episodes: list[Episode]) -> list[dict[str, Any]]:
             es = [e for e in episodes if e.method == method and e.latency_ms == latency]
             if not es:
                 continue
-            delays = sum((e.observed_delays for e in es), [])
+            delays = [x for e in es for x in e.observed_delays]
             rows.append({
                 "method": method, "latency_ms": latency, "episodes": len(es),
                 "success": float(np.mean([e.success for e in es])),
@@ -179,7 +179,7 @@ def summary(episodes: list[Episode]) -> list[dict[str, Any]]:
                 "underruns": float(np.mean([e.underruns for e in es])),
                 "deadline_misses": float(np.mean([e.deadline_misses for e in es])),
                 "excess_acc": float(np.mean([e.excess_acc for e in es])),
-                "model_ms": float(np.mean(sum((e.latency_s for e in es), []) or [0.0]) * 1e3),
+                "model_ms": float(np.mean([x for e in es for x in e.latency_s] or [0.0]) * 1e3),
                 "acc_max": float(np.mean([e.metrics.get("acc_max", 0.0) for e in es])),
             })  # fmt: skip
     return rows
