@@ -11,11 +11,12 @@ in-process in the same run as the baseline. RTC requests also carry ``prev_chunk
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 
 import numpy as np
 
-from rtc.serving import RemotePolicy
+from rtc.serving import RemotePolicy, timing_table
 from rtc.serving.server import PolicyServer, ServerConfig
 
 H, A = 50, 14
@@ -38,6 +39,31 @@ def measure(fn, calls: int) -> np.ndarray:
     return np.asarray(out) * 1e3
 
 
+def throughput(url: str, clients: int, calls: int, obs: dict, prev: np.ndarray) -> float:
+    """Requests per second served to ``clients`` robots each sending ``calls`` RTC requests at once."""
+    policies = [RemotePolicy(url, method="rtc") for _ in range(clients)]
+    for p in policies:
+        p.infer(obs, prev, 6, 25)
+    barrier = threading.Barrier(clients + 1)
+
+    def robot(p: RemotePolicy) -> None:
+        barrier.wait()
+        for _ in range(calls):
+            p.infer(obs, prev, 6, 25)
+
+    threads = [threading.Thread(target=robot, args=(p,)) for p in policies]
+    for t in threads:
+        t.start()
+    barrier.wait()
+    t0 = time.perf_counter()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    for p in policies:
+        p.close()
+    return clients * calls / wall
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=300)
@@ -55,12 +81,21 @@ def main() -> None:
             ),
             "remote, RTC + 224x224 image": measure(lambda: remote.infer(obs, prev, 6, 25), args.calls),
         }
+        table2 = timing_table(remote.timings[-args.calls :], skip_first=0)
         remote.close()
+        small = {"state": obs["state"]}
+        rates = {n: throughput(f"ws://127.0.0.1:{server.port}", n, max(args.calls // n, 20), small, prev) for n in (1, 4, 16)}
     base = np.median(rows["in-process"])
     print(f"H={H} x A={A} float32 chunks over loopback, {args.calls} calls each (ms)")
     print(f"{'path':<30} {'p50':>8} {'p99':>8} {'p50 - in-process':>17}")
     for name, t in rows.items():
         print(f"{name:<30} {np.median(t):>8.3f} {np.percentile(t, 99):>8.3f} {np.median(t) - base:>17.3f}")
+    print("\nRTC requests (state + prev_chunk) per second, all clients together (clients are threads of this process):")
+    print(f"{'clients':>8} {'req/s':>10} {'vs 1 client':>12}")
+    for n, r in rates.items():
+        print(f"{n:>8} {r:>10.0f} {r / rates[1]:>11.2f}x")
+    print("\nTable 2 for the RTC + image calls (constant model, so Model ~ 0):")
+    print(table2)
 
 
 if __name__ == "__main__":

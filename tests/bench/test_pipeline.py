@@ -24,7 +24,7 @@ def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
 
     cli.main(["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress"])
     again = capsys.readouterr().out
-    assert "reusing checkpoints" in again and "swept 0 new cells" in again
+    assert "reusing policy checkpoints" in again and "swept 0 new cells" in again
     assert len(list(csv.DictReader((tmp_path / "results-smoke.csv").open()))) == len(rows)
 
 

@@ -56,6 +56,25 @@ def test_remote_rtc_continues_the_previous_chunk(server):
     policy.close()
 
 
+def test_round_trip_equals_in_process_for_the_same_noise():
+    """A fresh server and a fresh in-process policy draw the same noise: the chunks must agree."""
+    from rtc.runtime.policy import VelocityPolicy
+    from rtc.testing import obstacle_field
+
+    with _server() as srv:
+        remote = RemotePolicy(_url(srv), method="rtc")
+        got_plain = remote.infer(np.float32(4.0), None, 0, H)
+        prev = np.concatenate([got_plain[5:], np.repeat(got_plain[-1:], 5, axis=0)])
+        got_rtc = remote.infer(np.float32(9.0), prev, 3, 5)
+        remote.close()
+    field = obstacle_field(16)
+    want_plain = VelocityPolicy(field, H, A, method="naive").infer(np.float32(4.0), None, 0, H)
+    want_rtc = VelocityPolicy(field, H, A, method="rtc").infer(np.float32(9.0), prev, 3, 5)
+    np.testing.assert_allclose(got_plain, want_plain, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got_rtc, want_rtc, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(got_rtc, VelocityPolicy(field, H, A, method="naive", seed=1).infer(np.float32(9.0), None, 0, H))
+
+
 def test_unmodified_openpi_client_gets_plain_chunks(server):
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
@@ -151,6 +170,9 @@ def test_controller_over_the_network_with_injected_latency(server):
             time.sleep(0.01)
     recs = [r for r in ctrl.inferences if not r.warmup]
     assert len(recs) >= 3 and all(r.observed_delay >= 3 for r in recs)  # >= 30 ms at dt = 10 ms
+    observed = np.median([r.observed_delay for r in recs])
+    assert 3 <= observed <= 6  # ~ (30 ms injected + model + network) / 10 ms, not a runaway
+    assert all(r.predicted_delay >= 3 for r in recs[1:])  # the estimate tracks the latency
 
 
 def test_client_reconnects_after_server_restart():
