@@ -1,6 +1,7 @@
 """The wall-clock closed loop, tiny: real threads, injected latency, a world that never waits."""
 
 import numpy as np
+import pytest
 
 from rtc import realtime
 
@@ -11,17 +12,40 @@ def test_realtime_small_run(tmp_path):
     )
     episodes = realtime.run(cfg, tmp_path, log=lambda *_: None)
     assert len(episodes) == 2 * 2 * 2
+    for e in episodes:  # the simulator advanced one step per dt of wall time (sleeps never end early)
+        assert (e.steps - 1) * cfg.dt <= e.wall_s < 3 * e.steps * cfg.dt + 1.0
+        assert len(e.tick_late_ms) == e.steps and min(e.tick_late_ms) >= 0.0
     sync = [e for e in episodes if e.method == "synchronous" and e.latency_ms == 40.0]
     assert all(e.pauses > 0 for e in sync)  # it paused while the world ran on
     rtc_slow = [e for e in episodes if e.method == "rtc" and e.latency_ms == 40.0]
     delays = [x for e in rtc_slow for x in e.observed_delays]
     assert delays and np.median(delays) >= 4  # >= 40 ms at 10 ms per step
     assert all(e.pauses == 0 for e in episodes if e.method == "rtc")
+    assert all(e.breakdown["injected"] == e.latency_ms and e.breakdown["total"] >= e.latency_ms for e in episodes)
     rows = realtime.summary(episodes)
     assert {r["method"] for r in rows} == {"synchronous", "rtc"}
+    assert "injected" in realtime.format_breakdown(rows)
     agree = realtime.agreement(cfg, episodes, tmp_path)
-    assert len(agree) == 4 and all(0 <= r["sim"] <= 1 for r in agree)
+    assert len(agree) == 2 and all(0 <= r["sim"] <= 1 for r in agree)  # synchronous is not comparable
     assert "intervals overlap" in realtime.format_agreement(agree)
     for p in realtime.plots(episodes, tmp_path, cfg.dt):
         assert p.stat().st_size > 5_000
     assert (tmp_path / "realtime-obstacle.json").exists()
+
+
+def test_remote_run_reports_the_network_breakdown(tmp_path):
+    cfg = realtime.RealtimeConfig(
+        task="obstacle", methods=("rtc",), latencies_ms=(30.0,), dt=0.01, episodes=1, preset="smoke", remote=True
+    )
+    (e,) = realtime.run(cfg, tmp_path, log=lambda *_: None)
+    b = e.breakdown
+    assert b["injected"] == 30.0 and b["network"] >= 0 and b["model"] > 0
+    assert b["total"] >= b["injected"] + b["model"]
+    assert np.median(e.observed_delays) >= 3 and e.pauses == 0
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="methods must be among"):
+        realtime.RealtimeConfig(methods=("rtc", "fast"))
+    with pytest.raises(ValueError, match="dt > 0"):
+        realtime.RealtimeConfig(dt=0)

@@ -72,7 +72,10 @@ def _realtime(args: argparse.Namespace) -> None:
     )
     out = Path(args.out)
     episodes = realtime.run(cfg, out)
-    print(realtime.format_summary(realtime.summary(episodes)))
+    rows = realtime.summary(episodes)
+    print(realtime.format_summary(rows))
+    print("latency per inference by component (ms, the paper's Table 2):")
+    print(realtime.format_breakdown(rows))
     print("compared with the simulated clock at the observed delay:")
     print(realtime.format_agreement(realtime.agreement(cfg, episodes, out)))
     for p in realtime.plots(episodes, out, cfg.dt):
@@ -114,7 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     rt = sub.add_parser("realtime", help="wall-clock closed loop: simulator at 1/dt Hz, real threads, injected latency")
     rt.add_argument("--task", default="obstacle")
-    rt.add_argument("--methods", default="synchronous,naive,te_sparse,te_dense,rtc")
+    rt.add_argument(
+        "--methods", default="synchronous,naive,te_sparse,te_dense,rtc,training_time", help="any runtime method"
+    )
     rt.add_argument("--latencies", default="0,100,200", help="injected latencies in ms, comma-separated")
     rt.add_argument("--dt", type=float, default=0.02, help="control period in seconds (default 0.02: 50 Hz)")
     rt.add_argument("--episodes", type=int, default=8, help="episodes per method and latency")

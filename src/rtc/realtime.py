@@ -26,16 +26,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtc.metrics import episode_metrics
-from rtc.runtime import GUIDED_METHODS, LatencyInjected, RealTimeController, VelocityPolicy
+from rtc.runtime import GUIDED_METHODS, METHODS, LatencyInjected, RealTimeController, VelocityPolicy
 
 # acceleration (2nd difference of commanded actions) beyond which a real arm would protective-stop
 ACC_LIMITS = {"obstacle": 1.5, "catch": 1.5, "swingup": 1.5}
+BREAKDOWN = ("model", "queue", "network", "injected", "other", "total")  # Table 2's columns, ms
 
 
 @dataclasses.dataclass(frozen=True)
 class RealtimeConfig:
     task: str = "obstacle"
-    methods: tuple[str, ...] = ("synchronous", "naive", "te_sparse", "te_dense", "rtc")
+    methods: tuple[str, ...] = ("synchronous", "naive", "te_sparse", "te_dense", "rtc", "training_time")
     latencies_ms: tuple[float, ...] = (0.0, 100.0, 200.0)  # injected on top of the model
     dt: float = 0.02  # control period (50 Hz, as the paper's robots)
     episodes: int = 8  # per method and latency
@@ -43,6 +44,14 @@ class RealtimeConfig:
     remote: bool = False  # run the policy behind `rtc serve` on loopback
     preset: str = "cpu"  # the `rtc bench` preset whose (cached) policy is used
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"methods must be among {METHODS}, got {unknown}")
+        if self.dt <= 0 or self.episodes < 1 or any(x < 0 for x in self.latencies_ms):
+            raise ValueError(f"need dt > 0, episodes >= 1 and latencies >= 0 ms; got dt={self.dt}, "
+                             f"episodes={self.episodes}, latencies_ms={self.latencies_ms}")  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -61,10 +70,16 @@ class Episode:
     latency_s: list[float]
     metrics: dict[str, float]
     lateral: list[float]  # executed action, first dimension (for the trace plot)
+    tick_late_ms: list[float]  # per tick: how late get_action was called after its scheduled time
+    get_action_us: list[float]  # per tick: what the non-blocking get_action cost
+    breakdown: dict[str, float] = dataclasses.field(default_factory=dict)  # Table 2, mean ms per inference
 
 
 def run_episode(task: Any, policy: Any, method: str, cfg: RealtimeConfig, key: jax.Array, step_fn: Any) -> Episode:
-    """One wall-clock episode: the world ticks every dt whatever the controller does."""
+    """One wall-clock episode: the world ticks every dt whatever the controller does.
+
+    Deadline miss: a tick that starts more than a whole period after its scheduled time (the loop
+    then runs late ticks back to back to catch up, as a fixed-rate robot loop does)."""
     k_reset, k_run = jax.random.split(key)
     state, obs = task.reset(k_reset)
     ctrl = RealTimeController(policy, method=method, dt=cfg.dt, min_execution_horizon=cfg.min_execution_horizon)
@@ -72,12 +87,18 @@ def run_episode(task: Any, policy: Any, method: str, cfg: RealtimeConfig, key: j
     last = None
     pauses = misses = 0
     executed: list[np.ndarray] = []
+    late_ms: list[float] = []
+    cost_us: list[float] = []
     success = False
     t0 = time.perf_counter()
     next_tick = t0
     try:
         for t in range(task.max_steps):
+            tick = time.perf_counter()
+            late_ms.append((tick - next_tick) * 1e3)
+            misses += tick - next_tick > cfg.dt
             action = ctrl.get_action(np.asarray(obs), block=False)
+            cost_us.append((time.perf_counter() - tick) * 1e6)
             if action is None:
                 pauses += 1
                 action = last
@@ -91,8 +112,6 @@ def run_episode(task: Any, policy: Any, method: str, cfg: RealtimeConfig, key: j
             lag = next_tick - time.perf_counter()
             if lag > 0:
                 time.sleep(lag)
-            elif -lag > cfg.dt:
-                misses += 1  # more than a whole period late
     finally:
         ctrl.close()
     wall = time.perf_counter() - t0
@@ -104,31 +123,50 @@ def run_episode(task: Any, policy: Any, method: str, cfg: RealtimeConfig, key: j
         method, 0.0, success, wall, len(executed), pauses, misses, ctrl.underruns, int(np.sum(acc > limit)),
         [r.observed_delay for r in recs], [r.execution_horizon for r in recs], [r.latency_s for r in recs],
         episode_metrics(ctrl.steps, dt=1.0, pauses=pauses) if ctrl.steps else {}, acts[:, 0].tolist(),
+        late_ms, cost_us,
     )  # fmt: skip
 
 
+def _breakdown(e: Episode, policy: Any, first_timing: int) -> dict[str, float]:
+    """The paper's Table 2 for one episode: mean ms per (non-warm-up) inference by component."""
+    timings = getattr(policy, "timings", None)
+    if timings is not None:  # remote: the server's and the client's clocks
+        ts = timings[first_timing + 1 :] or timings[first_timing:]
+        return {
+            "model": float(np.mean([t.server["infer_ms"] for t in ts])),
+            "queue": float(np.mean([t.server["queue_ms"] for t in ts])),
+            "network": float(np.mean([t.network_ms for t in ts])),
+            "injected": float(np.mean([t.injected_client_ms for t in ts])),
+            "other": float(np.mean([t.server["decode_ms"] + t.server["encode_ms"] for t in ts])),
+            "total": float(np.mean([t.round_trip_ms for t in ts])),
+        }
+    total = float(np.mean(e.latency_s) * 1e3) if e.latency_s else 0.0
+    return {"model": max(total - e.latency_ms, 0.0), "queue": 0.0, "network": 0.0, "injected": e.latency_ms,
+            "other": 0.0, "total": total}  # fmt: skip
+
+
 def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
-    from rtc.bench.pipeline import policy_for
-    from rtc.bench.presets import PRESETS
     from rtc.tasks import get_task
 
-    bench_cfg = dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
     task = get_task(cfg.task)
-    model, _ = policy_for(bench_cfg, task, out_dir, progress=True, log=log)
+    models = _models(cfg, out_dir, log, need_training_time="training_time" in cfg.methods)
     step_fn = jax.jit(task.step)
     server = None
     episodes: list[Episode] = []
     try:
         for method in cfg.methods:
             policy_method = method if method in GUIDED_METHODS else "naive"
-            base, server = _policy(model, bench_cfg.horizon, task.action_dim, policy_method, cfg, server)
             for latency in cfg.latencies_ms:
-                policy = LatencyInjected(base, latency / 1e3)
+                policy, server = _policy(models, task.action_dim, policy_method, cfg, server, latency)
                 for ep in range(cfg.episodes):
                     key = jax.random.fold_in(jax.random.key(cfg.seed), ep)
+                    first = len(getattr(policy, "timings", ()))
                     e = run_episode(task, policy, method, cfg, key, step_fn)
                     e.latency_ms = latency
+                    e.breakdown = _breakdown(e, policy, first)
                     episodes.append(e)
+                if hasattr(policy, "close"):
+                    policy.close()
                 done = [e for e in episodes if e.method == method and e.latency_ms == latency]
                 log(f"[{method} +{latency:.0f} ms] success {np.mean([e.success for e in done]):.2f}, "
                     f"median d {np.median([x for e in done for x in e.observed_delays] or [0]):.0f}, "
@@ -141,24 +179,47 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
     return episodes
 
 
+def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bool) -> dict[str, Any]:
+    """The ``rtc bench`` policies for the task (trained now or loaded from the cache)."""
+    from rtc.bench.pipeline import policy_for
+    from rtc.bench.presets import PRESETS
+    from rtc.tasks import get_task
+
+    bench_cfg = dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
+    task = get_task(cfg.task)
+    out: dict[str, Any] = {"horizon": bench_cfg.horizon, "bench_cfg": bench_cfg}
+    out["policy"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
+    if need_training_time:
+        tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
+        out["training_time"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=tt)[0]
+    return out
+
+
+def _model_for(models: dict[str, Any], method: str) -> Any:
+    return models["training_time" if method == "training_time" else "policy"]
+
+
 def _policy(
-    model: Any, horizon: int, action_dim: int, method: str, cfg: RealtimeConfig, server: Any
+    models: dict[str, Any], action_dim: int, method: str, cfg: RealtimeConfig, server: Any, latency_ms: float
 ) -> tuple[Any, Any]:
-    local = VelocityPolicy(model, horizon, action_dim, method=method)
+    """In-process: the policy behind ``LatencyInjected``. Remote: a client that injects the latency
+    itself (so it shows in the Table-2 breakdown) against one loopback server for the whole run."""
+    h = models["horizon"]
     if not cfg.remote:
-        return local, server
+        key = ("local", method)  # one compiled policy per method, reused across latencies
+        if key not in models:
+            models[key] = VelocityPolicy(_model_for(models, method), h, action_dim, method=method)
+        return LatencyInjected(models[key], latency_ms / 1e3), server
     from rtc.serving import RemotePolicy
     from rtc.serving.server import PolicyServer, ServerConfig
 
     if server is None:
-        policies: dict[str, Any] = {}
 
         def factory(m: str) -> Any:
-            policies.setdefault(m, VelocityPolicy(model, horizon, action_dim, method=m))
-            return policies[m]
+            return VelocityPolicy(_model_for(models, m), h, action_dim, method=m)
 
-        server = PolicyServer(factory, horizon, action_dim, "bench-policy", ServerConfig(port=0)).start()
-    return RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method), server
+        server = PolicyServer(factory, h, action_dim, f"bench-policy:{cfg.task}", ServerConfig(port=0)).start()
+    return RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method, inject_latency_ms=latency_ms), server
 
 
 def summary(episodes: list[Episode]) -> list[dict[str, Any]]:
@@ -181,15 +242,32 @@ def summary(episodes: list[Episode]) -> list[dict[str, Any]]:
                 "excess_acc": float(np.mean([e.excess_acc for e in es])),
                 "model_ms": float(np.mean([x for e in es for x in e.latency_s] or [0.0]) * 1e3),
                 "acc_max": float(np.mean([e.metrics.get("acc_max", 0.0) for e in es])),
+                "tick_late_p99_ms": float(np.percentile([x for e in es for x in e.tick_late_ms], 99)),
+                "get_action_p99_us": float(np.percentile([x for e in es for x in e.get_action_us], 99)),
+                "breakdown": {k: float(np.mean([e.breakdown[k] for e in es if e.breakdown]))
+                              for k in BREAKDOWN if any(e.breakdown for e in es)},
             })  # fmt: skip
     return rows
 
 
-def format_summary(rows: list[dict[str, Any]]) -> str:
-    cols = ("success", "throughput", "median_d", "model_ms", "pauses", "underruns", "excess_acc", "deadline_misses")
-    lines = [f"{'method':<12} {'+ms':>5} " + " ".join(f"{c:>15}" for c in cols)]
+def format_breakdown(rows: list[dict[str, Any]]) -> str:
+    """The paper's Table 2 per method and latency: mean ms per inference by component."""
+    lines = [f"{'method':<14} {'+ms':>5} " + " ".join(f"{k:>9}" for k in BREAKDOWN)]
     for r in rows:
-        lines.append(f"{r['method']:<12} {r['latency_ms']:>5.0f} " + " ".join(f"{r[c]:>15.3f}" for c in cols))
+        if r["breakdown"]:
+            lines.append(
+                f"{r['method']:<14} {r['latency_ms']:>5.0f} "
+                + " ".join(f"{r['breakdown'][k]:>9.2f}" for k in BREAKDOWN)
+            )
+    return "\n".join(lines)
+
+
+def format_summary(rows: list[dict[str, Any]]) -> str:
+    cols = ("success", "throughput", "median_d", "model_ms", "pauses", "underruns", "excess_acc", "deadline_misses",
+            "tick_late_p99_ms")  # fmt: skip
+    lines = [f"{'method':<14} {'+ms':>5} " + " ".join(f"{c:>16}" for c in cols)]
+    for r in rows:
+        lines.append(f"{r['method']:<14} {r['latency_ms']:>5.0f} " + " ".join(f"{r[c]:>16.3f}" for c in cols))
     return "\n".join(lines)
 
 
@@ -257,26 +335,25 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
 
 
 def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> list[dict[str, Any]]:
-    """Simulated-clock solve rate (and Wilson interval) at the median delay the wall clock produced."""
+    """Simulated-clock solve rate (and Wilson interval) at the median delay the wall clock produced.
+
+    ``synchronous`` is left out: on the simulated clock the world waits for each chunk, on the wall
+    clock it runs on while the robot holds its last action, so the two are different experiments."""
     from rtc.bench.engine import METHOD_SPECS, make_rollout_fn
-    from rtc.bench.pipeline import policy_for
-    from rtc.bench.presets import PRESETS
     from rtc.bench.stats import wilson_interval
     from rtc.models import as_velocity_fn
     from rtc.tasks import get_task
 
-    bench_cfg = dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
     task = get_task(cfg.task)
-    model, _ = policy_for(bench_cfg, task, out_dir, progress=False, log=lambda *_: None)
-    apply, params = as_velocity_fn(model)
-    h, rows, fns = bench_cfg.horizon, [], {}
-    for r in summary(episodes):
-        if r["method"] not in METHOD_SPECS:
-            continue
+    rows_in = [r for r in summary(episodes) if r["method"] in METHOD_SPECS and r["method"] != "synchronous"]
+    models = _models(cfg, out_dir, lambda *_: None, any(r["method"] == "training_time" for r in rows_in))
+    h, rows, fns = models["horizon"], [], {}
+    for r in rows_in:
+        apply, params = as_velocity_fn(_model_for(models, r["method"]))
         d = int(min(round(r["median_d"]), h // 2))
         s = min(max(d, cfg.min_execution_horizon, 1), h - d)
         fn = fns.setdefault(r["method"], make_rollout_fn(task, apply, r["method"], h, task.action_dim, 512))
-        st = fn(params, params, jax.random.key(cfg.seed + 1), d, s, 5.0, bench_cfg.num_flow_steps)
+        st = fn(params, params, jax.random.key(cfg.seed + 1), d, s, 5.0, models["bench_cfg"].num_flow_steps)
         k, n = int(np.sum(np.asarray(st.success))), len(np.asarray(st.success))
         lo, hi = wilson_interval(k, n)
         wk, wn = round(r["success"] * r["episodes"]), r["episodes"]
