@@ -11,7 +11,7 @@ in-process in the same run as the baseline. RTC requests also carry ``prev_chunk
 from __future__ import annotations
 
 import argparse
-import threading
+import multiprocessing
 import time
 
 import numpy as np
@@ -39,29 +39,30 @@ def measure(fn, calls: int) -> np.ndarray:
     return np.asarray(out) * 1e3
 
 
-def throughput(url: str, clients: int, calls: int, obs: dict, prev: np.ndarray) -> float:
-    """Requests per second served to ``clients`` robots each sending ``calls`` RTC requests at once."""
-    policies = [RemotePolicy(url, method="rtc") for _ in range(clients)]
-    for p in policies:
-        p.infer(obs, prev, 6, 25)
-    barrier = threading.Barrier(clients + 1)
-
-    def robot(p: RemotePolicy) -> None:
-        barrier.wait()
-        for _ in range(calls):
-            p.infer(obs, prev, 6, 25)
-
-    threads = [threading.Thread(target=robot, args=(p,)) for p in policies]
-    for t in threads:
-        t.start()
+def _robot(url: str, calls: int, barrier, out) -> None:
+    """One client process: connect, warm up, wait for the others, then send ``calls`` RTC requests."""
+    state, prev = np.zeros(14, np.float32), np.zeros((H, A), np.float32)
+    policy = RemotePolicy(url, method="rtc")
+    policy.infer({"state": state}, prev, 6, 25)
     barrier.wait()
-    t0 = time.perf_counter()
-    for t in threads:
-        t.join()
-    wall = time.perf_counter() - t0
-    for p in policies:
-        p.close()
-    return clients * calls / wall
+    t0 = time.monotonic()  # system-wide clock: comparable across processes
+    for _ in range(calls):
+        policy.infer({"state": state}, prev, 6, 25)
+    out.put((t0, time.monotonic()))
+    policy.close()
+
+
+def throughput(url: str, clients: int, calls: int) -> float:
+    """Requests per second served to ``clients`` robots (separate processes) sending at once."""
+    ctx = multiprocessing.get_context("spawn")
+    barrier, out = ctx.Barrier(clients), ctx.Queue()
+    procs = [ctx.Process(target=_robot, args=(url, calls, barrier, out)) for _ in range(clients)]
+    for p in procs:
+        p.start()
+    spans = [out.get(timeout=300) for _ in procs]
+    for p in procs:
+        p.join()
+    return clients * calls / (max(e for _, e in spans) - min(s for s, _ in spans))
 
 
 def main() -> None:
@@ -83,14 +84,16 @@ def main() -> None:
         }
         table2 = timing_table(remote.timings[-args.calls :], skip_first=0)
         remote.close()
-        small = {"state": obs["state"]}
-        rates = {n: throughput(f"ws://127.0.0.1:{server.port}", n, max(args.calls // n, 20), small, prev) for n in (1, 4, 16)}
+        url = f"ws://127.0.0.1:{server.port}"
+        rates = {n: throughput(url, n, max(args.calls // n, 50)) for n in (1, 4, 16)}
     base = np.median(rows["in-process"])
     print(f"H={H} x A={A} float32 chunks over loopback, {args.calls} calls each (ms)")
     print(f"{'path':<30} {'p50':>8} {'p99':>8} {'p50 - in-process':>17}")
     for name, t in rows.items():
         print(f"{name:<30} {np.median(t):>8.3f} {np.percentile(t, 99):>8.3f} {np.median(t) - base:>17.3f}")
-    print("\nRTC requests (state + prev_chunk) per second, all clients together (clients are threads of this process):")
+    print(
+        "\nRTC requests (state + prev_chunk) per second, all clients together (each client its own process; server in this one):"
+    )
     print(f"{'clients':>8} {'req/s':>10} {'vs 1 client':>12}")
     for n, r in rates.items():
         print(f"{n:>8} {r:>10.0f} {r / rates[1]:>11.2f}x")

@@ -26,7 +26,9 @@ def test_realtime_small_run(tmp_path):
     assert {r["method"] for r in rows} == {"synchronous", "rtc"}
     assert "injected" in realtime.format_breakdown(rows)
     agree = realtime.agreement(cfg, episodes, tmp_path)
-    assert len(agree) == 2 and all(0 <= r["sim"] <= 1 for r in agree)  # synchronous is not comparable
+    assert len(agree) == 2  # synchronous is not comparable: on the simulated clock the world waits
+    assert all(0 <= r["sim"] <= 1 for r in agree if r["latency_ms"] == 0.0)
+    assert all(r["sim"] is None for r in agree if r["d"] > 4)  # d > H/2: not comparable, not clamped
     assert "intervals overlap" in realtime.format_agreement(agree)
     for p in realtime.plots(episodes, tmp_path, cfg.dt):
         assert p.stat().st_size > 5_000

@@ -151,6 +151,14 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
     task = get_task(cfg.task)
     models = _models(cfg, out_dir, log, need_training_time="training_time" in cfg.methods)
     step_fn = jax.jit(task.step)
+    state, _ = task.reset(jax.random.key(0))
+    step_fn(jax.random.key(0), state, jnp.zeros(task.action_dim))  # compile the world before its clock starts
+    h = models["horizon"]
+    for latency in cfg.latencies_ms:
+        steps = latency / 1e3 / cfg.dt
+        if steps > h // 2:
+            log(f"note: +{latency:.0f} ms is {steps:.1f} control steps at dt = {cfg.dt} s, more than H/2 = {h // 2}: "
+                f"chunks will run out (underruns) and the simulated clock cannot compare (it needs d <= H/2)")  # fmt: skip
     server = None
     episodes: list[Episode] = []
     try:
@@ -187,7 +195,11 @@ def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bo
 
     bench_cfg = dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
     task = get_task(cfg.task)
-    out: dict[str, Any] = {"horizon": bench_cfg.horizon, "bench_cfg": bench_cfg}
+    out: dict[str, Any] = {
+        "horizon": bench_cfg.horizon,
+        "bench_cfg": bench_cfg,
+        "obs0": task.reset(jax.random.key(0))[1],
+    }
     out["policy"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
     if need_training_time:
         tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
@@ -219,7 +231,12 @@ def _policy(
             return VelocityPolicy(_model_for(models, m), h, action_dim, method=m)
 
         server = PolicyServer(factory, h, action_dim, f"bench-policy:{cfg.task}", ServerConfig(port=0)).start()
-    return RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method, inject_latency_ms=latency_ms), server
+    remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method)
+    # build and compile the method's policy on the server before the clock starts (the controller's
+    # own warm-up request carries no prev_chunk, so it only reaches the plain sampler)
+    remote.infer(np.asarray(models["obs0"]), np.zeros((h, action_dim), np.float32), 0, h)
+    remote.inject_latency_ms = latency_ms
+    return remote, server
 
 
 def summary(episodes: list[Episode]) -> list[dict[str, Any]]:
@@ -337,7 +354,8 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
 def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> list[dict[str, Any]]:
     """Simulated-clock solve rate (and Wilson interval) at the median delay the wall clock produced.
 
-    ``synchronous`` is left out: on the simulated clock the world waits for each chunk, on the wall
+    Rows whose wall-clock delay exceeds ``H/2`` get ``sim = None`` (the simulated protocol needs
+    ``d <= s <= H - d``; clamping d would compare different experiments). ``synchronous`` is left out: on the simulated clock the world waits for each chunk, on the wall
     clock it runs on while the robot holds its last action, so the two are different experiments."""
     from rtc.bench.engine import METHOD_SPECS, make_rollout_fn
     from rtc.bench.stats import wilson_interval
@@ -350,7 +368,12 @@ def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> li
     h, rows, fns = models["horizon"], [], {}
     for r in rows_in:
         apply, params = as_velocity_fn(_model_for(models, r["method"]))
-        d = int(min(round(r["median_d"]), h // 2))
+        d = round(r["median_d"])
+        if d > h // 2:  # the simulated protocol needs d <= s <= H - d
+            rows.append({"method": r["method"], "latency_ms": r["latency_ms"], "d": d, "s": None, "wall": r["success"],
+                         "wall_ci": wilson_interval(round(r["success"] * r["episodes"]), r["episodes"]),
+                         "sim": None, "sim_ci": None, "overlap": None})  # fmt: skip
+            continue
         s = min(max(d, cfg.min_execution_horizon, 1), h - d)
         fn = fns.setdefault(r["method"], make_rollout_fn(task, apply, r["method"], h, task.action_dim, 512))
         st = fn(params, params, jax.random.key(cfg.seed + 1), d, s, 5.0, models["bench_cfg"].num_flow_steps)
@@ -369,6 +392,10 @@ def format_agreement(rows: list[dict[str, Any]]) -> str:
     ]
     for r in rows:
         w, sm = r["wall_ci"], r["sim_ci"]
+        if sm is None:
+            lines.append(f"{r['method']:<12} {r['latency_ms']:>5.0f} {r['d']:>3}   - {r['wall']:>6.2f} [{w[0]:.2f}, {w[1]:.2f}]"
+                         f"     not comparable: d > H/2")  # fmt: skip
+            continue
         lines.append(f"{r['method']:<12} {r['latency_ms']:>5.0f} {r['d']:>3} {r['s']:>3} {r['wall']:>6.2f} [{w[0]:.2f}, {w[1]:.2f}]"
                      f"     {r['sim']:>6.2f} [{sm[0]:.2f}, {sm[1]:.2f}]  {'yes' if r['overlap'] else 'NO'}")  # fmt: skip
     return "\n".join(lines)
