@@ -288,6 +288,16 @@ def format_summary(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _save(fig: Any, ax: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
     import matplotlib
 
@@ -309,11 +319,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="throughput (successes / s)",
         title="Throughput vs latency (Fig. 6 right)",
     )
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    written.append(out_dir / "realtime_throughput.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(_save(fig, ax, out_dir / "realtime_throughput.png"))
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for method in dict.fromkeys(e.method for e in episodes):
@@ -325,11 +331,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="cumulative successes",
         title="Successes vs time (Fig. 6 left)",
     )
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    written.append(out_dir / "realtime_cumulative.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(_save(fig, ax, out_dir / "realtime_cumulative.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for method in dict.fromkeys(e.method for e in episodes):
