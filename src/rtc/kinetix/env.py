@@ -18,7 +18,7 @@ deterministic (each level has one start state), so the action noise is the only 
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +37,7 @@ STATIC_PARAMS = {
 }
 ACTION_NOISE = 0.1
 MAX_STEPS = 256
+SHAPING_SCALE = 0.1  # dense reward per unit of distance closed, experts only (kinetix-env's own default scale)
 
 
 def make_env() -> tuple[Any, Any, Any]:
@@ -81,32 +82,93 @@ def load_level(level: str, levels_dir: str | os.PathLike[str] | None = None) -> 
     return state
 
 
+HISTORY = 4  # the experts see the last 4 observations and actions (the paper's section 5.1)
+
+
+class KinetixState(NamedTuple):
+    """The task's state: the engine's, the experts' history, and which expert drives this episode."""
+
+    env: Any
+    obs_hist: jax.Array  # [HISTORY, obs_dim], newest last
+    act_hist: jax.Array  # [HISTORY, 6], the commanded actions, newest last
+    last_distance: jax.Array  # for the training-only shaping reward
+    expert: jax.Array  # index into the expert mixture, drawn at reset
+
+
 class KinetixTask:
-    """One of the paper's levels as a benchmark ``Task`` (pure, jittable, unbatched functions)."""
+    """One of the paper's levels as a benchmark ``Task`` (pure, jittable, unbatched functions).
+
+    ``expert_params``: the surviving PPO experts' actor parameters stacked on axis 0 (see
+    ``rtc.kinetix.ppo``); each episode draws one of them at reset, so demonstrations are a mixture.
+    The flow policy sees only the current observation; the experts read their history from the
+    state, as the scripted experts of the fast suite read their hidden decision.
+    """
 
     action_dim = 6
     max_steps = MAX_STEPS
 
     def __init__(
-        self, level: str, levels_dir: str | os.PathLike[str] | None = None, action_noise: float = ACTION_NOISE
+        self,
+        level: str,
+        levels_dir: str | os.PathLike[str] | None = None,
+        action_noise: float = ACTION_NOISE,
+        expert_params: Any = None,
+        fingerprint: str = "",
     ):
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         self.level, self.name, self.action_noise = level, f"kinetix-{level}", action_noise
+        self.expert_params, self.fingerprint = expert_params, fingerprint
+        self.num_experts = 0 if expert_params is None else int(jax.tree.leaves(expert_params)[0].shape[0])
         self.env, self.params, self.static = make_env()
         self.start = load_level(level, levels_dir)
-        self.obs_dim = int(self.reset(jax.random.key(0))[1].shape[0])
+        self.obs_dim = int(self.env.get_obs(self.start).shape[0])
+        self.feature_dim = HISTORY * (self.obs_dim + self.action_dim)
 
-    def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
-        obs, state = self.env.reset_env(key, self.params, override_reset_state=self.start)
+    def reset(self, key: jax.Array) -> tuple[KinetixState, jax.Array]:
+        k_reset, k_expert = jax.random.split(key)
+        obs, env_state = self.env.reset_env(k_reset, self.params, override_reset_state=self.start)
+        expert = jax.random.randint(k_expert, (), 0, max(self.num_experts, 1))
+        hist = jnp.tile(obs[None], (HISTORY, 1))
+        state = KinetixState(env_state, hist, jnp.zeros((HISTORY, self.action_dim)), jnp.float32(-1.0), expert)
         return state, obs
 
-    def step(self, key: jax.Array, state: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+    def transition(
+        self, key: jax.Array, state: KinetixState, action: jax.Array
+    ) -> tuple[KinetixState, jax.Array, jax.Array, jax.Array, jax.Array]:
+        """``(state, obs, shaped reward, done, success)``: the executed action is ``action`` plus
+        N(0, action_noise^2). The shaped reward (experts' training only) adds a dense term for
+        getting closer to the goal to the sparse +1 / -1 of the engine."""
         executed = action + self.action_noise * jax.random.normal(key, action.shape)
-        state, obs, _, done, info = paper_step(self.env, self.params, state, executed)
-        return state, obs, done, done & info["GoalR"]
-
-    def expert(self, key: jax.Array, state: Any) -> jax.Array:
-        raise NotImplementedError(
-            f"{self.name}: Kinetix experts are RL policies (PPO), not scripted; the expert stage is not built yet"
+        env_state, obs, reward, done, info = paper_step(self.env, self.params, state.env, executed)
+        dist = info["distance"]
+        shaping = jnp.where(state.last_distance < 0, 0.0, jnp.nan_to_num(state.last_distance - dist))
+        new = KinetixState(
+            env_state,
+            jnp.concatenate([state.obs_hist[1:], obs[None]]),
+            jnp.concatenate([state.act_hist[1:], action[None]]),
+            jnp.where(done, -1.0, dist),
+            state.expert,
         )
+        return new, obs, reward + SHAPING_SCALE * shaping, done, done & info["GoalR"]
+
+    def step(
+        self, key: jax.Array, state: KinetixState, action: jax.Array
+    ) -> tuple[KinetixState, jax.Array, jax.Array, jax.Array]:
+        state, obs, _, done, success = self.transition(key, state, action)
+        return state, obs, done, success
+
+    def features(self, state: KinetixState) -> jax.Array:
+        """What the experts see: the last 4 observations and actions, ``[feature_dim]``."""
+        return jnp.concatenate([state.obs_hist.reshape(-1), state.act_hist.reshape(-1)])
+
+    def expert(self, key: jax.Array, state: KinetixState) -> jax.Array:
+        """The drawn expert's mean action (the task adds the execution noise)."""
+        if self.expert_params is None:
+            raise NotImplementedError(
+                f"{self.name}: no experts given; train them with `rtc kinetix train-expert` (PPO)"
+            )
+        from rtc.kinetix.ppo import actor_mean
+
+        params = jax.tree.map(lambda p: p[state.expert], self.expert_params)
+        return actor_mean(params, self.features(state))

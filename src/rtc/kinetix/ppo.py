@@ -1,0 +1,219 @@
+"""The Kinetix experts: PPO with the RPO variant (the paper's section 5.1), seeds vmapped.
+
+Pure JAX: parameters are pytrees, one ``update`` is a jitted function of (params, optimiser state,
+env state, key) for all seeds at once. The actor is a Gaussian over the 6-D action with a
+state-independent log-std; RPO perturbs the mean by U(-alpha, alpha) when the update re-evaluates
+log-probabilities, which keeps exploration alive. The observation is the task's expert features
+(the last 4 observations and actions). Rewards are the engine's sparse +1 / -1 plus the task's
+shaping term (``KinetixTask.transition``); success is ``GoalR`` at the episode end. Per seed the
+parameters with the best training solve rate (over ``eval_window`` updates) are kept; seeds whose
+best is under ``success_threshold`` are discarded by ``survivors``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    seeds: int = 1
+    num_envs: int = 32
+    rollout_steps: int = 128
+    total_steps: int = 3_000_000  # per seed
+    epochs: int = 4
+    minibatches: int = 8
+    learning_rate: float = 3e-4
+    gamma: float = 0.995
+    gae_lambda: float = 0.9
+    clip: float = 0.2
+    rpo_alpha: float = 0.3
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    width: int = 256
+    eval_window: int = 10  # updates over which the training solve rate is averaged
+    success_threshold: float = 0.5  # seeds whose best solve rate is lower are discarded
+    seed: int = 0
+
+    @property
+    def updates(self) -> int:
+        return max(1, self.total_steps // (self.num_envs * self.rollout_steps))
+
+    def __post_init__(self) -> None:
+        if (self.num_envs * self.rollout_steps) % self.minibatches:
+            raise ValueError(
+                f"num_envs * rollout_steps ({self.num_envs * self.rollout_steps}) must divide into {self.minibatches} minibatches"
+            )
+
+
+def _dense(key: jax.Array, n_in: int, n_out: int, scale: float) -> dict[str, jax.Array]:
+    return {"w": jax.nn.initializers.orthogonal(scale)(key, (n_in, n_out)), "b": jnp.zeros(n_out)}
+
+
+def init_params(key: jax.Array, feature_dim: int, action_dim: int, width: int) -> dict[str, Any]:
+    """Separate actor and critic MLPs (two hidden layers of ``width``, tanh), orthogonal init."""
+    ks = jax.random.split(key, 6)
+    sizes = [(feature_dim, width, np.sqrt(2)), (width, width, np.sqrt(2))]
+    actor = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[:2], sizes, strict=True)] + [
+        _dense(ks[2], width, action_dim, 0.01)
+    ]
+    critic = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[3:5], sizes, strict=True)] + [_dense(ks[5], width, 1, 1.0)]
+    return {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5)}
+
+
+def _mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
+    for layer in layers[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+def actor_mean(params: dict[str, Any], features: jax.Array) -> jax.Array:
+    return _mlp(params["actor"], features)
+
+
+def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+    z = (action - mean) / jnp.exp(log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+
+class Rollout(NamedTuple):
+    features: jax.Array  # [T, E, F]
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    success: jax.Array
+
+
+def make_update(task: Any, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
+    """``update(params, opt_state, env_state, key) -> (params, opt_state, env_state, metrics)`` for one seed."""
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate, eps=1e-5))
+    n_batch = cfg.num_envs * cfg.rollout_steps
+
+    def env_step(carry: Any, key: jax.Array) -> tuple[Any, Rollout]:
+        params, state = carry
+        k_act, k_step, k_reset = jax.random.split(key, 3)
+        feats = jax.vmap(task.features)(state)
+        mean, value = actor_mean(params, feats), _mlp(params["critic"], feats)[:, 0]
+        action = mean + jnp.exp(params["log_std"]) * jax.random.normal(k_act, mean.shape)
+        new, _, reward, done, success = jax.vmap(task.transition)(jax.random.split(k_step, cfg.num_envs), state, action)
+        fresh, _ = jax.vmap(task.reset)(jax.random.split(k_reset, cfg.num_envs))
+        new = _select(done, fresh, new)
+        return (params, new), Rollout(
+            feats, action, _log_prob(mean, params["log_std"], action), value, reward, done, success
+        )
+
+    def loss_fn(params: Any, batch: Rollout, advantages: jax.Array, returns: jax.Array, key: jax.Array) -> jax.Array:
+        mean = actor_mean(params, batch.features)
+        mean = mean + jax.random.uniform(key, mean.shape, minval=-cfg.rpo_alpha, maxval=cfg.rpo_alpha)  # RPO
+        log_prob = _log_prob(mean, params["log_std"], batch.action)
+        ratio = jnp.exp(log_prob - batch.log_prob)
+        adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        policy = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+        value = _mlp(params["critic"], batch.features)[:, 0]
+        entropy = jnp.sum(params["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
+        return policy + cfg.vf_coef * jnp.mean((value - returns) ** 2) - cfg.ent_coef * entropy
+
+    def update(params: Any, opt_state: Any, state: Any, key: jax.Array) -> tuple[Any, Any, Any, dict[str, jax.Array]]:
+        k_roll, k_epochs = jax.random.split(key)
+        (_, state), traj = jax.lax.scan(env_step, (params, state), jax.random.split(k_roll, cfg.rollout_steps))
+        last_value = _mlp(params["critic"], jax.vmap(task.features)(state))[:, 0]
+
+        def gae(carry: tuple[jax.Array, jax.Array], t: Rollout) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+            adv, next_value = carry
+            not_done = 1.0 - t.done
+            delta = t.reward + cfg.gamma * next_value * not_done - t.value
+            adv = delta + cfg.gamma * cfg.gae_lambda * not_done * adv
+            return (adv, t.value), adv
+
+        _, advantages = jax.lax.scan(gae, (jnp.zeros_like(last_value), last_value), traj, reverse=True)
+        returns = advantages + traj.value
+        flat = jax.tree.map(lambda x: x.reshape((n_batch, *x.shape[2:])), (traj, advantages, returns))
+
+        def epoch(carry: Any, k: jax.Array) -> tuple[Any, None]:
+            k_perm, k_rpo = jax.random.split(k)
+            perm = jax.random.permutation(k_perm, n_batch).reshape(cfg.minibatches, -1)
+
+            def minibatch(c: Any, xs: tuple[jax.Array, jax.Array]) -> tuple[Any, None]:
+                p, o = c
+                idx, kk = xs
+                batch, adv, ret = jax.tree.map(lambda x: x[idx], flat)
+                grads = jax.grad(loss_fn)(p, batch, adv, ret, kk)
+                upd, o = tx.update(grads, o, p)
+                return (optax.apply_updates(p, upd), o), None
+
+            carry, _ = jax.lax.scan(minibatch, carry, (perm, jax.random.split(k_rpo, cfg.minibatches)))
+            return carry, None
+
+        (params, opt_state), _ = jax.lax.scan(epoch, (params, opt_state), jax.random.split(k_epochs, cfg.epochs))
+        metrics = {
+            "episodes": traj.done.sum(),
+            "successes": traj.success.sum(),
+            "reward": traj.reward.sum() / cfg.num_envs,
+        }
+        return params, opt_state, state, metrics
+
+    return update, tx
+
+
+class ExpertResult(NamedTuple):
+    best_params: Any  # stacked over seeds
+    best_solve_rate: np.ndarray  # [seeds]
+    history: np.ndarray  # [updates, seeds] training solve rate per update (NaN: no episode ended)
+
+
+def _select(mask: jax.Array, new: Any, old: Any) -> Any:
+    """Per leading index (seed or env): ``new`` where ``mask`` else ``old``."""
+    return jax.tree.map(lambda n, o: jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
+
+
+def train_experts(task: Any, cfg: PPOConfig, progress: bool = True) -> ExpertResult:
+    """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters."""
+    from tqdm.auto import tqdm
+
+    keys = jax.random.split(jax.random.key(cfg.seed), cfg.seeds)
+    update, tx = make_update(task, cfg)
+
+    def init(key: jax.Array) -> tuple[Any, Any, Any]:
+        params = init_params(key, task.feature_dim, task.action_dim, cfg.width)
+        state, _ = jax.vmap(task.reset)(jax.random.split(key, cfg.num_envs))
+        return params, tx.init(params), state
+
+    params, opt_state, state = jax.jit(jax.vmap(init))(keys)
+    step = jax.jit(jax.vmap(update))
+    best = params
+    best_rate = np.full(cfg.seeds, -1.0)
+    window: list[np.ndarray] = []
+    history = []
+    bar = tqdm(range(cfg.updates), desc=f"PPO {task.name}", disable=not progress, dynamic_ncols=True)
+    for u in bar:
+        params, opt_state, state, m = step(
+            params, opt_state, state, jax.random.split(jax.random.fold_in(keys[0], u + 1), cfg.seeds)
+        )
+        episodes, successes = np.asarray(m["episodes"]), np.asarray(m["successes"])
+        window = [*window, np.stack([episodes, successes])][-cfg.eval_window :]
+        ep_sum, ok_sum = np.sum(window, axis=0)
+        rate = np.where(ep_sum > 0, ok_sum / np.maximum(ep_sum, 1), np.nan)
+        history.append(rate)
+        improved = np.nan_to_num(rate, nan=-1.0) > best_rate
+        if improved.any():
+            best = _select(jnp.asarray(improved), params, best)
+            best_rate = np.where(improved, rate, best_rate)
+        bar.set_postfix(solve=" ".join(f"{r:.2f}" for r in np.nan_to_num(rate)), best=f"{best_rate.max():.2f}")
+    bar.close()
+    return ExpertResult(best, best_rate, np.asarray(history))
+
+
+def survivors(result: ExpertResult, threshold: float) -> tuple[Any, np.ndarray]:
+    """The best parameters of the seeds that reached ``threshold`` (stacked) and their indices."""
+    keep = np.flatnonzero(result.best_solve_rate >= threshold)
+    return jax.tree.map(lambda p: p[keep], result.best_params), keep
