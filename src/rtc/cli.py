@@ -44,6 +44,24 @@ def _bench(args: argparse.Namespace) -> None:
     run_bench(cfg, Path(args.out), progress=not args.no_progress)
 
 
+def _kinetix(args: argparse.Namespace) -> None:
+    import dataclasses as dc
+
+    from rtc.kinetix import levels_dir, pipeline
+
+    preset = pipeline.PRESETS[args.preset]
+    if args.rollouts:
+        preset = dc.replace(preset, bench=dc.replace(preset.bench, rollouts=args.rollouts))
+    levels = tuple(args.levels.split(",")) if args.levels else None
+    out, progress = Path(args.out), not args.no_progress
+    if args.stage == "train-expert":
+        folder = levels_dir(args.levels_dir)
+        for level in levels or preset.levels:
+            pipeline.experts_for(level, preset, folder, out, progress)
+    elif pipeline.run(preset, args.levels_dir, out, levels, progress) is None:
+        raise SystemExit("no level reached an expert at this preset: nothing to sweep")
+
+
 def _serve(args: argparse.Namespace) -> None:
     import logging
 
@@ -103,6 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
     bench.set_defaults(func=_bench)
+
+    kin = sub.add_parser("kinetix", help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep")
+    kin.add_argument(
+        "stage", choices=("run", "train-expert"), help="run: every stage (cached, resumable); train-expert: PPO only"
+    )
+    kin.add_argument(
+        "--preset", choices=("smoke", "cpu", "paper"), default="cpu", help="cpu: ~2 h per level on 2 cores"
+    )
+    kin.add_argument("--levels", default="", help="comma-separated levels (default: the preset's)")
+    kin.add_argument("--levels-dir", default=None, help="folder with the paper's level files (or $RTC_KINETIX_LEVELS)")
+    kin.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
+    kin.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
+    kin.add_argument("--no-progress", action="store_true", help="no progress bars")
+    kin.set_defaults(func=_kinetix)
 
     serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")
     serve.add_argument("--policy", choices=("obstacle", "checkpoint"), default="obstacle")

@@ -26,6 +26,7 @@ from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, sav
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
     made_by = {
         "task": dataclasses.asdict(task) if dataclasses.is_dataclass(task) else task.name,
+        "task_fingerprint": getattr(task, "fingerprint", ""),  # e.g. which experts made the data
         "model": dataclasses.asdict(cfg.model),
         "train": dataclasses.asdict(train_cfg),
         "episodes": cfg.episodes,
@@ -78,17 +79,23 @@ def policy_for(
     return result.model, weak
 
 
-def run_bench(cfg: BenchConfig, out_dir: Path, progress: bool = True, log: Any = print) -> Path:
-    """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it."""
+def run_bench(
+    cfg: BenchConfig, out_dir: Path, progress: bool = True, log: Any = print, tasks: list[Task] | None = None
+) -> Path:
+    """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
+
+    ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` (the Kinetix levels)."""
     from rtc.bench import report
 
+    if tasks is not None:
+        cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks))
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"results-{cfg.name}.csv"
     (out_dir / f"config-{cfg.name}.json").write_text(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
-    for name in cfg.tasks:
-        task = get_task(name)
+    for task in tasks if tasks is not None else [get_task(name) for name in cfg.tasks]:
+        name = task.name
         strong, weak = policy_for(cfg, task, out_dir, progress, log)
         apply, params = as_velocity_fn(strong)
         _, weak_params = as_velocity_fn(weak)

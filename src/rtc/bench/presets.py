@@ -28,6 +28,7 @@ class BenchConfig:
     num_flow_steps: int = 5  # n (paper: 5)
     bid_samples: int = 32  # BID candidates per decision (paper: 32)
     seed: int = 0
+    command: str = ""  # how to reproduce it, for the summary (default: rtc bench --preset NAME)
 
     def cells(self, task: str) -> list[Cell]:
         """Every cell of this configuration for one task, without duplicates, in a stable order."""

@@ -236,7 +236,7 @@ def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path
     md = out_dir / f"summary-{cfg.name}.md"
     md.write_text(
         f"# rtc bench: preset `{cfg.name}`\n\n"
-        f"Reproduce: `rtc bench --preset {cfg.name}`. Tasks: {', '.join(cfg.tasks)}; {cfg.rollouts} rollouts per cell; "
+        f"Reproduce: `{getattr(cfg, 'command', '') or f'rtc bench --preset {cfg.name}'}`. Tasks: {', '.join(cfg.tasks)}; {cfg.rollouts} rollouts per cell; "
         f"H = {cfg.horizon}, n = {cfg.num_flow_steps} flow steps, beta = 5 unless swept.\n\n"
         "## Solve rate, pooled over tasks (s = max(d, 1); 95% Wilson interval)\n\n"
         f"{table}\n\nThroughput: successes per 1000 control periods, pauses included.\n\n"

@@ -118,7 +118,8 @@ class KinetixTask:
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         self.level, self.name, self.action_noise = level, f"kinetix-{level}", action_noise
-        self.expert_params, self.fingerprint = expert_params, fingerprint
+        self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
+        self.fingerprint = fingerprint
         self.num_experts = 0 if expert_params is None else int(jax.tree.leaves(expert_params)[0].shape[0])
         self.env, self.params, self.static = make_env()
         self.start = load_level(level, levels_dir)

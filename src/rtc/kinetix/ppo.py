@@ -191,7 +191,7 @@ def train_experts(task: Any, cfg: PPOConfig, progress: bool = True) -> ExpertRes
     params, opt_state, state = jax.jit(jax.vmap(init))(keys)
     step = jax.jit(jax.vmap(update))
     best = params
-    best_rate = np.full(cfg.seeds, -1.0)
+    best_rate = np.full(cfg.seeds, -np.inf)  # the first update always sets a best (no episode ended: 0)
     window: list[np.ndarray] = []
     history = []
     bar = tqdm(range(cfg.updates), desc=f"PPO {task.name}", disable=not progress, dynamic_ncols=True)
@@ -204,10 +204,10 @@ def train_experts(task: Any, cfg: PPOConfig, progress: bool = True) -> ExpertRes
         ep_sum, ok_sum = np.sum(window, axis=0)
         rate = np.where(ep_sum > 0, ok_sum / np.maximum(ep_sum, 1), np.nan)
         history.append(rate)
-        improved = np.nan_to_num(rate, nan=-1.0) > best_rate
+        improved = np.nan_to_num(rate, nan=0.0) > best_rate
         if improved.any():
             best = _select(jnp.asarray(improved), params, best)
-            best_rate = np.where(improved, rate, best_rate)
+            best_rate = np.where(improved, np.nan_to_num(rate, nan=0.0), best_rate)
         bar.set_postfix(solve=" ".join(f"{r:.2f}" for r in np.nan_to_num(rate)), best=f"{best_rate.max():.2f}")
     bar.close()
     return ExpertResult(best, best_rate, np.asarray(history))

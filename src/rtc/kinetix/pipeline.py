@@ -1,0 +1,168 @@
+"""``rtc kinetix``: PPO experts -> expert data -> flow policy -> sweep, per level, resumable.
+
+Stages and their caches (under ``out/``):
+1. experts: ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
+   stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions);
+2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
+   hash includes the experts' hash;
+3. sweep: ``results-<preset>.csv``, appended cell by cell, then the same figures and summary as
+   ``rtc bench``.
+A level whose experts all stay under the preset's success threshold is reported and skipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from flax import serialization
+
+from rtc.bench.presets import BenchConfig
+from rtc.kinetix.levels import LEVELS
+from rtc.kinetix.ppo import PPOConfig, init_params, survivors, train_experts
+from rtc.models import MixerConfig
+from rtc.training import TrainConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class KinetixPreset:
+    name: str
+    levels: tuple[str, ...]
+    ppo: PPOConfig
+    bench: BenchConfig
+
+
+_MAIN = ("naive", "rtc", "hard", "bid", "te_sparse", "synchronous")
+
+PRESETS = {
+    p.name: p
+    for p in (
+        # A minutes-long check that every stage runs (tests use it); its numbers mean nothing.
+        KinetixPreset(
+            "smoke",
+            ("cartpole_thrust",),
+            PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=256, minibatches=2, success_threshold=0.0),
+            BenchConfig(
+                name="kinetix-smoke",
+                model=MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2),
+                train=TrainConfig(epochs=1, batch_size=128, snapshot_epochs=(1,)),
+                episodes=4,
+                rollouts=4,
+                methods=("naive", "rtc"),
+                delays=(1,),
+                horizon_sweep_methods=(),
+                bid_samples=2,
+                command="rtc kinetix run --preset smoke",
+            ),
+        ),
+        # One seed, a few million PPO steps, ~250k transitions: about 2 h per level on 2 CPU cores.
+        KinetixPreset(
+            "cpu",
+            ("cartpole_thrust", "h17_unicycle"),
+            PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=3_000_000, success_threshold=0.3),
+            BenchConfig(
+                name="kinetix-cpu",
+                model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
+                train=TrainConfig(epochs=8, batch_size=256, snapshot_epochs=(2,)),
+                episodes=1000,
+                rollouts=256,
+                methods=_MAIN,
+                horizon_sweep_methods=("naive", "rtc"),
+                bid_samples=8,
+                command="rtc kinetix run --preset cpu",
+            ),
+        ),
+        # The paper's sizes: 8 seeds x 65M steps per level, 1M transitions, 32 epochs, 2048 rollouts.
+        KinetixPreset(
+            "paper",
+            LEVELS,
+            PPOConfig(seeds=8, num_envs=2048, rollout_steps=128, total_steps=65_000_000, success_threshold=0.5),
+            BenchConfig(
+                name="kinetix-paper",
+                train=TrainConfig(epochs=32, batch_size=512, snapshot_epochs=(8,)),
+                episodes=4096,
+                rollouts=2048,
+                methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous"),
+                full_horizon_grid=True,
+                horizon_sweep_methods=(),
+                betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+                schedule_methods=("linear", "ones", "inpaint"),
+                command="rtc kinetix run --preset paper",
+            ),
+        ),
+    )
+}
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def experts_for(
+    level: str, preset: KinetixPreset, levels_dir: Any, out_dir: Path, progress: bool = True, log: Any = print
+) -> tuple[Any, str, dict[str, Any]]:
+    """``(stacked survivor params or None, fingerprint, meta)``, trained now or loaded from the cache."""
+    from rtc.bench.pipeline import versions
+    from rtc.kinetix.env import KinetixTask
+
+    fingerprint = _hash({"level": level, "ppo": dataclasses.asdict(preset.ppo)})
+    folder = out_dir / "kinetix-experts" / f"{level}-{fingerprint}"
+    meta_path, params_path = folder / "experts.json", folder / "experts.msgpack"
+    task = KinetixTask(level, levels_dir)
+    if meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        log(f"[{level}] reusing experts in {folder} (survivors {meta['survivors']} of {preset.ppo.seeds})")
+    else:
+        t0 = time.perf_counter()
+        result = train_experts(task, preset.ppo, progress=progress)
+        params, keep = survivors(result, preset.ppo.success_threshold)
+        meta = {"level": level, "ppo": dataclasses.asdict(preset.ppo), "best_solve_rate": result.best_solve_rate.tolist(),
+                "survivors": keep.tolist(), "history": np.nan_to_num(result.history, nan=-1).tolist(),
+                "seconds": time.perf_counter() - t0, "versions": versions()}  # fmt: skip
+        folder.mkdir(parents=True, exist_ok=True)
+        if len(keep):
+            params_path.write_bytes(serialization.to_bytes(params))
+        meta_path.write_text(json.dumps(meta, indent=1))
+        log(f"[{level}] PPO: best training solve rate per seed {np.round(result.best_solve_rate, 3).tolist()} "
+            f"in {meta['seconds']:.0f}s; {len(keep)} of {preset.ppo.seeds} reach {preset.ppo.success_threshold}")  # fmt: skip
+    n = len(meta["survivors"])
+    if n == 0:
+        return None, fingerprint, meta
+    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, preset.ppo.width)
+    template = jax.tree.map(lambda p: np.zeros((n, *p.shape), p.dtype), one)
+    return serialization.from_bytes(template, params_path.read_bytes()), fingerprint, meta
+
+
+def run(
+    preset: KinetixPreset,
+    levels_dir: Any,
+    out_dir: Path,
+    levels: tuple[str, ...] | None = None,
+    progress: bool = True,
+    log: Any = print,
+) -> Path | None:
+    """Every stage for every level; returns the CSV (None when no level reached an expert)."""
+    from rtc.bench.pipeline import run_bench
+    from rtc.kinetix.env import KinetixTask
+    from rtc.kinetix.levels import levels_dir as resolve
+
+    folder = resolve(levels_dir)
+    tasks = []
+    for level in levels or preset.levels:
+        if level not in LEVELS:
+            raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
+        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log)
+        if params is None:
+            log(f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "
+                f"'{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})")  # fmt: skip
+            continue
+        tasks.append(KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint))
+    if not tasks:
+        return None
+    return run_bench(preset.bench, out_dir, progress, log, tasks=tasks)

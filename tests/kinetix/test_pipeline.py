@@ -1,0 +1,61 @@
+"""`rtc kinetix run --preset smoke` on one level: every stage runs, is cached, and resumes."""
+
+import json
+
+import pytest
+
+from rtc import cli
+
+from .test_env import LEVELS_DIR, needs_data
+
+pytest.importorskip("kinetix", reason="needs the kinetix extra: pip install -e '.[kinetix]'")
+
+
+@needs_data
+def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
+    argv = [
+        "kinetix",
+        "run",
+        "--preset",
+        "smoke",
+        "--levels-dir",
+        str(LEVELS_DIR),
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    ]
+    cli.main(argv)
+    out = capsys.readouterr().out
+    (meta_path,) = tmp_path.glob("kinetix-experts/cartpole_thrust-*/experts.json")
+    meta = json.loads(meta_path.read_text())
+    assert meta["survivors"] == [0, 1] and len(meta["history"]) == 2 and "jax" in meta["versions"]
+    assert (meta_path.parent / "experts.msgpack").stat().st_size > 10_000
+    assert "collected" in out and "expert episodes" in out
+    rows = (tmp_path / "results-kinetix-smoke.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 and all("kinetix-cartpole_thrust" in r for r in rows[1:])
+    assert "rtc kinetix run --preset smoke" in (tmp_path / "summary-kinetix-smoke.md").read_text()
+    cli.main(argv)
+    again = capsys.readouterr().out
+    assert "reusing experts" in again and "reusing policy checkpoints" in again and "swept 0 new cells" in again
+
+
+def test_unknown_level_and_missing_folder_are_refused(tmp_path, monkeypatch):
+    monkeypatch.delenv("RTC_KINETIX_LEVELS", raising=False)
+    with pytest.raises(FileNotFoundError, match="levels-dir"):
+        cli.main(["kinetix", "run", "--preset", "smoke", "--out", str(tmp_path)])
+    if LEVELS_DIR.is_dir():
+        with pytest.raises(ValueError, match="one of the paper's"):
+            cli.main(
+                [
+                    "kinetix",
+                    "run",
+                    "--preset",
+                    "smoke",
+                    "--levels",
+                    "moon",
+                    "--levels-dir",
+                    str(LEVELS_DIR),
+                    "--out",
+                    str(tmp_path),
+                ]
+            )

@@ -1,0 +1,59 @@
+"""PPO-RPO on a toy task with a known optimum (no Kinetix needed): it must learn it."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtc.kinetix.ppo import ExpertResult, PPOConfig, actor_mean, survivors, train_experts
+
+
+class _State(NamedTuple):
+    t: jax.Array
+    goal: jax.Array
+
+
+class Reach:
+    """Each episode asks for a hidden goal action (shown in the features); reward -||a - goal||^2."""
+
+    name, feature_dim, action_dim = "reach", 2, 2
+
+    def reset(self, key):
+        return _State(jnp.int32(0), jax.random.uniform(key, (2,), minval=-0.5, maxval=0.5)), jnp.zeros(2)
+
+    def features(self, state):
+        return state.goal
+
+    def transition(self, key, state, action):
+        err = jnp.sum((action - state.goal) ** 2)
+        done = state.t >= 7
+        return _State(state.t + 1, state.goal), jnp.zeros(2), -err, done, done & (err < 0.05)
+
+
+def test_ppo_learns_a_goal_conditioned_action():
+    task = Reach()
+    cfg = PPOConfig(
+        seeds=2, num_envs=16, rollout_steps=32, total_steps=16 * 32 * 60, minibatches=4, width=32, eval_window=3
+    )
+    result = train_experts(task, cfg, progress=False)
+    assert result.history.shape == (60, 2)
+    goals = jnp.array([[0.3, -0.2], [-0.4, 0.1]])
+    for seed in range(2):
+        params = jax.tree.map(lambda p, seed=seed: p[seed], result.best_params)
+        err = float(jnp.abs(jax.vmap(lambda g, params=params: actor_mean(params, g))(goals) - goals).max())
+        assert err < 0.15, (seed, err)
+    assert float(result.best_params["log_std"].mean()) < -0.5  # it grew surer than at init
+    assert np.nanmean(result.history[-5:]) > np.nanmean(result.history[:5])  # it learned
+
+
+def test_survivors_keep_the_seeds_over_threshold():
+    params = {"w": jnp.arange(3.0)}
+    kept, idx = survivors(ExpertResult(params, np.array([0.2, 0.7, 0.9]), np.zeros((1, 3))), 0.5)
+    assert idx.tolist() == [1, 2] and kept["w"].tolist() == [1.0, 2.0]
+
+
+def test_bad_minibatch_split_is_refused():
+    with pytest.raises(ValueError, match="minibatches"):
+        PPOConfig(num_envs=3, rollout_steps=5, minibatches=4)
