@@ -87,6 +87,7 @@ def _realtime(args: argparse.Namespace) -> None:
         min_execution_horizon=args.min_execution_horizon,
         remote=args.remote,
         preset=args.preset,
+        levels_dir=args.levels_dir,
     )
     out = Path(args.out)
     episodes = realtime.run(cfg, out)
@@ -148,7 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve.set_defaults(func=_serve)
 
     rt = sub.add_parser("realtime", help="wall-clock closed loop: simulator at 1/dt Hz, real threads, injected latency")
-    rt.add_argument("--task", default="obstacle")
+    rt.add_argument(
+        "--task", default="obstacle", help="a suite task, or kinetix-<level> (experts from rtc kinetix run)"
+    )
+    rt.add_argument("--levels-dir", default=None, help="Kinetix level files (or $RTC_KINETIX_LEVELS)")
     rt.add_argument(
         "--methods", default="synchronous,naive,te_sparse,te_dense,rtc,training_time", help="any runtime method"
     )

@@ -42,7 +42,8 @@ class RealtimeConfig:
     episodes: int = 8  # per method and latency
     min_execution_horizon: int = 4  # s_min (synchronous and te_sparse execute this many per chunk)
     remote: bool = False  # run the policy behind `rtc serve` on loopback
-    preset: str = "cpu"  # the `rtc bench` preset whose (cached) policy is used
+    preset: str = "cpu"  # the `rtc bench` (or `rtc kinetix`) preset whose (cached) policy is used
+    levels_dir: str | None = None  # for task="kinetix-<level>": the level files (else $RTC_KINETIX_LEVELS)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -146,10 +147,8 @@ def _breakdown(e: Episode, policy: Any, first_timing: int) -> dict[str, float]:
 
 
 def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
-    from rtc.tasks import get_task
-
-    task = get_task(cfg.task)
     models = _models(cfg, out_dir, log, need_training_time="training_time" in cfg.methods)
+    task = models["task"]
     step_fn = jax.jit(task.step)
     state, _ = task.reset(jax.random.key(0))
     step_fn(jax.random.key(0), state, jnp.zeros(task.action_dim))  # compile the world before its clock starts
@@ -187,17 +186,36 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
     return episodes
 
 
-def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bool) -> dict[str, Any]:
-    """The ``rtc bench`` policies for the task (trained now or loaded from the cache)."""
-    from rtc.bench.pipeline import policy_for
+def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, Any]:
+    """The task and the bench configuration whose cached policy drives it. ``kinetix-<level>``:
+    that level with the experts ``rtc kinetix run --preset <preset>`` trained (they must exist)."""
     from rtc.bench.presets import PRESETS
     from rtc.tasks import get_task
 
-    bench_cfg = dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
-    task = get_task(cfg.task)
+    if not cfg.task.startswith("kinetix-"):
+        return get_task(cfg.task), dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
+    from rtc.kinetix.env import KinetixTask
+    from rtc.kinetix.levels import levels_dir
+    from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
+    from rtc.kinetix.pipeline import experts_for
+
+    level, preset, folder = cfg.task.removeprefix("kinetix-"), KINETIX_PRESETS[cfg.preset], levels_dir(cfg.levels_dir)
+    params, fingerprint, _ = experts_for(level, preset, folder, out_dir, log=log)
+    if params is None:
+        raise ValueError(f"no expert reached the '{cfg.preset}' preset's threshold on {level}: no policy to run")
+    task = KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint)
+    return task, dataclasses.replace(preset.bench, tasks=(task.name,))
+
+
+def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bool) -> dict[str, Any]:
+    """The task and its ``rtc bench`` policies (trained now or loaded from the cache)."""
+    from rtc.bench.pipeline import policy_for
+
+    task, bench_cfg = _task_and_bench(cfg, out_dir, log)
     out: dict[str, Any] = {
         "horizon": bench_cfg.horizon,
         "bench_cfg": bench_cfg,
+        "task": task,
         "obs0": task.reset(jax.random.key(0))[1],
     }
     out["policy"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
@@ -362,11 +380,10 @@ def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> li
     from rtc.bench.engine import METHOD_SPECS, make_rollout_fn
     from rtc.bench.stats import wilson_interval
     from rtc.models import as_velocity_fn
-    from rtc.tasks import get_task
 
-    task = get_task(cfg.task)
     rows_in = [r for r in summary(episodes) if r["method"] in METHOD_SPECS and r["method"] != "synchronous"]
     models = _models(cfg, out_dir, lambda *_: None, any(r["method"] == "training_time" for r in rows_in))
+    task = models["task"]
     h, rows, fns = models["horizon"], [], {}
     for r in rows_in:
         apply, params = as_velocity_fn(_model_for(models, r["method"]))
