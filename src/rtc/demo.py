@@ -17,6 +17,7 @@ import numpy as np
 
 import rtc
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc
+from rtc.plotting import pyplot, save
 from rtc.testing import GaussianMixtureField, obstacle_field
 
 METHODS = ("naive", "rtc", "hard", "inpaint", "bid")
@@ -103,10 +104,7 @@ def format_table(result: DemoResult) -> str:
 
 def plot(result: DemoResult, path: Path, example: int = 0) -> None:
     """Figure-4-style picture: the previous chunk, the frozen region, each method's new chunk, the mask."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     cfg = result.config
     d, s, h = cfg.inference_delay, cfg.execution_horizon, cfg.horizon
@@ -126,10 +124,8 @@ def plot(result: DemoResult, path: Path, example: int = 0) -> None:
     axw.set_ylabel("mask W")
     axw.set_xlabel("index in new chunk")
     axw.legend(fontsize=8)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save(fig, path, dpi=120)
 
 
 CLOSED_LOOP_METHODS = ("naive", "rtc", "hard", "inpaint", "bid", "te_sparse", "te_dense", "synchronous")
@@ -183,10 +179,7 @@ def format_closed_loop(summary: dict[str, dict[str, float]]) -> str:
 
 
 def plot_traces(traces: dict[str, np.ndarray], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for method, y in traces.items():
@@ -195,9 +188,7 @@ def plot_traces(traces: dict[str, np.ndarray], path: Path) -> None:
     axes[0].set(title="executed lateral action (episode 0)", xlabel="control step", ylabel="y")
     axes[1].set(title="its acceleration (2nd difference)", xlabel="control step")
     axes[0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:

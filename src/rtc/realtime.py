@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtc.metrics import episode_metrics
+from rtc.plotting import pyplot, save
 from rtc.runtime import GUIDED_METHODS, METHODS, LatencyInjected, RealTimeController, VelocityPolicy
 
 # acceleration (2nd difference of commanded actions) beyond which a real arm would protective-stop
@@ -306,21 +307,8 @@ def format_summary(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _save(fig: Any, ax: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = summary(episodes)
     written = []
@@ -337,7 +325,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="throughput (successes / s)",
         title="Throughput vs latency (Fig. 6 right)",
     )
-    written.append(_save(fig, ax, out_dir / "realtime_throughput.png"))
+    written.append(save(fig, out_dir / "realtime_throughput.png", ax))
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for method in dict.fromkeys(e.method for e in episodes):
@@ -349,7 +337,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="cumulative successes",
         title="Successes vs time (Fig. 6 left)",
     )
-    written.append(_save(fig, ax, out_dir / "realtime_cumulative.png"))
+    written.append(save(fig, out_dir / "realtime_cumulative.png", ax))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for method in dict.fromkeys(e.method for e in episodes):
@@ -364,10 +352,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(fontsize=7, ncol=3)
     axes[0].set_title(f"One episode per method at +{max(x.latency_ms for x in episodes):.0f} ms (Fig. 1 bottom)")
-    fig.tight_layout()
-    written.append(out_dir / "realtime_traces.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(save(fig, out_dir / "realtime_traces.png"))
     return written
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
+from rtc.plotting import pyplot, save
 
 DEFAULT_BETA = 5.0
 COLORS = {
@@ -82,10 +83,7 @@ def _series(rows: list[dict[str, Any]], x: str) -> dict[str, list[tuple[float, f
 
 
 def _per_task_figure(rows: list[dict[str, Any]], x: str, title: str, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     tasks = sorted({r["task"] for r in rows})
     panels = [*tasks, "average"] if len(tasks) > 1 else tasks
@@ -94,18 +92,12 @@ def _per_task_figure(rows: list[dict[str, Any]], x: str, title: str, path: Path)
         _plot_lines(ax, _series(rows if panel == "average" else [r for r in rows if r["task"] == panel], x), x)
         ax.set_title(panel)
         ax.set_ylim(-0.02, 1.02)
-    axes[0][-1].legend(fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, axes[0][-1])
 
 
 def figures(rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     written = []
     main = main_grid(rows)
@@ -139,24 +131,14 @@ def figures(rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int)
         a2.set(xlabel="beta (guidance clip)", ylabel="max acceleration (mean over rollouts)")
         a1.set_xscale("log")
         a2.set_xscale("log")
-        a1.legend(fontsize=7)
         fig.suptitle("RTC: effect of the guidance clip beta (paper Fig. 7, averaged over tasks)")
-        fig.tight_layout()
-        p = out_dir / "fig7_beta.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save(fig, out_dir / "fig7_beta.png", a1))
     ablation = [r for r in main if r["method"] in ("rtc", "linear", "ones", "hard", "inpaint")]
     if len({r["method"] for r in ablation}) > 2 or any(r["method"] == "inpaint" for r in ablation):
         fig, ax = plt.subplots(figsize=(5, 3.6))
         _plot_lines(ax, _series(ablation, "d"), "d")
         ax.set_title("Mask schedules and Diffuser inpainting (paper Fig. 8)")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out_dir / "fig8_schedules.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save(fig, out_dir / "fig8_schedules.png", ax))
     if core:
         fig, ax = plt.subplots(figsize=(5, 3.6))
         thr: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
@@ -164,12 +146,7 @@ def figures(rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int)
             thr[method].append((d, vals, vals, vals))
         _plot_lines(ax, thr, "d", "successes per 1000 control periods")
         ax.set_title("Throughput (pauses count as time)")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out_dir / "throughput_vs_delay.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save(fig, out_dir / "throughput_vs_delay.png", ax))
     return written
 
 
