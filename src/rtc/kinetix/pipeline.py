@@ -64,7 +64,7 @@ PRESETS = {
         # One seed, a few million PPO steps, ~250k transitions: about 2 h per level on 2 CPU cores.
         KinetixPreset(
             "cpu",
-            ("cartpole_thrust", "h17_unicycle"),
+            ("catapult", "cartpole_thrust"),  # catapult reaches an expert at this scale (README)
             PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=3_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",
