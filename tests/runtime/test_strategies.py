@@ -28,12 +28,30 @@ def test_te_action_is_weighted_mean_of_covering_chunks():
 
 
 def test_registry_covers_the_paper_methods():
-    assert set(METHODS) == {"synchronous", "naive", "te_sparse", "te_dense", "rtc", "hard", "linear", "inpaint", "bid", "training_time"}
+    assert set(METHODS) == {
+        "synchronous",
+        "naive",
+        "te_sparse",
+        "te_dense",
+        "rtc",
+        "hard",
+        "linear",
+        "inpaint",
+        "bid",
+        "training_time",
+    }
     for m in METHODS:
         assert make_strategy(m).name == m
     assert make_strategy("synchronous").blocking
     assert not any(make_strategy(m).blocking for m in METHODS if m != "synchronous")
-    assert {m for m in METHODS if make_strategy(m).uses_prev_chunk} == {"rtc", "hard", "linear", "inpaint", "bid", "training_time"}
+    assert {m for m in METHODS if make_strategy(m).uses_prev_chunk} == {
+        "rtc",
+        "hard",
+        "linear",
+        "inpaint",
+        "bid",
+        "training_time",
+    }
 
 
 def test_delay_estimator_window_max_and_quantile():

@@ -72,7 +72,9 @@ def test_round_trip_equals_in_process_for_the_same_noise():
     want_rtc = VelocityPolicy(field, H, A, method="rtc").infer(np.float32(9.0), prev, 3, 5)
     np.testing.assert_allclose(got_plain, want_plain, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(got_rtc, want_rtc, rtol=1e-6, atol=1e-6)
-    assert not np.allclose(got_rtc, VelocityPolicy(field, H, A, method="naive", seed=1).infer(np.float32(9.0), None, 0, H))
+    assert not np.allclose(
+        got_rtc, VelocityPolicy(field, H, A, method="naive", seed=1).infer(np.float32(9.0), None, 0, H)
+    )
 
 
 def test_unmodified_openpi_client_gets_plain_chunks(server):
