@@ -10,7 +10,8 @@ def test_realtime_small_run(tmp_path):
     cfg = realtime.RealtimeConfig(
         task="obstacle", methods=("synchronous", "rtc"), latencies_ms=(0.0, 40.0), dt=0.01, episodes=2, preset="smoke"
     )
-    episodes = realtime.run(cfg, tmp_path, log=lambda *_: None)
+    models = realtime.load_models(cfg, tmp_path, log=lambda *_: None)
+    episodes = realtime.run(cfg, tmp_path, log=lambda *_: None, models=models)
     assert len(episodes) == 2 * 2 * 2
     for e in episodes:  # the simulator advanced one step per dt of wall time (sleeps never end early)
         assert (e.steps - 1) * cfg.dt <= e.wall_s < 3 * e.steps * cfg.dt + 1.0
@@ -25,7 +26,7 @@ def test_realtime_small_run(tmp_path):
     rows = realtime.summary(episodes)
     assert {r["method"] for r in rows} == {"synchronous", "rtc"}
     assert "injected" in realtime.format_breakdown(rows)
-    agree = realtime.agreement(cfg, episodes, tmp_path)
+    agree = realtime.agreement(cfg, episodes, tmp_path, models)
     assert len(agree) == 2  # synchronous is not comparable: on the simulated clock the world waits
     assert all(0 <= r["sim"] <= 1 for r in agree if r["latency_ms"] == 0.0)
     assert all(r["sim"] is None for r in agree if r["d"] > 4)  # d > H/2: not comparable, not clamped

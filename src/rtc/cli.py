@@ -90,13 +90,14 @@ def _realtime(args: argparse.Namespace) -> None:
         levels_dir=args.levels_dir,
     )
     out = Path(args.out)
-    episodes = realtime.run(cfg, out)
+    models = realtime.load_models(cfg, out)
+    episodes = realtime.run(cfg, out, models=models)
     rows = realtime.summary(episodes)
     print(realtime.format_summary(rows))
     print("latency per inference by component (ms, the paper's Table 2):")
     print(realtime.format_breakdown(rows))
     print("compared with the simulated clock at the observed delay:")
-    print(realtime.format_agreement(realtime.agreement(cfg, episodes, out)))
+    print(realtime.format_agreement(realtime.agreement(cfg, episodes, out, models)))
     for p in realtime.plots(episodes, out, cfg.dt):
         print(f"wrote {p}")
 

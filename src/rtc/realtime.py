@@ -133,22 +133,17 @@ def _breakdown(e: Episode, policy: Any, first_timing: int) -> dict[str, float]:
     """The paper's Table 2 for one episode: mean ms per (non-warm-up) inference by component."""
     timings = getattr(policy, "timings", None)
     if timings is not None:  # remote: the server's and the client's clocks
-        ts = timings[first_timing + 1 :] or timings[first_timing:]
-        return {
-            "model": float(np.mean([t.server["infer_ms"] for t in ts])),
-            "queue": float(np.mean([t.server["queue_ms"] for t in ts])),
-            "network": float(np.mean([t.network_ms for t in ts])),
-            "injected": float(np.mean([t.injected_client_ms for t in ts])),
-            "other": float(np.mean([t.server["decode_ms"] + t.server["encode_ms"] for t in ts])),
-            "total": float(np.mean([t.round_trip_ms for t in ts])),
-        }
+        parts = [t.components() for t in timings[first_timing + 1 :] or timings[first_timing:]]
+        return {k: float(np.mean([p[k] for p in parts])) for k in BREAKDOWN}
     total = float(np.mean(e.latency_s) * 1e3) if e.latency_s else 0.0
     return {"model": max(total - e.latency_ms, 0.0), "queue": 0.0, "network": 0.0, "injected": e.latency_ms,
             "other": 0.0, "total": total}  # fmt: skip
 
 
-def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> list[Episode]:
-    models = _models(cfg, out_dir, log, need_training_time="training_time" in cfg.methods)
+def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print, models: dict[str, Any] | None = None) -> list[Episode]:
+    """Every method x latency x episode on the wall clock. ``models``: from ``load_models`` (loaded
+    here when not given; pass the same dict to ``agreement`` to load the policies once)."""
+    models = models if models is not None else load_models(cfg, out_dir, log)
     task = models["task"]
     step_fn = jax.jit(task.step)
     state, _ = task.reset(jax.random.key(0))
@@ -208,8 +203,9 @@ def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, 
     return task, dataclasses.replace(preset.bench, tasks=(task.name,))
 
 
-def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bool) -> dict[str, Any]:
-    """The task and its ``rtc bench`` policies (trained now or loaded from the cache)."""
+def load_models(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> dict[str, Any]:
+    """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
+    training-time twin only when ``cfg.methods`` asks for it."""
     from rtc.bench.pipeline import policy_for
 
     task, bench_cfg = _task_and_bench(cfg, out_dir, log)
@@ -220,7 +216,7 @@ def _models(cfg: RealtimeConfig, out_dir: Path, log: Any, need_training_time: bo
         "obs0": task.reset(jax.random.key(0))[1],
     }
     out["policy"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
-    if need_training_time:
+    if "training_time" in cfg.methods:
         tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
         out["training_time"] = policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=tt)[0]
     return out
@@ -356,7 +352,9 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
     return written
 
 
-def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> list[dict[str, Any]]:
+def agreement(
+    cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path, models: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Simulated-clock solve rate (and Wilson interval) at the median delay the wall clock produced.
 
     Rows whose wall-clock delay exceeds ``H/2`` get ``sim = None`` (the simulated protocol needs
@@ -367,7 +365,7 @@ def agreement(cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path) -> li
     from rtc.models import as_velocity_fn
 
     rows_in = [r for r in summary(episodes) if r["method"] in METHOD_SPECS and r["method"] != "synchronous"]
-    models = _models(cfg, out_dir, lambda *_: None, any(r["method"] == "training_time" for r in rows_in))
+    models = models if models is not None else load_models(cfg, out_dir, lambda *_: None)
     task = models["task"]
     h, rows, fns = models["horizon"], [], {}
     for r in rows_in:

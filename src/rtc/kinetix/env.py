@@ -121,7 +121,7 @@ class KinetixTask:
         self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
         self.fingerprint = fingerprint
         self.num_experts = 0 if expert_params is None else int(jax.tree.leaves(expert_params)[0].shape[0])
-        self.env, self.params, self.static = make_env()
+        self.env, self.params, _ = make_env()
         self.start = load_level(level, levels_dir)
         self.obs_dim = int(self.env.get_obs(self.start).shape[0])
         self.feature_dim = HISTORY * (self.obs_dim + self.action_dim)

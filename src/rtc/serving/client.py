@@ -34,6 +34,17 @@ class CallTiming:
         )
         return self.round_trip_ms - self.injected_client_ms - accounted
 
+    def components(self) -> dict[str, float]:
+        """The paper's Table 2 for this call, in ms: model / queue / network / injected / other / total."""
+        return {
+            "model": self.server["infer_ms"],
+            "queue": self.server["queue_ms"],
+            "network": self.network_ms,
+            "injected": self.injected_client_ms + self.server.get("injected_ms", 0.0),
+            "other": self.server["decode_ms"] + self.server["encode_ms"],
+            "total": self.round_trip_ms,
+        }
+
 
 class RemotePolicy:
     """``infer(obs, prev_chunk, d, s)`` over the network. ``method`` is sent with every RTC request."""
@@ -120,14 +131,10 @@ class RemotePolicy:
 def timing_table(timings: list[CallTiming], skip_first: int = 1) -> str:
     """The paper's Table 2 (model / network / other / total, mean +- std in ms) for a run."""
     rows = timings[skip_first:] or timings
-    cols = {
-        "Model": [t.server["infer_ms"] for t in rows],
-        "Queue": [t.server["queue_ms"] for t in rows],
-        "Network": [t.network_ms for t in rows],
-        "Injected": [t.injected_client_ms + t.server.get("injected_ms", 0.0) for t in rows],
-        "Other (encode/decode)": [t.server["decode_ms"] + t.server["encode_ms"] for t in rows],
-        "Total": [t.round_trip_ms for t in rows],
-    }
+    labels = {"model": "Model", "queue": "Queue", "network": "Network", "injected": "Injected",
+              "other": "Other (encode/decode)", "total": "Total"}  # fmt: skip
+    parts = [t.components() for t in rows]
+    cols = {label: [p[key] for p in parts] for key, label in labels.items()}
     lines = [f"{'component':<22} {'time (ms)':>18}"]
     lines += [f"{k:<22} {np.mean(v):>9.2f} +- {np.std(v):>5.2f}" for k, v in cols.items()]
     return "\n".join(lines)
