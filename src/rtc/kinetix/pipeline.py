@@ -2,7 +2,8 @@
 
 Stages and their caches (under ``out/``):
 1. experts: ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
-   stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions);
+   stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions); while
+   PPO runs, ``ppo-checkpoint.msgpack`` there (every 25 updates), from which a killed run resumes;
 2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
    hash includes the experts' hash;
 3. sweep: ``results-<preset>.csv``, appended cell by cell, then the same figures and summary as
@@ -120,15 +121,19 @@ def experts_for(
         log(f"[{level}] reusing experts in {folder} (survivors {meta['survivors']} of {preset.ppo.seeds})")
     else:
         t0 = time.perf_counter()
-        result = train_experts(task, preset.ppo, progress=progress)
+        folder.mkdir(parents=True, exist_ok=True)
+        checkpoint = folder / "ppo-checkpoint.msgpack"  # resumed if a run was killed; removed when done
+        if checkpoint.exists():
+            log(f"[{level}] resuming PPO from {checkpoint}")
+        result = train_experts(task, preset.ppo, progress=progress, checkpoint=checkpoint)
         params, keep = survivors(result, preset.ppo.success_threshold)
         meta = {"level": level, "ppo": dataclasses.asdict(preset.ppo), "best_solve_rate": result.best_solve_rate.tolist(),
                 "survivors": keep.tolist(), "history": np.nan_to_num(result.history, nan=-1).tolist(),
                 "seconds": time.perf_counter() - t0, "versions": versions()}  # fmt: skip
-        folder.mkdir(parents=True, exist_ok=True)
         if len(keep):
             params_path.write_bytes(serialization.to_bytes(params))
         meta_path.write_text(json.dumps(meta, indent=1))
+        checkpoint.unlink()
         log(f"[{level}] PPO: best training solve rate per seed {np.round(result.best_solve_rate, 3).tolist()} "
             f"in {meta['seconds']:.0f}s; {len(keep)} of {preset.ppo.seeds} reach {preset.ppo.success_threshold}")  # fmt: skip
     n = len(meta["survivors"])

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax import serialization
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,10 +178,35 @@ def _select(mask: jax.Array, new: Any, old: Any) -> Any:
     return jax.tree.map(lambda n, o: jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
 
 
-def train_experts(task: Any, cfg: PPOConfig, progress: bool = True) -> ExpertResult:
-    """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters."""
+def _save(path: Path, tree: Any) -> None:
+    """Atomically: a run killed while writing keeps its previous checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(serialization.to_bytes(tree))
+    tmp.replace(path)
+
+
+def train_experts(
+    task: Any,
+    cfg: PPOConfig,
+    progress: bool = True,
+    checkpoint: Path | None = None,
+    checkpoint_every: int = 25,
+    until: int | None = None,
+) -> ExpertResult:
+    """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters.
+
+    ``checkpoint``: a file to resume from (when it exists) and to save to every ``checkpoint_every``
+    updates and at the end; it must belong to the same task and ``cfg`` (the pipeline keys its folder
+    by both). ``until``: stop after this many updates in all (default ``cfg.updates``), for
+    time-sliced runs that resume later.
+    """
     from tqdm.auto import tqdm
 
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    last = cfg.updates if until is None else until
+    if not 0 <= last <= cfg.updates:
+        raise ValueError(f"until must be in [0, {cfg.updates}] (cfg.updates), got {until}")
     keys = jax.random.split(jax.random.key(cfg.seed), cfg.seeds)
     update, tx = make_update(task, cfg)
 
@@ -192,25 +219,48 @@ def train_experts(task: Any, cfg: PPOConfig, progress: bool = True) -> ExpertRes
     step = jax.jit(jax.vmap(update))
     best = params
     best_rate = np.full(cfg.seeds, -np.inf)  # the first update always sets a best (no episode ended: 0)
-    window: list[np.ndarray] = []
-    history = []
-    bar = tqdm(range(cfg.updates), desc=f"PPO {task.name}", disable=not progress, dynamic_ncols=True)
+    window = np.zeros((0, 2, cfg.seeds))  # [<= eval_window, (episodes, successes), seeds]
+    history = np.zeros((0, cfg.seeds))
+    start = 0
+    if checkpoint is not None and checkpoint.exists():
+        raw = serialization.msgpack_restore(checkpoint.read_bytes())
+        params, opt_state, state, best = (
+            serialization.from_state_dict(template, raw[name])
+            for template, name in ((params, "params"), (opt_state, "opt_state"), (state, "state"), (best, "best"))
+        )
+        best_rate, start = np.asarray(raw["best_rate"]), int(raw["update"])
+        window = np.asarray(raw["window"]).reshape(-1, 2, cfg.seeds)
+        history = np.asarray(raw["history"]).reshape(-1, cfg.seeds)
+
+    def save(u: int) -> None:
+        if checkpoint is not None:
+            tree = {"update": u, "params": params, "opt_state": opt_state, "state": state, "best": best,
+                    "best_rate": best_rate, "window": window, "history": history}  # fmt: skip
+            _save(checkpoint, jax.device_get(tree))
+
+    bar = tqdm(
+        range(start, last), desc=f"PPO {task.name}", disable=not progress, dynamic_ncols=True, initial=start,
+        total=cfg.updates,
+    )  # fmt: skip
     for u in bar:
         params, opt_state, state, m = step(
             params, opt_state, state, jax.random.split(jax.random.fold_in(keys[0], u + 1), cfg.seeds)
         )
-        episodes, successes = np.asarray(m["episodes"]), np.asarray(m["successes"])
-        window = [*window, np.stack([episodes, successes])][-cfg.eval_window :]
-        ep_sum, ok_sum = np.sum(window, axis=0)
+        window = np.concatenate([window, np.stack([np.asarray(m["episodes"]), np.asarray(m["successes"])])[None]])
+        window = window[-cfg.eval_window :]
+        ep_sum, ok_sum = window.sum(axis=0)
         rate = np.where(ep_sum > 0, ok_sum / np.maximum(ep_sum, 1), np.nan)
-        history.append(rate)
+        history = np.concatenate([history, rate[None]])
         improved = np.nan_to_num(rate, nan=0.0) > best_rate
         if improved.any():
             best = _select(jnp.asarray(improved), params, best)
             best_rate = np.where(improved, np.nan_to_num(rate, nan=0.0), best_rate)
         bar.set_postfix(solve=" ".join(f"{r:.2f}" for r in np.nan_to_num(rate)), best=f"{best_rate.max():.2f}")
+        if (u + 1) % checkpoint_every == 0 and u + 1 < last:
+            save(u + 1)
     bar.close()
-    return ExpertResult(best, best_rate, np.asarray(history))
+    save(max(start, last))
+    return ExpertResult(best, best_rate, history)
 
 
 def survivors(result: ExpertResult, threshold: float) -> tuple[Any, np.ndarray]:
