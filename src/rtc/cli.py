@@ -41,7 +41,7 @@ def _bench(args: argparse.Namespace) -> None:
         cfg = dc.replace(cfg, tasks=tuple(args.tasks.split(",")))
     if args.rollouts:
         cfg = dc.replace(cfg, rollouts=args.rollouts)
-    run_bench(cfg, Path(args.out), progress=not args.no_progress)
+    run_bench(cfg, Path(args.out), progress=not args.no_progress, devices=args.devices)
 
 
 def _kinetix(args: argparse.Namespace) -> None:
@@ -57,8 +57,8 @@ def _kinetix(args: argparse.Namespace) -> None:
     if args.stage == "train-expert":
         folder = levels_dir(args.levels_dir)
         for level in levels or preset.levels:
-            pipeline.experts_for(level, preset, folder, out, progress)
-    elif pipeline.run(preset, args.levels_dir, out, levels, progress) is None:
+            pipeline.experts_for(level, preset, folder, out, progress, devices=args.devices)
+    elif pipeline.run(preset, args.levels_dir, out, levels, progress, devices=args.devices) is None:
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")
 
 
@@ -102,6 +102,12 @@ def _realtime(args: argparse.Namespace) -> None:
         print(f"wrote {p}")
 
 
+_DEVICES = (
+    "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (default); results do not depend "
+    "on it. On a CPU: XLA_FLAGS=--xla_force_host_platform_device_count=2 makes 2"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -122,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
     bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
+    bench.add_argument("--devices", type=int, default=0, help=_DEVICES)
     bench.set_defaults(func=_bench)
 
     kin = sub.add_parser("kinetix", help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep")
@@ -136,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     kin.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
     kin.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     kin.add_argument("--no-progress", action="store_true", help="no progress bars")
+    kin.add_argument("--devices", type=int, default=0, help=_DEVICES)
     kin.set_defaults(func=_kinetix)
 
     serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")

@@ -7,6 +7,7 @@
   obstacle either above or below (50/50), observed through its phase (the control step).
 - ``NonlinearField``: a fixed random tanh MLP over the whole chunk, whose Jacobian is dense
   across the horizon; the exact-VJP tests use it.
+- ``Reach``: a toy RL task with a known optimum (act the goal shown in the features), for PPO.
 
 Parameters are NumPy arrays so other backends (torch) can rebuild the same fields.
 """
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -146,3 +147,28 @@ def perturb(params: Any, seed: int = 0, scale: float = 0.2) -> Any:
     return jax.tree.unflatten(
         tree, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
     )
+
+
+class ReachState(NamedTuple):
+    t: jax.Array
+    goal: jax.Array
+
+
+class Reach:
+    """Each 8-step episode asks for a hidden goal action (shown in the features); reward
+    ``-||a - goal||^2``, success ``||a - goal||^2 < 0.05`` at the end. The PPO task interface."""
+
+    name, feature_dim, action_dim = "reach", 2, 2
+
+    def reset(self, key: jax.Array) -> tuple[ReachState, jax.Array]:
+        return ReachState(jnp.int32(0), jax.random.uniform(key, (2,), minval=-0.5, maxval=0.5)), jnp.zeros(2)
+
+    def features(self, state: ReachState) -> jax.Array:
+        return state.goal
+
+    def transition(
+        self, key: jax.Array, state: ReachState, action: jax.Array
+    ) -> tuple[ReachState, jax.Array, jax.Array, jax.Array, jax.Array]:
+        err = jnp.sum((action - state.goal) ** 2)
+        done = state.t >= 7
+        return ReachState(state.t + 1, state.goal), jnp.zeros(2), -err, done, done & (err < 0.05)

@@ -1,7 +1,5 @@
 """PPO-RPO on a toy task with a known optimum (no Kinetix needed): it must learn it."""
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,28 +7,7 @@ import pytest
 from flax import serialization
 
 from rtc.kinetix.ppo import ExpertResult, PPOConfig, actor_mean, survivors, train_experts
-
-
-class _State(NamedTuple):
-    t: jax.Array
-    goal: jax.Array
-
-
-class Reach:
-    """Each episode asks for a hidden goal action (shown in the features); reward -||a - goal||^2."""
-
-    name, feature_dim, action_dim = "reach", 2, 2
-
-    def reset(self, key):
-        return _State(jnp.int32(0), jax.random.uniform(key, (2,), minval=-0.5, maxval=0.5)), jnp.zeros(2)
-
-    def features(self, state):
-        return state.goal
-
-    def transition(self, key, state, action):
-        err = jnp.sum((action - state.goal) ** 2)
-        done = state.t >= 7
-        return _State(state.t + 1, state.goal), jnp.zeros(2), -err, done, done & (err < 0.05)
+from rtc.testing import Reach
 
 
 def test_ppo_learns_a_goal_conditioned_action():

@@ -28,8 +28,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh
 
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc, sample_training_time
+from rtc.sharding import split_leading
 from rtc.tasks.base import Task
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
@@ -101,11 +103,17 @@ def make_rollout_fn(
     bid_mode_size: int = 3,
     ensemble_decay: float = 0.01,
     record_actions: bool = False,
+    mesh: Mesh | None = None,
 ) -> Callable[..., Any]:
     """``fn(params, weak_params, key, d, s, beta, num_steps) -> RolloutStats`` (jitted); with
-    ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])`` instead."""
+    ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])`` instead.
+
+    ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
+    scalars stay replicated."""
     if method not in METHOD_SPECS:
         raise ValueError(f"method must be one of {tuple(METHOD_SPECS)}, got {method!r}")
+    if mesh is not None and num_rollouts % mesh.size:
+        raise ValueError(f"num_rollouts ({num_rollouts}) must be divisible by the mesh's {mesh.size} devices")
     spec = METHOD_SPECS[method]
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
 
@@ -149,6 +157,12 @@ def make_rollout_fn(
             elapsed=zeros, pauses=zeros, vmax=jnp.zeros((n, 3)), vsq=jnp.zeros((n, 3)), vcount=jnp.zeros((n, 3)),
             jmax=zeros, jsum=zeros, jcount=zeros,
         )  # fmt: skip
+        shared = ("starts", "lands", "newest", "shown")  # the schedule, one value for all rollouts
+
+        def split(c: dict[str, Any]) -> dict[str, Any]:
+            return c | split_leading({k: v for k, v in c.items() if k not in shared}, mesh)
+
+        carry = split(carry)
 
         def infer(c: dict[str, Any], t: jax.Array) -> dict[str, Any]:
             prev = shift_chunk(c["buf"][:, c["newest"]], t - c["starts"][c["newest"]])
@@ -202,7 +216,7 @@ def make_rollout_fn(
                 jmax=jnp.where(running & switched, jnp.maximum(c["jmax"], jump), c["jmax"]),
                 jsum=c["jsum"] + (running & switched) * jump, jcount=c["jcount"] + (running & switched),
             )  # fmt: skip
-            return c, (action, running) if record_actions else None
+            return split(c), (action, running) if record_actions else None
 
         c, trace = jax.lax.scan(step, carry, jnp.arange(task.max_steps))
         rms = jnp.sqrt(c["vsq"] / jnp.maximum(c["vcount"], 1))

@@ -80,12 +80,20 @@ def policy_for(
 
 
 def run_bench(
-    cfg: BenchConfig, out_dir: Path, progress: bool = True, log: Any = print, tasks: list[Task] | None = None
+    cfg: BenchConfig,
+    out_dir: Path,
+    progress: bool = True,
+    log: Any = print,
+    tasks: list[Task] | None = None,
+    devices: int = 1,
 ) -> Path:
     """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
 
-    ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` (the Kinetix levels)."""
+    ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` (the Kinetix levels).
+    ``devices``: split the sweep's rollouts over this many local devices (0: all; results do not
+    depend on it, so it is not part of the config)."""
     from rtc.bench import report
+    from rtc.sharding import batch_mesh
 
     if tasks is not None:
         cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks))
@@ -105,12 +113,13 @@ def run_bench(
             tt_cfg = dataclasses.replace(cfg.train, training_time_max_delay=max(cfg.delays))
             tt_params = as_velocity_fn(policy_for(cfg, task, out_dir, progress, log, tt_cfg)[0])[1]
             groups.append(([c for c in cells if c.method == "training_time"], tt_params))
+        mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
         bar = _bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()
         rows = []
         for group, group_params in groups:
             rows += run_cells(task, apply, group_params, weak_params, group, csv_path, cfg.horizon, cfg.rollouts,
-                              cfg.bid_samples, on_row=lambda _row, bar=bar: bar.update(1))  # fmt: skip
+                              cfg.bid_samples, on_row=lambda _row, bar=bar: bar.update(1), mesh=mesh)  # fmt: skip
         bar.close()
         log(
             f"[{name}] swept {len(rows)} new cells ({len(cells) - len(rows)} already in the CSV) in {time.perf_counter() - t0:.1f}s"

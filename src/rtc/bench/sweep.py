@@ -11,6 +11,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
 from rtc.bench.engine import METHOD_SPECS, RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
@@ -110,8 +111,10 @@ def run_cells(
     rollouts: int,
     bid_samples: int,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    mesh: Mesh | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every cell not already in ``csv_path``; one compilation per method."""
+    """Run every cell not already in ``csv_path``; one compilation per method; ``mesh`` splits the
+    rollouts over devices."""
     todo = [c for c in cells if c.key() not in done_keys(csv_path)]
     rows = []
     fns: dict[str, Callable[..., RolloutStats]] = {}
@@ -122,7 +125,7 @@ def run_cells(
             raise ValueError(f"cell {cell}: s must satisfy max(1, d) <= s <= H - d = {horizon - cell.d}")
         if cell.method not in fns:
             fns[cell.method] = make_rollout_fn(
-                task, apply, cell.method, horizon, task.action_dim, rollouts, bid_samples
+                task, apply, cell.method, horizon, task.action_dim, rollouts, bid_samples, mesh=mesh
             )
         t0 = time.perf_counter()
         stats = fns[cell.method](

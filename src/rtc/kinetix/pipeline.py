@@ -28,6 +28,7 @@ from rtc.bench.presets import BenchConfig
 from rtc.kinetix.levels import LEVELS
 from rtc.kinetix.ppo import PPOConfig, init_params, survivors, train_experts
 from rtc.models import MixerConfig
+from rtc.sharding import batch_mesh
 from rtc.training import TrainConfig
 
 
@@ -106,9 +107,16 @@ def _hash(obj: Any) -> str:
 
 
 def experts_for(
-    level: str, preset: KinetixPreset, levels_dir: Any, out_dir: Path, progress: bool = True, log: Any = print
+    level: str,
+    preset: KinetixPreset,
+    levels_dir: Any,
+    out_dir: Path,
+    progress: bool = True,
+    log: Any = print,
+    devices: int = 1,
 ) -> tuple[Any, str, dict[str, Any]]:
-    """``(stacked survivor params or None, fingerprint, meta)``, trained now or loaded from the cache."""
+    """``(stacked survivor params or None, fingerprint, meta)``, trained now or loaded from the cache;
+    ``devices`` (0: all local ones) split the PPO seeds."""
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
@@ -125,7 +133,8 @@ def experts_for(
         checkpoint = folder / "ppo-checkpoint.msgpack"  # resumed if a run was killed; removed when done
         if checkpoint.exists():
             log(f"[{level}] resuming PPO from {checkpoint}")
-        result = train_experts(task, preset.ppo, progress=progress, checkpoint=checkpoint)
+        mesh = batch_mesh("seeds", preset.ppo.seeds, devices, log)
+        result = train_experts(task, preset.ppo, progress=progress, checkpoint=checkpoint, mesh=mesh)
         params, keep = survivors(result, preset.ppo.success_threshold)
         meta = {"level": level, "ppo": dataclasses.asdict(preset.ppo), "best_solve_rate": result.best_solve_rate.tolist(),
                 "survivors": keep.tolist(), "history": np.nan_to_num(result.history, nan=-1).tolist(),
@@ -151,8 +160,10 @@ def run(
     levels: tuple[str, ...] | None = None,
     progress: bool = True,
     log: Any = print,
+    devices: int = 1,
 ) -> Path | None:
-    """Every stage for every level; returns the CSV (None when no level reached an expert)."""
+    """Every stage for every level; returns the CSV (None when no level reached an expert).
+    ``devices`` (0: all local ones) split PPO's seeds and the sweep's rollouts."""
     from rtc.bench.pipeline import run_bench
     from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir as resolve
@@ -162,7 +173,7 @@ def run(
     for level in levels or preset.levels:
         if level not in LEVELS:
             raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
-        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log)
+        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices)
         if params is None:
             log(f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "
                 f"'{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})")  # fmt: skip
@@ -170,4 +181,4 @@ def run(
         tasks.append(KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint))
     if not tasks:
         return None
-    return run_bench(preset.bench, out_dir, progress, log, tasks=tasks)
+    return run_bench(preset.bench, out_dir, progress, log, tasks=tasks, devices=devices)

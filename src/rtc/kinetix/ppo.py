@@ -22,6 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import serialization
+from jax.sharding import Mesh
+
+from rtc.sharding import put_leading
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,18 +195,22 @@ def train_experts(
     checkpoint: Path | None = None,
     checkpoint_every: int = 25,
     until: int | None = None,
+    mesh: Mesh | None = None,
 ) -> ExpertResult:
     """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters.
 
     ``checkpoint``: a file to resume from (when it exists) and to save to every ``checkpoint_every``
     updates and at the end; it must belong to the same task and ``cfg`` (the pipeline keys its folder
     by both). ``until``: stop after this many updates in all (default ``cfg.updates``), for
-    time-sliced runs that resume later.
+    time-sliced runs that resume later. ``mesh``: split the seeds over its devices
+    (``rtc.sharding.batch_mesh``; seeds are independent, so nothing is communicated).
     """
     from tqdm.auto import tqdm
 
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if mesh is not None and cfg.seeds % mesh.size:
+        raise ValueError(f"seeds ({cfg.seeds}) must be divisible by the mesh's {mesh.size} devices")
     last = cfg.updates if until is None else until
     if not 0 <= last <= cfg.updates:
         raise ValueError(f"until must be in [0, {cfg.updates}] (cfg.updates), got {until}")
@@ -231,6 +238,7 @@ def train_experts(
         best_rate, start = np.asarray(raw["best_rate"]), int(raw["update"])
         window = np.asarray(raw["window"]).reshape(-1, 2, cfg.seeds)
         history = np.asarray(raw["history"]).reshape(-1, cfg.seeds)
+    params, opt_state, state, best = put_leading((params, opt_state, state, best), mesh)
 
     def save(u: int) -> None:
         if checkpoint is not None:

@@ -1,0 +1,71 @@
+"""Splitting rollouts (sweep) and seeds (PPO) over devices changes no result.
+
+Two CPU devices need ``XLA_FLAGS`` before JAX starts, so the comparison runs in a subprocess.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import pytest
+
+from rtc.sharding import batch_mesh, put_leading, split_leading
+
+SCRIPT = textwrap.dedent(
+    """
+    import flax.nnx as nnx, jax, numpy as np
+    from rtc.bench.engine import make_rollout_fn
+    from rtc.kinetix.ppo import PPOConfig, train_experts
+    from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
+    from rtc.sharding import batch_mesh
+    from rtc.tasks import Obstacle
+    from rtc.testing import Reach, perturb
+
+    assert jax.local_device_count() == 2, jax.devices()
+    task = Obstacle(max_steps=30)
+    model = FlowMixer(task.obs_dim, task.action_dim, MixerConfig(32, 64, 16, 2, 8), rngs=nnx.Rngs(0))
+    apply, params = as_velocity_fn(model)
+    params = perturb(params, seed=1, scale=0.3)
+    mesh = batch_mesh("rollouts", 8)
+    assert mesh is not None and mesh.size == 2
+    logged = []
+    assert batch_mesh("seeds", 3, log=logged.append) is None and "using 1" in logged[0]  # gcd(2, 3) = 1
+    for method in ("rtc", "bid"):
+        args = (params, params, jax.random.key(3), 2, 3, 5.0, 5)
+        one = make_rollout_fn(task, apply, method, 8, task.action_dim, 8, bid_samples=4)(*args)
+        split = make_rollout_fn(task, apply, method, 8, task.action_dim, 8, bid_samples=4, mesh=mesh)(*args)
+        assert len(split.success.sharding.device_set) == 2, split.success.sharding  # it did split
+        np.testing.assert_array_equal(split.success, one.success)
+        np.testing.assert_array_equal(split.elapsed, one.elapsed)
+        np.testing.assert_allclose(split.jump_mean, one.jump_mean, atol=1e-4)
+    cfg = PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 6, minibatches=2, width=16)
+    whole = train_experts(Reach(), cfg, progress=False)
+    split = train_experts(Reach(), cfg, progress=False, mesh=batch_mesh("seeds", 2))
+    np.testing.assert_array_equal(split.history, whole.history)
+    for a, b in zip(jax.tree.leaves(split.best_params), jax.tree.leaves(whole.best_params), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    print("SHARDED OK")
+    """
+)
+
+
+def test_two_devices_give_the_one_device_results():
+    env = os.environ | {"XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "SHARDED OK" in out.stdout, out.stderr[-3000:]
+
+
+def test_one_device_means_no_mesh_and_no_op():
+    assert jax.local_device_count() == 1  # the test process is a plain CPU
+    assert batch_mesh("rollouts", 256) is None
+    tree = {"x": jax.numpy.ones(4)}
+    assert split_leading(tree, None) is tree and put_leading(tree, None) is tree
+
+
+def test_bad_device_counts_are_refused():
+    with pytest.raises(ValueError, match="devices must be in"):
+        batch_mesh("rollouts", 8, devices=5)
+    with pytest.raises(ValueError, match="batch must be"):
+        batch_mesh("rollouts", 0)
