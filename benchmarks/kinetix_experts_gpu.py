@@ -7,7 +7,7 @@ with ``--levels-dir`` or ``$RTC_KINETIX_LEVELS``)::
 
 Per level: ``--seeds`` PPO-RPO seeds vmapped, ``--num-envs`` environments each, ``--steps`` env
 steps per seed; the experts land in the same cache as ``rtc kinetix run`` (``--preset gpu-experts``
-fingerprint), so a later run reuses them. It stops starting new levels once ``--budget-s`` is spent
+fingerprint), so a later run reuses them; with several cards the seeds are split over them. It stops starting new levels once ``--budget-s`` is spent
 and prints, per level, the best training solve rate of each seed and the wall time, so the sizes can
 be tuned to the card. Not run in CI; no GPU was available when it was written, so its default
 sizes are an estimate (a few 10^5 env steps/s on one H100 for 4 x 1024 environments).
@@ -35,6 +35,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=10_000_000, help="env steps per seed and level")
     parser.add_argument("--budget-s", type=float, default=540.0, help="start no new level after this many seconds")
+    parser.add_argument("--devices", type=int, default=0, help="split the seeds over this many GPUs (0: all)")
     args = parser.parse_args()
     ppo = PPOConfig(seeds=args.seeds, num_envs=args.num_envs, rollout_steps=128, total_steps=args.steps)
     preset = KinetixPreset("gpu-experts", LEVELS, ppo, PRESETS["paper"].bench)
@@ -46,7 +47,7 @@ def main() -> None:
             rows.append((level, None, 0.0))
             continue
         t0 = time.perf_counter()
-        _, _, meta = experts_for(level, preset, folder, Path(args.out), progress=True)
+        _, _, meta = experts_for(level, preset, folder, Path(args.out), progress=True, devices=args.devices)
         rows.append((level, meta["best_solve_rate"], time.perf_counter() - t0))
     print(f"\n{'level':<20} {'best solve rate per seed':<36} {'wall s':>8} {'env steps/s':>12}")
     for level, rates, wall in rows:
