@@ -63,10 +63,10 @@ PRESETS = {
                 command="rtc kinetix run --preset smoke",
             ),
         ),
-        # One seed, a few million PPO steps, ~250k transitions: about 2 h per level on 2 CPU cores.
+        # One seed, 3M PPO steps, 1000 expert episodes: ~2.5 h per level (two levels at once on 2 cores).
         KinetixPreset(
             "cpu",
-            ("catapult", "cartpole_thrust"),  # catapult reaches an expert at this scale (README)
+            ("catapult", "hard_lunar_lander"),  # both reach an expert at this scale (README)
             PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=3_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",
