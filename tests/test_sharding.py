@@ -32,6 +32,11 @@ SCRIPT = textwrap.dedent(
     assert mesh is not None and mesh.size == 2
     logged = []
     assert batch_mesh("seeds", 3, log=logged.append) is None and "using 1" in logged[0]  # gcd(2, 3) = 1
+    try:
+        make_rollout_fn(task, apply, "rtc", 8, task.action_dim, 7, mesh=mesh)
+        raise AssertionError("7 rollouts on 2 devices were accepted")
+    except ValueError as e:
+        assert "num_rollouts (7) must be divisible" in str(e), e
     for method in ("rtc", "bid"):
         args = (params, params, jax.random.key(3), 2, 3, 5.0, 5)
         one = make_rollout_fn(task, apply, method, 8, task.action_dim, 8, bid_samples=4)(*args)

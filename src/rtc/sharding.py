@@ -36,6 +36,12 @@ def batch_mesh(axis: str, batch: int, devices: int = 0, log: Any = None) -> Mesh
     return jax.make_mesh((n,), (axis,), axis_types=(jax.sharding.AxisType.Auto,), devices=jax.local_devices()[:n])
 
 
+def check_divisible(name: str, size: int, mesh: Mesh | None) -> None:
+    """A batch axis handed a mesh must split evenly over it (``batch_mesh`` picks such a mesh)."""
+    if mesh is not None and size % mesh.size:
+        raise ValueError(f"{name} ({size}) must be divisible by the mesh's {mesh.size} devices")
+
+
 def split_leading(tree: Any, mesh: Mesh | None) -> Any:
     """Inside ``jit``: constrain every leaf's leading axis to be split over the mesh (no-op without one)."""
     if mesh is None:

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh
 
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc, sample_training_time
-from rtc.sharding import split_leading
+from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
@@ -112,8 +112,7 @@ def make_rollout_fn(
     scalars stay replicated."""
     if method not in METHOD_SPECS:
         raise ValueError(f"method must be one of {tuple(METHOD_SPECS)}, got {method!r}")
-    if mesh is not None and num_rollouts % mesh.size:
-        raise ValueError(f"num_rollouts ({num_rollouts}) must be divisible by the mesh's {mesh.size} devices")
+    check_divisible("num_rollouts", num_rollouts, mesh)
     spec = METHOD_SPECS[method]
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
 

@@ -24,7 +24,7 @@ import optax
 from flax import serialization
 from jax.sharding import Mesh
 
-from rtc.sharding import put_leading
+from rtc.sharding import check_divisible, put_leading
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,8 +209,7 @@ def train_experts(
 
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    if mesh is not None and cfg.seeds % mesh.size:
-        raise ValueError(f"seeds ({cfg.seeds}) must be divisible by the mesh's {mesh.size} devices")
+    check_divisible("seeds", cfg.seeds, mesh)
     last = cfg.updates if until is None else until
     if not 0 <= last <= cfg.updates:
         raise ValueError(f"until must be in [0, {cfg.updates}] (cfg.updates), got {until}")
