@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -38,10 +40,17 @@ def _bench(args: argparse.Namespace) -> None:
 
     cfg = PRESETS[args.preset]
     if args.tasks:
-        cfg = dc.replace(cfg, tasks=tuple(args.tasks.split(",")))
+        names = tuple(args.tasks.split(","))
+        cfg = dc.replace(cfg, tasks=names, control_tasks=tuple(t for t in cfg.control_tasks if t in names))
+        cfg = dc.replace(cfg, tasks=tuple(t for t in names if t not in cfg.control_tasks))
     if args.rollouts:
         cfg = dc.replace(cfg, rollouts=args.rollouts)
-    run_bench(cfg, Path(args.out), progress=not args.no_progress, devices=args.devices)
+    tasks = None
+    if args.task:
+        from rtc.tasks.user import load_task
+
+        tasks = [load_task(spec) for spec in args.task]
+    run_bench(cfg, Path(args.out), progress=not args.no_progress, tasks=tasks, devices=args.devices)
 
 
 def _kinetix(args: argparse.Namespace) -> None:
@@ -103,8 +112,8 @@ def _realtime(args: argparse.Namespace) -> None:
 
 
 _DEVICES = (
-    "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (default); results do not depend "
-    "on it. On a CPU: XLA_FLAGS=--xla_force_host_platform_device_count=2 makes 2"
+    "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (default; on a CPU every core is "
+    "a device unless XLA_FLAGS sets a count); results do not depend on it"
 )
 
 
@@ -125,6 +134,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~15 min on 2 cores), paper, smoke"
     )
     bench.add_argument("--tasks", default="", help="comma-separated subset of the preset's tasks")
+    bench.add_argument(
+        "--task",
+        action="append",
+        default=[],
+        metavar="MODULE:NAME",
+        help="your own task instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
+        "or object with the rtc.tasks.Task attributes); repeat for several",
+    )
     bench.add_argument("--rollouts", type=int, default=0, help="override rollouts per cell")
     bench.add_argument("--out", default="rtc-results", help="output directory (default: rtc-results)")
     bench.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -176,7 +193,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_every_core() -> None:
+    """Make each CPU core a JAX device (before JAX starts), so ``--devices 0`` splits rollouts and
+    PPO seeds over all of them. A no-op once JAX is imported or when ``XLA_FLAGS`` already sets
+    a device count; it does not affect GPUs."""
+    flag = "--xla_force_host_platform_device_count"
+    if "jax" in sys.modules or flag in os.environ.get("XLA_FLAGS", ""):
+        return
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={os.cpu_count() or 1}".strip()
+
+
 def main(argv: Sequence[str] | None = None) -> None:
+    use_every_core()
     args = build_parser().parse_args(argv)
     args.func(args)
 

@@ -8,7 +8,12 @@ paper:
 - the flow time may be per token (``t`` of shape ``[batch]`` or ``[batch, horizon]``), which is
   what training-time RTC needs (clean prefix tokens at t = 1, the rest noisy);
 - every dense layer runs on a 2-D ``[rows, features]`` view: XLA's CPU gradients of 3-D batched
-  matmuls are about 2x slower.
+  matmuls are about 2x slower;
+- the observation is standardised inside the model by statistics of the training data
+  (``ObsNorm`` variables, not trained, saved with the checkpoint), so every consumer (the sweep,
+  the runtime, the server) feeds raw observations and none can forget the normalisation.
+  Actions are *not* normalised: the tasks command forces in [-1, 1], already on the noise's scale,
+  and the guidance weight beta and the soft mask are defined in the action space the paper uses.
 """
 
 from __future__ import annotations
@@ -72,6 +77,10 @@ class MixerBlock(nnx.Module):
         return x + g2 * y
 
 
+class ObsNorm(nnx.Variable):
+    """Observation statistics: data, not parameters (the optimiser and ``with_params`` skip them)."""
+
+
 class FlowMixer(nnx.Module):
     """Velocity field ``v(obs [B, O], x_t [B, H, A], t [B] or [B, H]) -> [B, H, A]``."""
 
@@ -86,6 +95,18 @@ class FlowMixer(nnx.Module):
         zeros = nnx.initializers.zeros_init()
         self.final_ada = nnx.Linear(c, 2 * c, kernel_init=zeros, bias_init=zeros, rngs=rngs)
         self.out_proj = nnx.Linear(c, action_dim, rngs=rngs)
+        # identity until ``set_obs_norm``: a model built by hand behaves as before
+        self.obs_mean = ObsNorm(jnp.zeros(obs_dim))
+        self.obs_std = ObsNorm(jnp.ones(obs_dim))
+
+    def set_obs_norm(self, mean: jax.Array, std: jax.Array) -> None:
+        """Standardise observations by ``mean``/``std`` (``[obs_dim]`` each; std must be > 0)."""
+        mean, std = jnp.asarray(mean, jnp.float32), jnp.asarray(std, jnp.float32)
+        if mean.shape != (self.obs_dim,) or std.shape != (self.obs_dim,):
+            raise ValueError(f"mean and std must be [obs_dim={self.obs_dim}], got {mean.shape} and {std.shape}")
+        if not bool(jnp.all(std > 0)):
+            raise ValueError("std must be > 0 in every observation dimension")
+        self.obs_mean.value, self.obs_std.value = mean, std
 
     def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
         b, h, a = x_t.shape
@@ -98,6 +119,7 @@ class FlowMixer(nnx.Module):
         t = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))).astype(jnp.float32)
         cond = time_embedding(t, self.cfg.channel_dim)
         cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
+        obs = (obs.astype(jnp.float32) - self.obs_mean.value) / self.obs_std.value
         tokens = jnp.concatenate([x_t.astype(jnp.float32), jnp.broadcast_to(obs[:, None], (b, h, self.obs_dim))], -1)
         x = dense(self.in_proj, tokens)
         for block in self.blocks:

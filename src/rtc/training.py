@@ -2,16 +2,36 @@
 
 ``collect`` rolls the task's scripted expert closed-loop with the task's action noise and keeps,
 for every visited step, the observation and the next H *commanded* expert actions (padded with the
-last one after the episode ends). ``train`` fits ``FlowMixer`` with
-``x_t = (1 - t) noise + t action`` and target ``action - noise``, AdamW, a progress bar, a
-snapshot of the weights after chosen epochs (the weak BID policy is an early one), deterministic
-under its seed. Checkpoints are Flax msgpack files of the parameters plus a JSON sidecar.
+last one after the episode ends), until it has the requested number of transitions.
+
+``train`` is one recipe for every task (nothing in it is tuned per task), the standard one for
+flow and diffusion policies:
+
+- **observation normalisation** from the training data (mean and standard deviation per
+  dimension, the standard deviation floored so that a constant feature is not blown up), stored
+  inside the model and its checkpoint (``rtc.models.ObsNorm``): no consumer can forget it;
+- **a budget in gradient steps**, not epochs, so that every task gets the same compute whatever
+  its episode length; an "epoch" below is one pass over the training transitions;
+- **AdamW with linear warm-up and cosine decay** of the learning rate (warm-up keeps the first
+  steps stable at a high peak rate; the decay lets the last steps settle);
+- **an exponential moving average of the weights** (decay ramped up as ``(1 + k) / (10 + k)``
+  early on, then capped): the EMA is the policy that is evaluated and saved, as in Diffusion
+  Policy and pi0, because raw late-training weights jitter from batch to batch;
+- **a held-out validation loss**: whole episodes are held out (neighbouring transitions of one
+  episode are near-copies, so a split by transition would leak); the loss is computed with fixed
+  noise and flow times on the EMA weights after every epoch;
+- **the weak BID policy** is the EMA after a fixed fraction of the steps (the paper's weak policy
+  is an early checkpoint: epoch 8 of 32, a quarter).
+
+Checkpoints are Flax msgpack files of the whole model state (parameters and observation
+statistics) plus a JSON sidecar.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +52,12 @@ class Dataset:
     obs: np.ndarray  # [N, obs_dim]
     chunks: np.ndarray  # [N, H, action_dim]
     expert_success: float  # the expert's solve rate while collecting
+    episode: np.ndarray | None = None  # [N] the expert episode each transition came from (None: each its own)
+    episodes: int = 0  # expert episodes collected
 
 
-def collect(task: Task, key: jax.Array, episodes: int, horizon: int) -> Dataset:
-    """Run ``episodes`` expert episodes (vmapped) and cut them into (obs, next-H-actions) pairs."""
+def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
+    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted."""
 
     def episode(k: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         k_reset, k_run = jax.random.split(k)
@@ -60,28 +82,64 @@ def collect(task: Task, key: jax.Array, episodes: int, horizon: int) -> Dataset:
         )
         return obs_seq, act_seq, valid, success
 
-    obs, act, valid, success = jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))
+    return jax.jit(jax.vmap(episode))
+
+
+def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int = 256) -> Dataset:
+    """Expert episodes, ``round_episodes`` at a time (one compilation), until at least
+    ``transitions`` (obs, next-H-actions) pairs; every transition of the last round is kept."""
+    if transitions < 1 or round_episodes < 1:
+        raise ValueError(f"transitions and round_episodes must be >= 1, got {transitions} and {round_episodes}")
+    run = _expert_episodes(task)
     t = np.arange(task.max_steps)
-    # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
-    n_valid = np.asarray(valid).sum(axis=1)  # [E]
-    idx = np.minimum(t[:, None] + np.arange(horizon)[None], task.max_steps - 1)  # [T, H]
-    idx = np.minimum(idx[None], (n_valid - 1)[:, None, None])  # [E, T, H]
-    act = np.asarray(act)
-    chunks = np.take_along_axis(act[:, :, None, :], idx[..., None], axis=1)  # [E, T, H, A]
-    mask = np.asarray(valid)
-    return Dataset(np.asarray(obs)[mask], chunks[mask], float(np.mean(np.asarray(success))))
+    parts: list[tuple[np.ndarray, ...]] = []
+    total, rounds = 0, 0
+    while total < transitions:
+        obs, act, valid, success = (
+            np.asarray(x) for x in run(jax.random.split(jax.random.fold_in(key, rounds), round_episodes))
+        )
+        # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
+        n_valid = valid.sum(axis=1)  # [E]
+        idx = np.minimum(t[:, None] + np.arange(horizon)[None], task.max_steps - 1)  # [T, H]
+        idx = np.minimum(idx[None], (n_valid - 1)[:, None, None])  # [E, T, H]
+        chunks = np.take_along_axis(act[:, :, None, :], idx[..., None], axis=1)  # [E, T, H, A]
+        episode = np.broadcast_to((rounds * round_episodes + np.arange(round_episodes))[:, None], valid.shape)
+        parts.append((obs[valid], chunks[valid], episode[valid], success))
+        total += int(valid.sum())
+        rounds += 1
+    obs, chunks, episode, success = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return Dataset(obs, chunks, float(success.mean()), episode, rounds * round_episodes)
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 32  # paper: 32
+    steps: int = 20_000  # gradient steps (the paper: 32 epochs of its data)
     batch_size: int = 256
-    learning_rate: float = 3e-4
-    weight_decay: float = 1e-2
+    learning_rate: float = 1e-3  # peak, after warm-up
+    warmup_fraction: float = 0.05  # of the steps, linear from 0
+    final_lr_fraction: float = 0.05  # the cosine decays to this fraction of the peak
+    weight_decay: float = 1e-4
+    ema_decay: float = 0.999  # cap of the EMA decay
+    validation_fraction: float = 0.05  # of the episodes, held out
+    weak_fraction: float = 0.25  # the weak BID policy: the EMA after this fraction of the steps
     seed: int = 0
-    snapshot_epochs: tuple[int, ...] = (8,)  # weights kept after these epochs (paper's weak BID policy: 8)
     training_time_max_delay: int = 0  # > 0: training-time RTC with d ~ {0 .. this}; 0: plain flow matching
     delay_weighting: str = "exp"  # training-time RTC's P(d): "exp" (decreasing) or "uniform"
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"steps and batch_size must be >= 1, got {self.steps} and {self.batch_size}")
+        for name in ("warmup_fraction", "final_lr_fraction", "validation_fraction", "weak_fraction"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+
+    def schedule(self) -> optax.Schedule:
+        warmup = max(1, int(self.warmup_fraction * self.steps))
+        return optax.warmup_cosine_decay_schedule(
+            0.0, self.learning_rate, warmup, max(self.steps, warmup + 1), self.learning_rate * self.final_lr_fraction
+        )
 
 
 def flow_matching_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array) -> jax.Array:
@@ -93,64 +151,121 @@ def flow_matching_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key
     return jnp.mean((model(obs, x_t, t) - (actions - noise)) ** 2)
 
 
+def _loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, max_delay: int, weighting: str):
+    if max_delay > 0:
+        return training_time_loss(model, obs, actions, key, max_delay, weighting)  # type: ignore[arg-type]
+    return flow_matching_loss(model, obs, actions, key)
+
+
 @nnx.jit(static_argnames=("max_delay", "weighting"))
 def _train_step(
     model: FlowMixer,
     opt: nnx.Optimizer,
+    ema: Any,
+    ema_decay: jax.Array,
     obs: jax.Array,
     actions: jax.Array,
     key: jax.Array,
     max_delay: int,
     weighting: str,
-) -> jax.Array:
-    def loss_fn(m: FlowMixer) -> jax.Array:
-        if max_delay > 0:
-            return training_time_loss(m, obs, actions, key, max_delay, weighting)  # type: ignore[arg-type]
-        return flow_matching_loss(m, obs, actions, key)
-
-    loss, grads = nnx.value_and_grad(loss_fn)(model)
+) -> tuple[jax.Array, Any]:
+    """One AdamW step; returns the loss and the updated EMA of the parameters."""
+    loss, grads = nnx.value_and_grad(lambda m: _loss(m, obs, actions, key, max_delay, weighting))(model)
     opt.update(model, grads)
-    return loss
+    params = nnx.state(model, nnx.Param)
+    ema = jax.tree.map(lambda e, p: ema_decay * e + (1 - ema_decay) * p, ema, params)
+    return loss, ema
+
+
+@nnx.jit(static_argnames=("max_delay", "weighting"))
+def _eval_loss(
+    model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, max_delay: int, weighting: str
+) -> jax.Array:
+    return _loss(model, obs, actions, key, max_delay, weighting)
 
 
 @dataclasses.dataclass
 class TrainResult:
-    model: FlowMixer
-    losses: list[float]  # mean loss per epoch
-    snapshots: dict[int, Any]  # epoch -> nnx.State of the parameters
+    model: FlowMixer  # carries the EMA weights
+    losses: list[float]  # mean training loss per epoch (raw weights, as trained)
+    val_losses: list[float]  # held-out loss after each epoch (EMA weights; empty when nothing is held out)
+    weak: Any  # nnx.State of the weak policy's parameters (the EMA at weak_fraction of the steps)
+    steps_per_epoch: int
+
+
+def split_episodes(data: Dataset, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(train, validation)`` holding out ``fraction`` of the episodes, whole."""
+    episode = data.episode if data.episode is not None else np.arange(len(data.obs))
+    ids = np.unique(episode)
+    held = np.random.default_rng(seed).permutation(ids)[: round(fraction * len(ids))]
+    is_val = np.isin(episode, held)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def obs_statistics(obs: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension mean and standard deviation (floored at ``floor``) of ``obs [N, obs_dim]``."""
+    return obs.mean(axis=0), np.maximum(obs.std(axis=0), floor)
 
 
 def train(
-    data: Dataset, obs_dim: int, action_dim: int, model_cfg: MixerConfig, cfg: TrainConfig, progress: bool = True
+    data: Dataset,
+    obs_dim: int,
+    action_dim: int,
+    model_cfg: MixerConfig,
+    cfg: TrainConfig,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
 ) -> TrainResult:
-    if len(data.obs) < cfg.batch_size:
-        raise ValueError(f"dataset has {len(data.obs)} examples, fewer than batch_size={cfg.batch_size}")
+    """Fit ``FlowMixer`` to ``data`` with the recipe of the module docstring; deterministic under
+    ``cfg.seed``. ``log`` gets one line per epoch (train and validation loss), at most ~12 lines."""
+    train_idx, val_idx = split_episodes(data, cfg.validation_fraction, cfg.seed)
+    if len(train_idx) < cfg.batch_size:
+        raise ValueError(f"dataset has {len(train_idx)} training examples, fewer than batch_size={cfg.batch_size}")
     model = FlowMixer(obs_dim, action_dim, model_cfg, rngs=nnx.Rngs(cfg.seed))
-    opt = nnx.Optimizer(model, optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay), wrt=nnx.Param)
-    rng = np.random.default_rng(cfg.seed)
-    key = jax.random.key(cfg.seed + 1)
-    steps_per_epoch = len(data.obs) // cfg.batch_size
+    model.set_obs_norm(*obs_statistics(data.obs[train_idx]))
+    tx = optax.adamw(cfg.schedule(), weight_decay=cfg.weight_decay)
+    opt = nnx.Optimizer(model, tx, wrt=nnx.Param)
+    ema = jax.tree.map(jnp.copy, nnx.state(model, nnx.Param))
     obs, chunks = jnp.asarray(data.obs, jnp.float32), jnp.asarray(data.chunks, jnp.float32)
+    val = val_idx[np.random.default_rng(cfg.seed).permutation(len(val_idx))[:2048]]
+    val_key = jax.random.key(cfg.seed + 2)
+    rng, key = np.random.default_rng(cfg.seed), jax.random.key(cfg.seed + 1)
+    steps_per_epoch = len(train_idx) // cfg.batch_size
+    epochs = -(-cfg.steps // steps_per_epoch)
+    weak_step = max(1, int(cfg.weak_fraction * cfg.steps))
+    log_every = max(1, epochs // 12)
     losses: list[float] = []
-    snapshots: dict[int, Any] = {}
-    bar = _progress(cfg.epochs * steps_per_epoch, "train", progress)
-    for epoch in range(1, cfg.epochs + 1):
-        perm = rng.permutation(len(data.obs))[: steps_per_epoch * cfg.batch_size].reshape(steps_per_epoch, -1)
+    val_losses: list[float] = []
+    weak = ema
+    bar = _progress(cfg.steps, "train", progress)
+    step = 0
+    for epoch in range(1, epochs + 1):
+        perm = train_idx[rng.permutation(len(train_idx))[: steps_per_epoch * cfg.batch_size]]
         epoch_loss = []
-        for batch in perm:
+        for batch in perm.reshape(steps_per_epoch, cfg.batch_size)[: cfg.steps - step]:
             key, sub = jax.random.split(key)
-            epoch_loss.append(
-                _train_step(
-                    model, opt, obs[batch], chunks[batch], sub, cfg.training_time_max_delay, cfg.delay_weighting
-                )
+            decay = jnp.float32(min(cfg.ema_decay, (1 + step) / (10 + step)))
+            loss, ema = _train_step(
+                model, opt, ema, decay, obs[batch], chunks[batch], sub, cfg.training_time_max_delay, cfg.delay_weighting
             )
+            epoch_loss.append(loss)
+            step += 1
+            if step == weak_step:
+                weak = jax.tree.map(jnp.copy, ema)
             bar.update(1)
         losses.append(float(np.mean(jax.device_get(epoch_loss))))
-        bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}")
-        if epoch in cfg.snapshot_epochs:
-            snapshots[epoch] = jax.tree.map(jnp.copy, nnx.state(model, nnx.Param))
+        if len(val):
+            evaluated = with_params(model, ema)
+            val_loss = _eval_loss(
+                evaluated, obs[val], chunks[val], val_key, cfg.training_time_max_delay, cfg.delay_weighting
+            )
+            val_losses.append(float(val_loss))
+        bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}", val=f"{val_losses[-1]:.4f}" if val_losses else "-")
+        if log is not None and (epoch % log_every == 0 or epoch == epochs):
+            val_text = f", validation {val_losses[-1]:.4f}" if val_losses else ""
+            log(f"  epoch {epoch}/{epochs} (step {step}): train loss {losses[-1]:.4f}{val_text}")
     bar.close()
-    return TrainResult(model, losses, snapshots)
+    return TrainResult(with_params(model, ema), losses, val_losses, weak, steps_per_epoch)
 
 
 def _progress(total: int, desc: str, enabled: bool) -> Any:
@@ -160,15 +275,16 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 
 
 def save_checkpoint(path: Path, model: FlowMixer, meta: dict[str, Any]) -> None:
-    """Parameters as Flax msgpack (``path``) and ``meta`` (configs, dims, losses) as JSON beside it."""
+    """The whole model state (parameters and observation statistics) as Flax msgpack (``path``),
+    ``meta`` (configs, dims, losses) as JSON beside it."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(serialization.to_bytes(nnx.to_pure_dict(nnx.state(model, nnx.Param))))
+    path.write_bytes(serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
 
 
 def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerConfig) -> FlowMixer:
     model = FlowMixer(obs_dim, action_dim, model_cfg, rngs=nnx.Rngs(0))
-    state = nnx.state(model, nnx.Param)
+    state = nnx.state(model)
     restored = serialization.from_bytes(nnx.to_pure_dict(state), path.read_bytes())
     nnx.replace_by_pure_dict(state, restored)
     nnx.update(model, state)
@@ -176,8 +292,9 @@ def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerC
 
 
 def with_params(model: FlowMixer, params: Any) -> FlowMixer:
-    """A copy of ``model`` carrying ``params`` (e.g. an early-epoch snapshot)."""
+    """A copy of ``model`` carrying ``params`` (e.g. the EMA or an early snapshot); the observation
+    statistics are kept."""
     graphdef, state = nnx.split(model)
-    new = nnx.merge(graphdef, state)
+    new = nnx.merge(graphdef, jax.tree.map(jnp.copy, state))
     nnx.update(new, params)
     return new

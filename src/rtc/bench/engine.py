@@ -176,7 +176,8 @@ def make_rollout_fn(
 
         def step(c: dict[str, Any], t: jax.Array) -> tuple[dict[str, Any], None]:
             inferring = (t > 0) & (t % every == 0)
-            c = jax.lax.cond(inferring, infer, lambda c_, _t: c_, c, t)
+            # once every rollout has ended nothing can change a statistic: skip the model
+            c = jax.lax.cond(inferring & ~jnp.all(c["done"]), infer, lambda c_, _t: c_, c, t)
             offset = t - c["starts"]  # [K]
             live = (offset >= 0) & (offset < h) & (c["lands"] <= t)
             at_t = jnp.take_along_axis(c["buf"], jnp.clip(offset, 0, h - 1)[None, :, None, None], axis=2)[

@@ -20,7 +20,8 @@ from rtc.bench.presets import BenchConfig
 from rtc.bench.sweep import run_cells
 from rtc.models import FlowMixer, as_velocity_fn
 from rtc.tasks import Task, get_task
-from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train
+from rtc.tasks.base import expert_solve_rate
+from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train, with_params
 
 
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
@@ -29,7 +30,7 @@ def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
         "task_fingerprint": getattr(task, "fingerprint", ""),  # e.g. which experts made the data
         "model": dataclasses.asdict(cfg.model),
         "train": dataclasses.asdict(train_cfg),
-        "episodes": cfg.episodes,
+        "transitions": cfg.transitions,
         "horizon": cfg.horizon,
         "seed": cfg.seed,
     }
@@ -42,8 +43,14 @@ def versions() -> dict[str, str]:
 
     import rtc
 
-    return {"rtc": rtc.__version__, "jax": jax.__version__, "flax": flax.__version__, "numpy": numpy.__version__,
-            "python": platform.python_version(), "device": str(jax.devices()[0])}  # fmt: skip
+    return {
+        "rtc": rtc.__version__,
+        "jax": jax.__version__,
+        "flax": flax.__version__,
+        "numpy": numpy.__version__,
+        "python": platform.python_version(),
+        "device": str(jax.devices()[0]),
+    }
 
 
 def policy_for(
@@ -60,23 +67,58 @@ def policy_for(
         log(f"[{task.name}] reusing {kind} checkpoints in {ckpt_dir}")
         return tuple(load_checkpoint(p, task.obs_dim, task.action_dim, cfg.model) for p in (strong_path, weak_path))  # type: ignore[return-value]
     t0 = time.perf_counter()
-    data = collect(task, jax.random.key(cfg.seed), cfg.episodes, cfg.horizon)
-    log(f"[{task.name}] collected {len(data.obs)} transitions from {cfg.episodes} expert episodes "
-        f"(expert solve rate {data.expert_success:.3f}) in {time.perf_counter() - t0:.1f}s")  # fmt: skip
+    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)
+    log(
+        f"[{task.name}] collected {len(data.obs)} transitions from {data.episodes} expert episodes "
+        f"(expert solve rate {data.expert_success:.3f}) in {time.perf_counter() - t0:.1f}s"
+    )
     t0 = time.perf_counter()
-    result: TrainResult = train(data, task.obs_dim, task.action_dim, cfg.model, train_cfg, progress=progress)
-    weak_epoch = max(result.snapshots)
-    from rtc.training import with_params
-
-    weak = with_params(result.model, result.snapshots[weak_epoch])
-    meta = {"config": cfg.name, "task": task.name, "losses": result.losses, "weak_epoch": weak_epoch,
-            "model": dataclasses.asdict(cfg.model), "obs_dim": task.obs_dim, "action_dim": task.action_dim,
-            "transitions": len(data.obs), "expert_success": data.expert_success, "versions": versions()}  # fmt: skip
+    log(f"[{task.name}] training the {kind} ({train_cfg.steps} steps of {train_cfg.batch_size}):")
+    result: TrainResult = train(data, task.obs_dim, task.action_dim, cfg.model, train_cfg, progress=progress, log=log)
+    weak = with_params(result.model, result.weak)
+    meta = {
+        "config": cfg.name,
+        "task": task.name,
+        "losses": result.losses,
+        "val_losses": result.val_losses,
+        "steps_per_epoch": result.steps_per_epoch,
+        "weak_step": max(1, int(train_cfg.weak_fraction * train_cfg.steps)),
+        "model": dataclasses.asdict(cfg.model),
+        "train": dataclasses.asdict(train_cfg),
+        "obs_dim": task.obs_dim,
+        "action_dim": task.action_dim,
+        "transitions": len(data.obs),
+        "episodes": data.episodes,
+        "expert_success": data.expert_success,
+        "versions": versions(),
+    }
     save_checkpoint(strong_path, result.model, meta)
     save_checkpoint(weak_path, weak, meta)
-    log(f"[{task.name}] trained the {kind}: {train_cfg.epochs} epochs in {time.perf_counter() - t0:.1f}s, "
-        f"final loss {result.losses[-1]:.4f} (weak policy: epoch {weak_epoch})")  # fmt: skip
+    val = f", validation loss {result.val_losses[-1]:.4f}" if result.val_losses else ""
+    log(f"[{task.name}] trained the {kind} in {time.perf_counter() - t0:.1f}s: final loss {result.losses[-1]:.4f}{val}")
     return result.model, weak
+
+
+def expert_quality(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print) -> dict[str, Any]:
+    """The expert's solve rate closed loop and executed open loop for a whole chunk (``s = H``),
+    ``cfg.rollouts`` episodes each; cached in ``experts-<preset>.json`` under the task's data
+    fingerprint (so a changed task is measured again)."""
+    path = out_dir / f"experts-{cfg.name}.json"
+    known = json.loads(path.read_text()) if path.exists() else {}
+    fingerprint = _fingerprint(cfg, task, cfg.train)
+    if known.get(task.name, {}).get("fingerprint") != fingerprint:
+        key = jax.random.key(cfg.seed)
+        known[task.name] = {
+            "fingerprint": fingerprint,
+            "episodes": cfg.rollouts,
+            "closed_loop": expert_solve_rate(task, key, cfg.rollouts, 1),
+            "open_loop": expert_solve_rate(task, key, cfg.rollouts, cfg.horizon),
+            "control": task.name in cfg.control_tasks,
+        }
+        path.write_text(json.dumps(known, indent=2, sort_keys=True))
+    q = known[task.name]
+    log(f"[{task.name}] expert: closed loop {q['closed_loop']:.3f}, open loop for a whole chunk {q['open_loop']:.3f}")
+    return q
 
 
 def run_bench(
@@ -89,22 +131,25 @@ def run_bench(
 ) -> Path:
     """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
 
-    ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` (the Kinetix levels).
+    ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` and ``cfg.control_tasks``
+    (the Kinetix levels, a user's own task); they form the headline.
     ``devices``: split the sweep's rollouts over this many local devices (0: all; results do not
     depend on it, so it is not part of the config)."""
     from rtc.bench import report
     from rtc.sharding import batch_mesh
 
     if tasks is not None:
-        cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks))
+        cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"results-{cfg.name}.csv"
     (out_dir / f"config-{cfg.name}.json").write_text(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
-    for task in tasks if tasks is not None else [get_task(name) for name in cfg.tasks]:
+    mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
+    for task in tasks if tasks is not None else [get_task(n) for n in (*cfg.tasks, *cfg.control_tasks)]:
         name = task.name
         strong, weak = policy_for(cfg, task, out_dir, progress, log)
+        expert_quality(cfg, task, out_dir, log)
         apply, params = as_velocity_fn(strong)
         _, weak_params = as_velocity_fn(weak)
         cells = cfg.cells(name)
@@ -113,13 +158,23 @@ def run_bench(
             tt_cfg = dataclasses.replace(cfg.train, training_time_max_delay=max(cfg.delays))
             tt_params = as_velocity_fn(policy_for(cfg, task, out_dir, progress, log, tt_cfg)[0])[1]
             groups.append(([c for c in cells if c.method == "training_time"], tt_params))
-        mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
         bar = _bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()
         rows = []
         for group, group_params in groups:
-            rows += run_cells(task, apply, group_params, weak_params, group, csv_path, cfg.horizon, cfg.rollouts,
-                              cfg.bid_samples, on_row=lambda _row, bar=bar: bar.update(1), mesh=mesh)  # fmt: skip
+            rows += run_cells(
+                task,
+                apply,
+                group_params,
+                weak_params,
+                group,
+                csv_path,
+                cfg.horizon,
+                cfg.rollouts,
+                cfg.bid_samples,
+                on_row=lambda _row, bar=bar: bar.update(1),
+                mesh=mesh,
+            )
         bar.close()
         log(
             f"[{name}] swept {len(rows)} new cells ({len(cells) - len(rows)} already in the CSV) in {time.perf_counter() - t0:.1f}s"

@@ -12,11 +12,15 @@ from rtc.training import TrainConfig
 @dataclasses.dataclass(frozen=True)
 class BenchConfig:
     name: str
-    tasks: tuple[str, ...] = ("obstacle", "catch", "swingup")
+    tasks: tuple[str, ...] = ("obstacle", "catch")  # the headline: tasks where chunk consistency matters
+    # Reported beside the headline, never pooled into it: tasks where RTC should *equal* naive
+    # (swingup's only multimodal decision is its first push), run with ``control_methods`` only.
+    control_tasks: tuple[str, ...] = ("swingup",)
+    control_methods: tuple[str, ...] = ("naive", "rtc")
     horizon: int = 8  # H (paper: 8)
     model: MixerConfig = dataclasses.field(default_factory=MixerConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
-    episodes: int = 1000  # expert episodes collected per task
+    transitions: int = 250_000  # expert (observation, chunk) pairs collected per task
     rollouts: int = 2048  # evaluation rollouts per cell (paper: 2048)
     methods: tuple[str, ...] = ("naive", "rtc", "hard", "bid", "te_sparse", "te_dense", "synchronous")
     delays: tuple[int, ...] = (0, 1, 2, 3, 4)  # d (paper: 0..4)
@@ -32,6 +36,12 @@ class BenchConfig:
 
     def cells(self, task: str) -> list[Cell]:
         """Every cell of this configuration for one task, without duplicates, in a stable order."""
+        if task in self.control_tasks:
+            return [
+                Cell(task, m, d, max(1, d), seed=self.seed, num_steps=self.num_flow_steps)
+                for m in self.control_methods
+                for d in self.delays
+            ]
         h, out = self.horizon, []
         for method in (*self.methods, *self.schedule_methods):
             for d in self.delays:
@@ -48,23 +58,27 @@ class BenchConfig:
         return list(dict.fromkeys(out))
 
 
+# The default job: every figure and claim of the paper at CPU sizes (~15 min on 2 cores).
 CPU = BenchConfig(
     name="cpu",
     model=MixerConfig(channel_dim=64, channel_hidden_dim=128, token_hidden_dim=32),
-    train=TrainConfig(epochs=12, batch_size=256, snapshot_epochs=(3,)),
-    episodes=600,
-    rollouts=256,
-    methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous", "training_time"),
+    train=TrainConfig(steps=2000, batch_size=256, learning_rate=2e-3),
+    transitions=50_000,
+    rollouts=512,
+    methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous"),
     horizon_sweep_methods=("naive", "rtc"),
+    betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+    schedule_methods=("linear", "ones", "inpaint"),
     bid_samples=4,
 )
 
 PAPER = BenchConfig(
     name="paper",
-    train=TrainConfig(epochs=32, batch_size=512, snapshot_epochs=(8,)),
-    episodes=20_000,
+    train=TrainConfig(steps=64_000, batch_size=512, learning_rate=1e-3),
+    transitions=1_000_000,
     rollouts=2048,
     methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous", "training_time"),
+    control_methods=("naive", "rtc", "hard", "bid", "te_sparse"),
     full_horizon_grid=True,
     horizon_sweep_methods=(),
     betas=(1.0, 2.0, 5.0, 10.0, 20.0),
@@ -76,8 +90,8 @@ SMOKE = BenchConfig(
     name="smoke",
     tasks=("obstacle",),
     model=MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2),
-    train=TrainConfig(epochs=2, batch_size=128, snapshot_epochs=(1,)),
-    episodes=60,
+    train=TrainConfig(steps=40, batch_size=128),
+    transitions=2000,
     rollouts=16,
     methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time"),
     delays=(0, 2),

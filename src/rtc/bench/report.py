@@ -6,6 +6,7 @@ same way. Bands are 95% Wilson intervals; averages over tasks pool successes and
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -13,16 +14,26 @@ from typing import Any
 
 import numpy as np
 
+from rtc.bench import claims
 from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
 from rtc.plotting import pyplot, save
 
 DEFAULT_BETA = 5.0
 COLORS = {
-    "rtc": "tab:red", "naive": "tab:orange", "hard": "tab:blue", "bid": "tab:purple", "bid_weak": "tab:pink",
-    "te_sparse": "tab:brown", "te_dense": "tab:olive", "synchronous": "tab:gray", "linear": "tab:cyan",
-    "ones": "tab:green", "inpaint": "tab:green", "training_time": "black",
-}  # fmt: skip
+    "rtc": "tab:red",
+    "naive": "tab:orange",
+    "hard": "tab:blue",
+    "bid": "tab:purple",
+    "bid_weak": "tab:pink",
+    "te_sparse": "tab:brown",
+    "te_dense": "tab:olive",
+    "synchronous": "tab:gray",
+    "linear": "tab:cyan",
+    "ones": "tab:green",
+    "inpaint": "magenta",
+    "training_time": "black",
+}
 
 
 def _typed(rows: Iterable[dict[str, str]]) -> list[dict[str, Any]]:
@@ -32,7 +43,7 @@ def _typed(rows: Iterable[dict[str, str]]) -> list[dict[str, Any]]:
         for k in ("d", "s", "num_steps", "seed", "rollouts", "successes"):
             t[k] = int(r[k])
         for k, v in r.items():
-            if k not in t or (isinstance(t[k], str) and k not in ("task", "method")):
+            if k not in t or (isinstance(t[k], str) and k not in ("task", "method", "outcomes")):
                 t[k] = float(v)
         out.append(t)
     return out
@@ -82,29 +93,42 @@ def _series(rows: list[dict[str, Any]], x: str) -> dict[str, list[tuple[float, f
     return series
 
 
-def _per_task_figure(rows: list[dict[str, Any]], x: str, title: str, path: Path) -> None:
+def _per_task_figure(
+    rows: list[dict[str, Any]], x: str, title: str, path: Path, headline: tuple[str, ...] = ()
+) -> None:
+    """One panel per task, plus the average over the ``headline`` tasks (all tasks when empty)."""
     plt = pyplot()
 
     tasks = sorted({r["task"] for r in rows})
+    pooled_rows = [r for r in rows if r["task"] in headline] if headline else rows
     panels = [*tasks, "average"] if len(tasks) > 1 else tasks
     fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.4), squeeze=False)
     for ax, panel in zip(axes[0], panels, strict=True):
-        _plot_lines(ax, _series(rows if panel == "average" else [r for r in rows if r["task"] == panel], x), x)
-        ax.set_title(panel)
+        _plot_lines(ax, _series(pooled_rows if panel == "average" else [r for r in rows if r["task"] == panel], x), x)
+        ax.set_title(panel if panel != "average" or not headline else f"average ({', '.join(headline)})")
         ax.set_ylim(-0.02, 1.02)
     fig.suptitle(title)
     save(fig, path, axes[0][-1])
 
 
-def figures(rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int) -> list[Path]:
+def figures(
+    rows: list[dict[str, Any]], out_dir: Path, horizon_sweep_delay: int, headline: tuple[str, ...] = ()
+) -> list[Path]:
+    """Every figure the rows allow; averages pool the ``headline`` tasks (all when empty)."""
     plt = pyplot()
 
     written = []
+    all_main = main_grid(rows)
+    if headline:
+        rows = [r for r in rows if r["task"] in headline]
     main = main_grid(rows)
     core = [r for r in main if r["method"] not in ("linear", "ones", "inpaint")]
     if core:
         p = out_dir / "fig5_solve_vs_delay.png"
-        _per_task_figure(core, "d", "Solve rate vs inference delay (s = max(d, 1), 95% Wilson bands)", p)
+        every_task = [r for r in all_main if r["method"] not in ("linear", "ones", "inpaint")]
+        _per_task_figure(
+            every_task, "d", "Solve rate vs inference delay (s = max(d, 1), 95% Wilson bands)", p, headline
+        )
         written.append(p)
     sweep = [r for r in rows if r["d"] == horizon_sweep_delay and r["beta"] == DEFAULT_BETA]
     if len({r["s"] for r in sweep}) > 1:
@@ -193,34 +217,98 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def ranking_check(rows: list[dict[str, Any]]) -> str:
-    """Whether RTC >= naive > TE (sparse) holds at each delay, pooled over tasks: stated, not tuned for."""
-    stats = pooled(main_grid(rows), lambda r: (r["method"], r["d"]))
-    out = []
-    for d in sorted({k[1] for k in stats}):
-        rates = {m: stats[(m, d)][0] for m in ("rtc", "naive", "te_sparse") if (m, d) in stats}
-        if len(rates) == 3:
-            holds = rates["rtc"] >= rates["naive"] > rates["te_sparse"]
-            out.append(f"d={d}: rtc {rates['rtc']:.3f}, naive {rates['naive']:.3f}, te_sparse {rates['te_sparse']:.3f} -> "
-                       f"{'holds' if holds else 'does NOT hold'}")  # fmt: skip
-    return "\n".join(out)
+def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
+    """Per task: the expert closed and open loop, the trained policy at d = 0 (naive, s = 1) and
+    its ratio to the expert; a ratio under 0.9 is flagged, since every result is then read
+    through a weak policy."""
+    index = {(r["task"], r["method"], r["d"], r["s"], r["beta"]): r for r in rows}
+    lines = [
+        "| task | role | expert, closed loop | expert, open loop for a chunk (s = H) | policy at d = 0 | policy / expert |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for task in sorted({r["task"] for r in rows}):
+        q = experts.get(task, {})
+        policy = index.get((task, "naive", 0, 1, DEFAULT_BETA))
+        closed, open_loop = q.get("closed_loop"), q.get("open_loop")
+        rate = policy["solve_rate"] if policy else None
+        ratio = rate / closed if rate is not None and closed else None
+        flag = "" if ratio is None or ratio >= 0.9 else " (under 0.9: weak policy)"
+        lines.append(
+            f"| {task} | {'control' if q.get('control') else 'headline'} | {_fmt(closed)} | {_fmt(open_loop)} | "
+            f"{_fmt(rate)} | {_fmt(ratio)}{flag} |"
+        )
+    return "\n".join(lines)
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
+def claims_section(rows: list[dict[str, Any]], headline: tuple[str, ...], control: tuple[str, ...]) -> str:
+    """The paper's claims per headline task and pooled over them (verdict table, then every
+    paired difference behind it), and the control tasks' equality check."""
+    out = claims.Outcomes(rows)
+    tasks = [t for t in headline if any(k[0] == t for k in out.success)]
+    if not tasks:
+        return "No per-rollout outcomes in the CSV: claims not checked."
+    columns = [*tasks, "pooled"] if len(tasks) > 1 else tasks
+    results = {t: claims.check_all(out, [t]) for t in tasks}
+    if len(tasks) > 1:
+        results["pooled"] = claims.check_all(out, tasks)
+    lines = ["| claim | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
+    for i, first in enumerate(results[columns[0]]):
+        lines.append(f"| {first.claim} | " + " | ".join(results[c][i].verdict for c in columns) + " |")
+    details = []
+    for c in columns:
+        details.append(f"{c}:")
+        for res in results[c]:
+            parts = "; ".join(f"{p.label}: {p.estimate} {p.verdict}" for p in res.parts) or "-"
+            details.append(f"  {res.claim[:3]} {res.verdict:>13}  {parts}")
+    for t in control:
+        if any(k[0] == t for k in out.success):
+            res = claims.claim_control(out, [t])
+            lines.append(f"| {res.claim} on {t} | " + " | ".join([res.verdict] + [""] * (len(columns) - 1)) + " |")
+            details.append(f"{t} (control): {res.verdict}")
+            details.append("  " + "; ".join(f"{p.label}: {p.estimate} {p.verdict}" for p in res.parts))
+    return "\n".join(lines) + "\n\n```\n" + "\n".join(details) + "\n```"
+
+
+CLAIMS_TEXT = (
+    "Paired differences over the same rollouts (same initial states and noise for every method), "
+    f"95% normal intervals; practical margin {claims.MARGIN} (see `rtc/bench/claims.py`): "
+    "'ahead' holds when the interval is above 0, '>=' when it is above -margin, 'buys nothing' when "
+    "it is below +margin; a claim over several delays holds when every part holds."
+)
 
 
 def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path:
     rows = load(csv_path)
-    pngs = figures(rows, out_dir, cfg.horizon_sweep_delay)
-    table, tasks, ranking = summary_table(rows), per_task_table(rows), ranking_check(rows)
+    headline = tuple(getattr(cfg, "tasks", ()))
+    control = tuple(getattr(cfg, "control_tasks", ()))
+    experts_path = out_dir / f"experts-{cfg.name}.json"
+    experts = json.loads(experts_path.read_text()) if experts_path.exists() else {}
+    head_rows = [r for r in rows if r["task"] in headline] if headline else rows
+    pngs = figures(rows, out_dir, cfg.horizon_sweep_delay, headline)
+    table, tasks = summary_table(head_rows), per_task_table(rows)
+    quality = quality_table(rows, experts)
+    claim_text = claims_section(rows, headline or tuple(sorted({r["task"] for r in rows})), control)
+    command = getattr(cfg, "command", "") or f"rtc bench --preset {cfg.name}"
+    control_note = f" Control tasks (not pooled): {', '.join(control)}." if control else ""
     md = out_dir / f"summary-{cfg.name}.md"
     md.write_text(
         f"# rtc bench: preset `{cfg.name}`\n\n"
-        f"Reproduce: `{getattr(cfg, 'command', '') or f'rtc bench --preset {cfg.name}'}`. Tasks: {', '.join(cfg.tasks)}; {cfg.rollouts} rollouts per cell; "
-        f"H = {cfg.horizon}, n = {cfg.num_flow_steps} flow steps, beta = 5 unless swept.\n\n"
-        "## Solve rate, pooled over tasks (s = max(d, 1); 95% Wilson interval)\n\n"
+        f"Reproduce: `{command}`. Headline tasks: {', '.join(headline)}.{control_note} "
+        f"{cfg.rollouts} rollouts per cell; H = {cfg.horizon}, n = {cfg.num_flow_steps} flow steps, "
+        "beta = 5 unless swept.\n\n"
+        f"## Policies against their experts\n\n{quality}\n\n"
+        f"## The paper's claims\n\n{CLAIMS_TEXT}\n\n{claim_text}\n\n"
+        "## Solve rate, pooled over the headline tasks (s = max(d, 1); 95% Wilson interval)\n\n"
         f"{table}\n\nThroughput: successes per 1000 control periods, pauses included.\n\n"
-        f"## Per task\n\n{tasks}\n\n## RTC >= naive > TE?\n\n```\n{ranking}\n```\n\n"
+        f"## Per task\n\n{tasks}\n\n"
         "## Figures\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
     )
+    log("\n" + quality)
     log("\n" + table)
-    log("\n" + ranking)
+    log("\n" + claim_text)
     log(f"\nwrote {csv_path}, {md} and {len(pngs)} figures in {out_dir}")
     return md

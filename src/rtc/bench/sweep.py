@@ -13,6 +13,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
+from rtc.bench.claims import outcomes_to_hex
 from rtc.bench.engine import METHOD_SPECS, RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
 from rtc.tasks.base import Task
@@ -45,6 +46,8 @@ COLUMNS = (
     "elapsed_mean",
     "pauses_mean",
     *METRIC_FIELDS,
+    "acc_max_sd",
+    "outcomes",
     "seconds",
 )
 
@@ -58,7 +61,8 @@ def summarise(cell: Cell, stats: RolloutStats, seconds: float) -> dict[str, Any]
     """One CSV row: successes, Wilson 95% interval, throughput and means of the smoothness metrics.
 
     ``throughput``: the paper's real-world metric, successes per 1000 control periods of elapsed
-    time (pauses included), averaged over rollouts.
+    time (pauses included), averaged over rollouts. ``outcomes``: every rollout's success, packed
+    (``rtc.bench.claims.outcomes_to_hex``), for the paired comparisons of the claims.
     """
     st = {k: np.asarray(v, np.float64) for k, v in stats._asdict().items()}
     n, k = len(st["success"]), int(st["success"].sum())
@@ -73,6 +77,8 @@ def summarise(cell: Cell, stats: RolloutStats, seconds: float) -> dict[str, Any]
         "elapsed_mean": float(st["elapsed"].mean()),
         "pauses_mean": float(st["pauses"].mean()),
         "seconds": seconds,
+        "acc_max_sd": float(st["acc_max"].std(ddof=1)) if n > 1 else 0.0,
+        "outcomes": outcomes_to_hex(st["success"] > 0.5),
     }
     row |= {m: float(st[m].mean()) for m in METRIC_FIELDS}
     return row

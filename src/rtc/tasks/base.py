@@ -15,6 +15,8 @@ A task is any object with ``obs_dim``, ``action_dim``, ``max_steps`` and three p
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from typing import Any, Protocol
 
 import jax
@@ -42,3 +44,50 @@ def noisy(key: jax.Array, action: jax.Array, scale: float) -> jax.Array:
 
 def random_sign(key: jax.Array) -> jax.Array:
     return jnp.where(jax.random.bernoulli(key), 1.0, -1.0)
+
+
+def noise_free(task: Task) -> Task:
+    """The same task with ``action_noise = 0`` (a frozen dataclass is replaced, any other object copied)."""
+    if dataclasses.is_dataclass(task) and not isinstance(task, type):
+        return dataclasses.replace(task, action_noise=0.0)
+    clean = copy.copy(task)
+    clean.action_noise = 0.0
+    return clean
+
+
+def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: int = 1) -> float:
+    """The expert's solve rate when it re-plans only every ``replan_every`` steps.
+
+    In between it replays the actions it planned on a noise-free copy of the world, i.e. it runs
+    open loop like a chunked policy with ``s = replan_every`` and no delay. ``replan_every = 1`` is
+    the ordinary closed-loop expert; ``replan_every = H`` shows how much a task punishes executing
+    a whole chunk blind (a task where that costs little does not need reactivity)."""
+    if episodes < 1 or replan_every < 1:
+        raise ValueError(f"episodes and replan_every must be >= 1, got {episodes} and {replan_every}")
+    clean = noise_free(task)
+
+    def plan(state: Any) -> jax.Array:
+        def body(s: Any, k: jax.Array) -> tuple[Any, jax.Array]:
+            a = task.expert(k, s)
+            return clean.step(k, s, a)[0], a
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.key(0), replan_every))[1]
+
+    def episode(k: jax.Array) -> jax.Array:
+        k0, k1 = jax.random.split(k)
+        state, _ = task.reset(k0)
+
+        def body(c: Any, inp: tuple[jax.Array, jax.Array]) -> tuple[Any, None]:
+            s, done, succ, acts = c
+            kk, i = inp
+            acts = jax.lax.cond(i % replan_every == 0, lambda: plan(s), lambda: acts)
+            s2, _, d2, ok = task.step(kk, s, acts[i % replan_every])
+            s = jax.tree.map(lambda x, y: jnp.where(done, x, y), s, s2)
+            return (s, done | d2, succ | (ok & ~done), acts), None
+
+        init = (state, jnp.bool_(False), jnp.bool_(False), jnp.zeros((replan_every, task.action_dim)))
+        steps = (jax.random.split(k1, task.max_steps), jnp.arange(task.max_steps))
+        (_, _, succ, _), _ = jax.lax.scan(body, init, steps)
+        return succ
+
+    return float(jnp.mean(jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))))

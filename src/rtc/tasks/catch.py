@@ -28,7 +28,7 @@ class Catch:
     obs_dim: int = 10
     action_dim: int = 1
     max_steps: int = 40
-    action_noise: float = 0.5
+    action_noise: float = 0.1  # N(0, 0.1^2) on every executed force, as the paper's Kinetix levels
     dt: float = 0.05
     gravity: float = 1.2
     force: float = 8.0

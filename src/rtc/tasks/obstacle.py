@@ -29,7 +29,7 @@ class Obstacle:
     obs_dim: int = 4
     action_dim: int = 2
     max_steps: int = 60
-    action_noise: float = 0.5
+    action_noise: float = 0.1  # N(0, 0.1^2) on every executed force, as the paper's Kinetix levels
     dt: float = 0.1
     force: float = 3.0  # acceleration per unit of action
     damping: float = 1.0

@@ -30,7 +30,7 @@ class Swingup:
     obs_dim: int = 3
     action_dim: int = 1
     max_steps: int = 100
-    action_noise: float = 0.5
+    action_noise: float = 0.1  # N(0, 0.1^2) on every executed force, as the paper's Kinetix levels
     dt: float = 0.05
     g_over_l: float = 10.0
     max_torque: float = 5.0
