@@ -1,5 +1,7 @@
 """The MLP-Mixer flow policy: shapes, per-token time, checkpoints, determinism."""
 
+import dataclasses
+
 import flax.nnx as nnx
 import jax
 import jax.numpy as jnp
@@ -8,7 +10,15 @@ import pytest
 
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.testing import perturb
-from rtc.training import Dataset, TrainConfig, load_checkpoint, save_checkpoint, train
+from rtc.training import (
+    Dataset,
+    TrainConfig,
+    load_checkpoint,
+    obs_statistics,
+    save_checkpoint,
+    split_episodes,
+    train,
+)
 
 CFG = MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2, horizon=8)
 
@@ -62,15 +72,72 @@ def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((512, 5)).astype(np.float32)
     chunks = np.repeat(obs[:, None, :3], 8, axis=1) * 0.5  # a deterministic function of obs
-    data = Dataset(obs, chunks, 1.0)
-    cfg = TrainConfig(epochs=3, batch_size=64, snapshot_epochs=(1,))
+    data = Dataset(obs, chunks, 1.0, episode=np.arange(512) // 8)
+    cfg = TrainConfig(steps=21, batch_size=64, validation_fraction=0.1, weak_fraction=0.25)
     r1 = train(data, 5, 3, CFG, cfg, progress=False)
     r2 = train(data, 5, 3, CFG, cfg, progress=False)
-    assert r1.losses == r2.losses
-    assert r1.losses[-1] < r1.losses[0]
-    assert set(r1.snapshots) == {1}
+    assert r1.losses == r2.losses and r1.val_losses == r2.val_losses
+    assert len(r1.losses) == len(r1.val_losses) == 3  # 460 training examples: 7 steps an epoch
+    assert r1.losses[-1] < r1.losses[0] and r1.val_losses[-1] < r1.val_losses[0]
     apply, params = as_velocity_fn(r1.model)
     v = apply(params, jnp.asarray(obs[:2]), jnp.zeros((2, 8, 3)), jnp.zeros(2))
     assert v.shape == (2, 8, 3)
     with pytest.raises(ValueError, match="fewer than batch_size"):
         train(Dataset(obs[:10], chunks[:10], 1.0), 5, 3, CFG, cfg, progress=False)
+
+
+def test_observation_statistics_live_in_the_model_and_its_checkpoint(tmp_path):
+    rng = np.random.default_rng(1)
+    obs = (rng.standard_normal((256, 5)) * [1, 10, 100, 0.1, 0] + [0, 5, -50, 1, 3]).astype(np.float32)
+    data = Dataset(obs, np.zeros((256, 8, 3), np.float32), 1.0)
+    model = train(data, 5, 3, CFG, TrainConfig(steps=2, batch_size=64, validation_fraction=0.0), progress=False).model
+    train_idx, _ = split_episodes(data, 0.0, 0)
+    mean, std = obs_statistics(obs[train_idx])
+    np.testing.assert_allclose(model.obs_mean[...], mean, rtol=1e-6)
+    np.testing.assert_allclose(model.obs_std[...], std, rtol=1e-6)
+    assert float(model.obs_std[...][4]) == np.float32(1e-2)  # a constant feature: the floor, not a division by 0
+    # the model standardises: shifting obs and the stored mean together changes nothing
+    x, t = jnp.ones((2, 8, 3)), jnp.full((2,), 0.3)
+    before = model(jnp.asarray(obs[:2]), x, t)
+    save_checkpoint(tmp_path / "p.msgpack", model, {})
+    loaded = load_checkpoint(tmp_path / "p.msgpack", 5, 3, CFG)
+    np.testing.assert_array_equal(loaded(jnp.asarray(obs[:2]), x, t), before)
+    loaded.set_obs_norm(mean + 1.0, std)
+    np.testing.assert_allclose(loaded(jnp.asarray(obs[:2] + 1.0), x, t), before, atol=1e-5)
+    with pytest.raises(ValueError, match="std must be > 0"):
+        loaded.set_obs_norm(mean, std * 0)
+
+
+def test_validation_holds_out_whole_episodes():
+    episode = np.repeat(np.arange(40), 5)
+    data = Dataset(np.zeros((200, 2)), np.zeros((200, 8, 1)), 1.0, episode=episode)
+    train_idx, val_idx = split_episodes(data, 0.1, seed=0)
+    assert len(val_idx) == 4 * 5 and len(train_idx) == 36 * 5
+    assert not set(episode[train_idx]) & set(episode[val_idx])
+
+
+def test_learning_rate_warms_up_then_decays_by_cosine():
+    cfg = TrainConfig(steps=1000, learning_rate=2e-3, warmup_fraction=0.1, final_lr_fraction=0.05)
+    lr = cfg.schedule()
+    assert float(lr(0)) == 0.0
+    np.testing.assert_allclose(float(lr(50)), 1e-3, rtol=1e-6)  # half-way through the linear warm-up
+    np.testing.assert_allclose(float(lr(100)), 2e-3, rtol=1e-6)
+    # cosine from 2e-3 to 1e-4 over steps 100..1000: the midpoint is their mean
+    np.testing.assert_allclose(float(lr(550)), (2e-3 + 1e-4) / 2, rtol=1e-4)
+    np.testing.assert_allclose(float(lr(1000)), 1e-4, rtol=1e-6)
+    with pytest.raises(ValueError, match="ema_decay"):
+        TrainConfig(ema_decay=1.0)
+
+
+def test_the_saved_policy_is_the_ema_of_the_weights():
+    """With the EMA capped at 0 the result is the raw last weights; at 0.999 it lags behind them."""
+    rng = np.random.default_rng(2)
+    obs = rng.standard_normal((256, 5)).astype(np.float32)
+    data = Dataset(obs, np.repeat(obs[:, None, :3], 8, axis=1), 1.0)
+    raw = TrainConfig(steps=30, batch_size=64, validation_fraction=0.0, ema_decay=0.0)
+    slow = dataclasses.replace(raw, ema_decay=0.999)
+    a, b = (train(data, 5, 3, CFG, c, progress=False) for c in (raw, slow))
+    assert a.losses == b.losses  # the EMA never feeds back into training
+    pa, pb = nnx.state(a.model, nnx.Param), nnx.state(b.model, nnx.Param)
+    gap = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True))
+    assert gap > 1e-4

@@ -106,7 +106,8 @@ class FlowMixer(nnx.Module):
             raise ValueError(f"mean and std must be [obs_dim={self.obs_dim}], got {mean.shape} and {std.shape}")
         if not bool(jnp.all(std > 0)):
             raise ValueError("std must be > 0 in every observation dimension")
-        self.obs_mean.value, self.obs_std.value = mean, std
+        self.obs_mean.set_value(mean)
+        self.obs_std.set_value(std)
 
     def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
         b, h, a = x_t.shape
@@ -119,7 +120,7 @@ class FlowMixer(nnx.Module):
         t = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))).astype(jnp.float32)
         cond = time_embedding(t, self.cfg.channel_dim)
         cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
-        obs = (obs.astype(jnp.float32) - self.obs_mean.value) / self.obs_std.value
+        obs = (obs.astype(jnp.float32) - self.obs_mean[...]) / self.obs_std[...]
         tokens = jnp.concatenate([x_t.astype(jnp.float32), jnp.broadcast_to(obs[:, None], (b, h, self.obs_dim))], -1)
         x = dense(self.in_proj, tokens)
         for block in self.blocks:

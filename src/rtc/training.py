@@ -85,9 +85,12 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
     return jax.jit(jax.vmap(episode))
 
 
-def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int = 256) -> Dataset:
-    """Expert episodes, ``round_episodes`` at a time (one compilation), until at least
-    ``transitions`` (obs, next-H-actions) pairs; every transition of the last round is kept."""
+def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int | None = None) -> Dataset:
+    """Expert episodes, ``round_episodes`` at a time (one compilation; default: enough full-length
+    episodes for the target, at most 256), until at least ``transitions`` (obs, next-H-actions)
+    pairs; every transition of the last round is kept."""
+    if round_episodes is None:
+        round_episodes = min(256, -(-transitions // task.max_steps))
     if transitions < 1 or round_episodes < 1:
         raise ValueError(f"transitions and round_episodes must be >= 1, got {transitions} and {round_episodes}")
     run = _expert_episodes(task)

@@ -1,6 +1,8 @@
 """`rtc bench --preset smoke` end to end: checkpoints, CSV, figures, summary; a rerun resumes."""
 
 import csv
+import json
+from pathlib import Path
 
 from rtc import cli
 from rtc.bench.presets import CPU, PAPER, SMOKE
@@ -10,7 +12,9 @@ def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
     cli.main(["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress"])
     out = capsys.readouterr().out
     rows = list(csv.DictReader((tmp_path / "results-smoke.csv").open()))
-    assert len(rows) == len(SMOKE.cells("obstacle"))
+    assert len(rows) == len(SMOKE.cells("obstacle")) + len(SMOKE.cells("swingup"))
+    assert {r["task"] for r in rows} == {"obstacle", "swingup"}
+    assert {r["method"] for r in rows if r["task"] == "swingup"} == set(SMOKE.control_methods)
     for r in rows:
         assert 0.0 <= float(r["ci_low"]) <= float(r["solve_rate"]) <= float(r["ci_high"]) <= 1.0
         assert int(r["rollouts"]) == SMOKE.rollouts
@@ -20,12 +24,29 @@ def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
         assert (tmp_path / f"{name}.png").stat().st_size > 5_000, name
     summary = (tmp_path / "summary-smoke.md").read_text()
     assert "| rtc |" in summary and "rtc bench --preset smoke" in summary
+    assert "| obstacle | headline |" in summary and "| swingup | control |" in summary
+    assert "(a) RTC >= naive at every d" in summary and "(control) RTC = naive" in summary
     assert "| method |" in out
 
     cli.main(["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress"])
     again = capsys.readouterr().out
     assert "reusing policy checkpoints" in again and "swept 0 new cells" in again
     assert len(list(csv.DictReader((tmp_path / "results-smoke.csv").open()))) == len(rows)
+
+
+def test_a_users_task_runs_through_the_same_pipeline(tmp_path, capsys):
+    example = Path(__file__).resolve().parents[2] / "examples" / "fork_task.py"
+    argv = ["bench", "--preset", "smoke", "--task", f"{example}:Fork", "--out", str(tmp_path), "--no-progress"]
+    cli.main(argv)
+    rows = list(csv.DictReader((tmp_path / "results-smoke.csv").open()))
+    assert {r["task"] for r in rows} == {"fork"} and len(rows) == len(SMOKE.cells("fork"))
+    assert all(len(r["outcomes"]) == 2 * SMOKE.rollouts // 8 for r in rows)
+    experts = json.loads((tmp_path / "experts-smoke.json").read_text())
+    assert set(experts) == {"fork"} and 0.0 <= experts["fork"]["open_loop"] <= 1.0
+    summary = (tmp_path / "summary-smoke.md").read_text()
+    assert "Headline tasks: fork." in summary and "| fork | headline |" in summary
+    assert "(a) RTC >= naive" in summary
+    assert (tmp_path / "fig5_solve_vs_delay.png").stat().st_size > 5_000
 
 
 def test_presets_grids_are_valid():
@@ -37,3 +58,9 @@ def test_presets_grids_are_valid():
     # the paper preset sweeps every valid s for every d
     paper = {(c.method, c.d, c.s) for c in PAPER.cells("obstacle")}
     assert ("rtc", 4, 4) in paper and ("naive", 0, 8) in paper and ("bid_weak", 2, 6) in paper
+    # control tasks run their own short method list, over every delay
+    control = CPU.cells("swingup")
+    assert {c.method for c in control} == set(CPU.control_methods) and {c.d for c in control} == set(CPU.delays)
+    # the default job covers every claim: the mask ablations, Diffuser inpainting and the beta sweep
+    cpu = {(c.method, c.beta) for c in CPU.cells("obstacle")}
+    assert {("linear", 5.0), ("inpaint", 5.0), ("hard", 5.0), ("bid", 5.0), ("rtc", 20.0)} <= cpu

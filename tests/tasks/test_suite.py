@@ -8,53 +8,32 @@ import numpy as np
 import pytest
 
 from rtc.tasks import SUITE, get_task
+from rtc.tasks.base import expert_solve_rate, noise_free
 from rtc.training import collect
 
 
-def _solve_rate(task, key, n, replan_every):
-    """The expert re-planning every `replan_every` steps: in between it replays the actions it
-    planned on a noise-free copy of the world (open loop), as a chunked policy with s = replan_every."""
-    clean = dataclasses.replace(task, action_noise=0.0)
-
-    def plan(state):
-        def body(s, _):
-            a = task.expert(None, s)
-            return clean.step(jax.random.key(0), s, a)[0], a
-
-        return jax.lax.scan(body, state, None, length=replan_every)[1]
-
-    def episode(k):
-        k0, k1 = jax.random.split(k)
-        state, _ = task.reset(k0)
-
-        def body(c, inp):
-            s, done, succ, acts = c
-            kk, i = inp
-            acts = jax.lax.cond(i % replan_every == 0, lambda: plan(s), lambda: acts)
-            s2, _, d2, ok = task.step(kk, s, acts[i % replan_every])
-            s = jax.tree.map(lambda x, y: jnp.where(done, x, y), s, s2)
-            return (s, done | d2, succ | (ok & ~done), acts), None
-
-        init = (state, jnp.bool_(False), jnp.bool_(False), jnp.zeros((replan_every, task.action_dim)))
-        (_, _, succ, _), _ = jax.lax.scan(
-            body, init, (jax.random.split(k1, task.max_steps), jnp.arange(task.max_steps))
-        )
-        return succ
-
-    return float(jnp.mean(jax.jit(jax.vmap(episode))(jax.random.split(key, n))))
-
-
-# measured with 1000 episodes (seed 0): clean expert 1.0 everywhere; noisy closed loop
-# obstacle 0.93, catch 1.0, swingup 0.98; open loop H = 8: 0.62, 0.79, 0.78
+# measured with 512 episodes (seed 0): at the default noise N(0, 0.1) every expert solves 1.000 closed
+# loop and 0.988 / 1.000 / 1.000 open loop for a whole chunk (H = 8); at noise 0.5 open loop fails
 @pytest.mark.parametrize("name", sorted(SUITE))
 def test_expert_solves_and_open_loop_suffers_under_noise(name):
     task = get_task(name)
     key = jax.random.key(0)
-    assert _solve_rate(dataclasses.replace(task, action_noise=0.0), key, 200, 1) >= 0.98
-    closed = _solve_rate(task, key, 400, 1)
-    open_loop = _solve_rate(task, key, 400, 8)
+    assert task.action_noise == 0.1
+    assert expert_solve_rate(dataclasses.replace(task, action_noise=0.0), key, 200, 1) >= 0.98
+    assert expert_solve_rate(task, key, 400, 1) >= 0.95
+    noisy = dataclasses.replace(task, action_noise=0.5)
+    closed, open_loop = expert_solve_rate(noisy, key, 400, 1), expert_solve_rate(noisy, key, 400, 8)
     assert closed >= 0.85
     assert open_loop < closed - 0.1, (closed, open_loop)
+
+
+def test_noise_free_copies_any_task_object():
+    class Plain:
+        action_noise = 0.3
+
+    clean = noise_free(Plain())
+    assert clean.action_noise == 0.0 and Plain.action_noise == 0.3
+    assert noise_free(get_task("catch")).action_noise == 0.0
 
 
 @pytest.mark.parametrize("name", sorted(SUITE))
@@ -80,9 +59,10 @@ def test_expert_is_multimodal(name):
 
 def test_collect_builds_chunks_from_the_next_actions():
     task = get_task("catch")
-    data = collect(task, jax.random.key(0), 8, horizon=8)
+    data = collect(task, jax.random.key(0), horizon=8, transitions=200, round_episodes=8)
     assert data.obs.shape[1] == task.obs_dim and data.chunks.shape[1:] == (8, 1)
-    assert 0.0 <= data.expert_success <= 1.0
+    assert 0.0 <= data.expert_success <= 1.0 and len(data.obs) >= 200 and data.episodes % 8 == 0
+    assert data.episode is not None and len(data.episode) == len(data.obs)
     # consecutive rows of an episode: chunk[t+1][:-1] == chunk[t][1:]
     np.testing.assert_allclose(data.chunks[1, :-1], data.chunks[0, 1:])
 

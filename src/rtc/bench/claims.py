@@ -16,7 +16,8 @@ A claim is checked with a practical margin ``MARGIN`` (solve-rate points) and re
   0; inconclusive otherwise;
 - ``no_gain`` (A buys nothing over B): holds if the interval is below ``+MARGIN``; does not hold if
   it is above 0; inconclusive otherwise;
-- ``equal``: holds if the interval lies inside ``(-MARGIN, +MARGIN)``; does not hold if it excludes 0.
+- ``equal``: holds if the interval lies inside ``(-MARGIN, +MARGIN)`` (a difference too small to
+  matter); otherwise does not hold if it excludes 0, and is inconclusive if it does not.
 
 A claim made of several parts (one per delay, say) holds if every part holds, does not hold if
 any part does not hold, and is inconclusive otherwise; a claim whose methods were not run is

@@ -53,8 +53,8 @@ PRESETS = {
             BenchConfig(
                 name="kinetix-smoke",
                 model=MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2),
-                train=TrainConfig(epochs=1, batch_size=128, snapshot_epochs=(1,)),
-                episodes=4,
+                train=TrainConfig(steps=4, batch_size=128),
+                transitions=512,
                 rollouts=4,
                 methods=("naive", "rtc"),
                 delays=(1,),
@@ -71,8 +71,8 @@ PRESETS = {
             BenchConfig(
                 name="kinetix-cpu",
                 model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
-                train=TrainConfig(epochs=8, batch_size=256, snapshot_epochs=(2,)),
-                episodes=1000,
+                train=TrainConfig(steps=4000, batch_size=256),
+                transitions=128_000,
                 rollouts=256,
                 methods=_MAIN,
                 horizon_sweep_methods=("naive", "rtc"),
@@ -87,8 +87,8 @@ PRESETS = {
             PPOConfig(seeds=8, num_envs=2048, rollout_steps=128, total_steps=65_000_000, success_threshold=0.5),
             BenchConfig(
                 name="kinetix-paper",
-                train=TrainConfig(epochs=32, batch_size=512, snapshot_epochs=(8,)),
-                episodes=4096,
+                train=TrainConfig(steps=64_000, batch_size=512),
+                transitions=1_000_000,
                 rollouts=2048,
                 methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous"),
                 full_horizon_grid=True,
