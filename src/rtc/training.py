@@ -193,6 +193,7 @@ class TrainResult:
     losses: list[float]  # mean training loss per epoch (raw weights, as trained)
     val_losses: list[float]  # held-out loss after each epoch (EMA weights; empty when nothing is held out)
     weak: Any  # nnx.State of the weak policy's parameters (the EMA at weak_fraction of the steps)
+    weak_step: int  # the step at which ``weak`` was taken
     steps_per_epoch: int
 
 
@@ -268,7 +269,7 @@ def train(
             val_text = f", validation {val_losses[-1]:.4f}" if val_losses else ""
             log(f"  epoch {epoch}/{epochs} (step {step}): train loss {losses[-1]:.4f}{val_text}")
     bar.close()
-    return TrainResult(with_params(model, ema), losses, val_losses, weak, steps_per_epoch)
+    return TrainResult(with_params(model, ema), losses, val_losses, weak, weak_step, steps_per_epoch)
 
 
 def _progress(total: int, desc: str, enabled: bool) -> Any:

@@ -16,6 +16,8 @@ A claim is checked with a practical margin ``MARGIN`` (solve-rate points) and re
   0; inconclusive otherwise;
 - ``no_gain`` (A buys nothing over B): holds if the interval is below ``+MARGIN``; does not hold if
   it is above 0; inconclusive otherwise;
+- ``positive`` (a sign, e.g. a slope or an acceleration difference): holds if the interval is above
+  0, does not hold if it is below 0;
 - ``equal``: holds if the interval lies inside ``(-MARGIN, +MARGIN)`` (a difference too small to
   matter); otherwise does not hold if it excludes 0, and is inconclusive if it does not.
 
@@ -84,9 +86,11 @@ def verdict(kind: str, e: Estimate, margin: float = MARGIN) -> str:
         return HOLDS if e.low > -margin else FAILS if e.high < 0 else UNSURE
     if kind == "no_gain":
         return HOLDS if e.high < margin else FAILS if e.low > 0 else UNSURE
+    if kind == "positive":  # a sign, not a size: no margin
+        return HOLDS if e.low > 0 else FAILS if e.high < 0 else UNSURE
     if kind == "equal":
         return HOLDS if -margin < e.low and e.high < margin else FAILS if e.low > 0 or e.high < 0 else UNSURE
-    raise ValueError(f"kind must be ahead, not_worse, no_gain or equal, got {kind!r}")
+    raise ValueError(f"kind must be ahead, not_worse, no_gain, positive or equal, got {kind!r}")
 
 
 def combine(verdicts: Sequence[str]) -> str:
@@ -186,7 +190,7 @@ def claim_b(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
         diffs = np.stack([out.main(task, "rtc", d) - out.main(task, "naive", d) for d in delays])  # [D, N]
         slopes.append((x @ diffs) / (x @ x))
     e = paired(slopes)
-    part = Part(_label(delays), e, HOLDS if e.low > 0 else FAILS if e.high < 0 else UNSURE)
+    part = Part(_label(delays), e, verdict("positive", e))
     return ClaimResult(claim, part.verdict, (part,))
 
 
@@ -221,10 +225,17 @@ def claim_e(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
     return _result("(e) soft mask >= hard mask at small d", parts or [None])
 
 
+def _averaged_over_delays(out: Outcomes, tasks: Sequence[str], a: str, b: str, kind: str, claim: str) -> ClaimResult:
+    """One part: ``a - b`` averaged over every delay >= 1 both were run at."""
+    delays = [d for d in _common_delays(out, tasks, a, b) if d >= 1]
+    part = _compare(out, tasks, a, b, kind, delays, _label(delays)) if delays else None
+    return _result(claim, [part])
+
+
 def claim_f(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
-    delays = [d for d in _common_delays(out, tasks, "rtc", "linear") if d >= 1]
-    part = _compare(out, tasks, "rtc", "linear", "not_worse", delays, _label(delays)) if delays else None
-    return _result("(f) exponential schedule >= linear (averaged over d >= 1)", [part])
+    return _averaged_over_delays(
+        out, tasks, "rtc", "linear", "not_worse", "(f) exponential schedule >= linear (averaged over d >= 1)"
+    )
 
 
 def claim_g(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
@@ -244,14 +255,14 @@ def claim_g(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
             means.append(float(np.mean([a[0] - b[0] for a, b in cells])))
             ses.append(math.sqrt(sum(a[1] ** 2 / a[2] + b[1] ** 2 / b[2] for a, b in cells)) / len(cells))
         e = Estimate.of(means, ses)
-        parts.append(Part(f"max acc, beta={beta:g} - 5", e, HOLDS if e.low > 0 else FAILS if e.high < 0 else UNSURE))
+        parts.append(Part(f"max acc, beta={beta:g} - 5", e, verdict("positive", e)))
     return _result("(g) beta above 5 buys nothing and raises max acceleration", parts or [None])
 
 
 def claim_h(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
-    delays = [d for d in _common_delays(out, tasks, "rtc", "inpaint") if d >= 1]
-    part = _compare(out, tasks, "rtc", "inpaint", "ahead", delays, _label(delays)) if delays else None
-    return _result("(h) Diffuser-style inpainting < RTC (averaged over d >= 1)", [part])
+    return _averaged_over_delays(
+        out, tasks, "rtc", "inpaint", "ahead", "(h) Diffuser-style inpainting < RTC (averaged over d >= 1)"
+    )
 
 
 def claim_control(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:

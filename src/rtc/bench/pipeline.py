@@ -82,7 +82,7 @@ def policy_for(
         "losses": result.losses,
         "val_losses": result.val_losses,
         "steps_per_epoch": result.steps_per_epoch,
-        "weak_step": max(1, int(train_cfg.weak_fraction * train_cfg.steps)),
+        "weak_step": result.weak_step,
         "model": dataclasses.asdict(cfg.model),
         "train": dataclasses.asdict(train_cfg),
         "obs_dim": task.obs_dim,
