@@ -78,10 +78,17 @@ def _serve(args: argparse.Namespace) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     factory, horizon, action_dim, name = build_factory(args.policy, args.checkpoint, args.num_steps)
-    cfg = ServerConfig(args.host, args.port, args.token, int(args.max_message_mb * 2**20), args.inject_latency)
+    cfg = ServerConfig(
+        host=args.host,
+        port=args.port,
+        token=args.token or os.environ.get("RTC_SERVE_TOKEN") or None,
+        max_message_bytes=int(args.max_message_mb * 2**20),
+        inject_latency_ms=args.inject_latency,
+    )
     server = PolicyServer(factory, horizon, action_dim, name, cfg)
     print(f"serving {name} (H={horizon}, action_dim={action_dim}) on ws://{args.host}:{args.port} (GET /healthz)")
     server.serve_forever()
+    print("stopped")
 
 
 def _realtime(args: argparse.Namespace) -> None:
@@ -168,7 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--checkpoint", default=None, help="a policy.msgpack written by rtc bench")
     serve.add_argument("--host", default="127.0.0.1", help="bind address (default: loopback only)")
     serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--token", default=None, help="require 'Authorization: Api-Key TOKEN'")
+    serve.add_argument(
+        "--token",
+        default=None,
+        help="require 'Authorization: Api-Key TOKEN' (better: set $RTC_SERVE_TOKEN, which the process list does not show)",
+    )
     serve.add_argument("--max-message-mb", type=float, default=16.0)
     serve.add_argument("--inject-latency", type=float, default=0.0, metavar="MS", help="extra latency per reply")
     serve.add_argument("--num-steps", type=int, default=5, help="flow steps")

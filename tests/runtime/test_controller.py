@@ -8,7 +8,7 @@ import traceback
 import numpy as np
 import pytest
 
-from rtc.runtime import LatencyInjected, RealTimeController
+from rtc.runtime import InferenceFailed, LatencyInjected, RealTimeController
 
 from .fakes import CountingPolicy
 
@@ -80,14 +80,21 @@ def test_underrun_holds_last_action_and_keeps_going():
 def test_inference_exception_surfaces_with_its_traceback():
     policy = CountingPolicy(horizon=8, fail_on=2)
     ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1))
-    with pytest.raises(ZeroDivisionError, match="injected failure") as info:
+    with pytest.raises(InferenceFailed, match="injected failure") as info:
         for _ in range(500):  # raises long before the loop ends
             ctrl.get_action(np.zeros(1))
             time.sleep(0.002)
-    frames = [f.name for f in traceback.extract_tb(info.value.__traceback__)]
+    cause = info.value.__cause__
+    assert isinstance(cause, ZeroDivisionError)
+    frames = [f.name for f in traceback.extract_tb(cause.__traceback__)]
     assert "infer" in frames  # the original frame inside the policy
-    with pytest.raises(ZeroDivisionError):
-        ctrl.get_action(np.zeros(1))  # stays failed
+    lengths = set()
+    for _ in range(1000):  # stays failed, and the traceback does not grow call after call
+        with pytest.raises(InferenceFailed) as again:
+            ctrl.get_action(np.zeros(1))
+        lengths.add(len(traceback.extract_tb(again.value.__traceback__)))
+        assert again.value.__cause__ is cause
+    assert len(lengths) == 1 and len(traceback.extract_tb(cause.__traceback__)) < 20
     t0 = time.monotonic()
     ctrl.close()
     assert time.monotonic() - t0 < 1.0
@@ -158,3 +165,15 @@ def test_usage_errors_are_clear():
     ctrl.close()
     with pytest.raises(RuntimeError, match="closed"):
         ctrl.get_action(np.zeros(1))
+
+
+def test_records_are_bounded_and_cheap_to_read():
+    policy = CountingPolicy(horizon=8)
+    with RealTimeController(policy, method="naive", dt=0.001, min_execution_horizon=2, history=50) as ctrl:
+        for _ in range(400):
+            ctrl.get_action(np.zeros(1))
+    assert len(ctrl.steps) == 50 and ctrl.step_count == 400
+    assert ctrl.steps[-1].step == 399  # the newest kept, the oldest dropped
+    assert len(ctrl.inferences) <= 50 and ctrl.inference_count >= len(ctrl.inferences)
+    with pytest.raises(ValueError, match="history must be >= 1"):
+        RealTimeController(policy, method="naive", history=0)

@@ -87,6 +87,59 @@ def test_unmodified_openpi_client_gets_plain_chunks(server):
     assert out["actions"].shape == (H, A) and out["method"] == "naive"
 
 
+def _nested(depth):
+    tree = np.float32(1.0)
+    for _ in range(depth):
+        tree = {"x": tree}
+    return tree
+
+
+_RTC = {"prev_chunk": np.zeros((H, A), np.float32), "inference_delay": 1, "execution_horizon": 4}
+_BAD = [  # (request, what the error text must say); each once dropped the connection or leaked internals
+    ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": "abc"}}, "inference_delay must be an integer"),
+    ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": 2.5}}, "inference_delay must be an integer"),
+    ({"state": np.float32(1.0), "rtc": _RTC | {"execution_horizon": "3"}}, "execution_horizon must be an integer"),
+    ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": None}}, "inference_delay must be an integer"),
+    ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": True}}, "inference_delay must be an integer"),
+    ({"state": np.float32("nan")}, "state contains NaN"),  # a NumPy scalar, not a Python float
+    ({"state": np.float32(1e30)}, "NaN or inf actions"),  # the reply itself is checked
+    ({"state": _nested(40)}, "nested more than 32 levels"),
+    ({"state": "abc"}, "internal error \\(id [0-9a-f]{8}\\)"),
+    ({"state": {}}, "internal error \\(id [0-9a-f]{8}\\)"),
+    ({"state": 2**63 - 1}, "internal error \\(id [0-9a-f]{8}\\)"),
+    ({"state": np.ones(5, np.float32)}, "internal error \\(id [0-9a-f]{8}\\)"),  # no JAX text leaks
+]
+
+
+@pytest.mark.parametrize(("request_", "match"), _BAD)
+def test_every_failure_gets_a_text_frame_without_internals(server, request_, match):
+    _expect_error_frame(server, wire.packb(request_), match)
+
+
+def test_the_wire_refuses_what_it_cannot_decode_safely():
+    complex_scalar = {b"__npgeneric__": True, b"data": 1.0, b"dtype": np.dtype(np.complex64).str}
+    with pytest.raises(wire.WireError, match="unsupported dtype"):
+        wire.unpackb(wire.msgpack.packb({"state": complex_scalar}))
+    not_an_array = {b"__ndarray__": False, b"data": b"\x00" * 4, b"dtype": "<f4", b"shape": [1]}
+    assert isinstance(wire.unpackb(wire.msgpack.packb(not_an_array)), dict)
+    wrong_size = {b"__ndarray__": True, b"data": b"\x00" * 3, b"dtype": "<f4", b"shape": [1]}
+    with pytest.raises(wire.WireError, match="malformed array"):
+        wire.unpackb(wire.msgpack.packb(wrong_size))
+    with pytest.raises(wire.WireError, match="bad dtype"):
+        wire.unpackb(wire.msgpack.packb({b"__ndarray__": True, b"data": b"", b"dtype": "zz", b"shape": [0]}))
+
+
+def test_a_non_ascii_token_is_refused_not_a_server_error():
+    from websockets.sync.client import connect as raw_connect
+
+    srv = _server(token="s3cret")
+    try:
+        with pytest.raises(Exception, match="401"):
+            raw_connect(_url(srv), additional_headers={"Authorization": "Api-Key s\u00e9cret"}, open_timeout=5)
+    finally:
+        srv.stop()
+
+
 @pytest.mark.parametrize(
     ("frame", "match"),
     [
@@ -115,6 +168,10 @@ def test_unmodified_openpi_client_gets_plain_chunks(server):
     ],
 )
 def test_bad_requests_get_an_error_frame_and_1011(server, frame, match):
+    _expect_error_frame(server, frame, match)
+
+
+def _expect_error_frame(server, frame, match):
     with connect(_url(server)) as ws:
         ws.recv()  # metadata
         ws.send(frame)

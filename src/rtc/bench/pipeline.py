@@ -149,7 +149,8 @@ def run_bench(
     for task in tasks if tasks is not None else [get_task(n) for n in (*cfg.tasks, *cfg.control_tasks)]:
         name = task.name
         strong, weak = policy_for(cfg, task, out_dir, progress, log)
-        expert_quality(cfg, task, out_dir, log)
+        if cfg.measure_experts:
+            expert_quality(cfg, task, out_dir, log)
         apply, params = as_velocity_fn(strong)
         _, weak_params = as_velocity_fn(weak)
         cells = cfg.cells(name)

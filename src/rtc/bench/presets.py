@@ -31,6 +31,7 @@ class BenchConfig:
     schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
     num_flow_steps: int = 5  # n (paper: 5)
     bid_samples: int = 32  # BID candidates per decision (paper: 32)
+    measure_experts: bool = True  # the experts closed and open loop for the quality table (Kinetix: minutes)
     seed: int = 0
     command: str = ""  # how to reproduce it, for the summary (default: rtc bench --preset NAME)
 

@@ -60,6 +60,7 @@ PRESETS = {
                 delays=(1,),
                 horizon_sweep_methods=(),
                 bid_samples=2,
+                measure_experts=False,  # two more Kinetix compilations: minutes the test does not need
                 command="rtc kinetix run --preset smoke",
             ),
         ),

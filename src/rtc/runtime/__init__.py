@@ -4,7 +4,7 @@ NumPy at its boundaries and no JAX import unless a ``VelocityPolicy`` is built, 
 can run it against a remote policy with NumPy alone.
 """
 
-from rtc.runtime.controller import RealTimeController
+from rtc.runtime.controller import InferenceFailed, RealTimeController
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
 from rtc.runtime.policy import POLICY_METHODS, LatencyInjected, Policy, VelocityPolicy
@@ -18,6 +18,7 @@ __all__ = [
     "Chunk",
     "DelayEstimator",
     "ExecutionState",
+    "InferenceFailed",
     "InferenceRecord",
     "InferenceRequest",
     "LatencyInjected",

@@ -13,8 +13,9 @@ one lock the two share an ``ExecutionState`` (the same core as the simulated clo
 - ``start(obs)`` runs the warm-up inference in the caller's thread; without an observation the
   first ``get_action`` waits for it (the only wait outside ``synchronous``, which by definition
   pauses after every s actions).
-- An exception in the inference thread ends it; every later ``get_action`` re-raises that
-  exception object (its traceback is the original one). ``close()`` waits at most
+- An exception in the inference thread ends it; every later ``get_action`` raises a fresh
+  ``InferenceFailed`` chained to it (``__cause__`` is the original with its own traceback), so
+  the traceback does not grow with each call as a re-raised object's would. ``close()`` waits at most
   ``close_timeout_s`` for the thread (it is a daemon: a model stuck in a kernel cannot hang exit).
 """
 
@@ -33,6 +34,10 @@ from rtc.runtime.policy import Policy
 from rtc.runtime.strategies import make_strategy
 
 
+class InferenceFailed(RuntimeError):
+    """The policy raised in the inference thread; ``__cause__`` is what it raised."""
+
+
 class RealTimeController:
     """Non-blocking action source for a robot loop.
 
@@ -45,6 +50,10 @@ class RealTimeController:
         delay_statistic: ``"max"`` (paper) or a quantile in (0, 1].
         initial_delay: the delay predicted before any non-warm-up inference was observed.
         ensemble_decay: temporal-ensembling weight decay (``te_*`` only).
+        history: how many of the latest step and inference records ``steps`` and
+            ``inferences`` keep (default 10,000: the last ~3 min at 50 Hz, a few MB), so that
+            memory stays flat for hours; ``step_count``, ``inference_count`` and ``underruns``
+            count everything.
     """
 
     def __init__(
@@ -59,6 +68,7 @@ class RealTimeController:
         ensemble_decay: float = 0.01,
         close_timeout_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
+        history: int = 10_000,
     ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {dt}")
@@ -79,6 +89,7 @@ class RealTimeController:
             strategy,
             s_min,
             DelayEstimator(delay_buffer_size, delay_statistic, initial_delay),
+            history=history,
         )
         self._clock = clock
         self._cond = threading.Condition()
@@ -148,6 +159,15 @@ class RealTimeController:
             return list(self._state.inferences)
 
     @property
+    def step_count(self) -> int:
+        """Every ``get_action`` that returned an action, also those no longer in ``steps``."""
+        return self._state.step
+
+    @property
+    def inference_count(self) -> int:
+        return self._state.inference_count
+
+    @property
     def underruns(self) -> int:
         return self._state.underruns
 
@@ -158,7 +178,7 @@ class RealTimeController:
     # --- the inference thread --------------------------------------------------------------
     def _check_alive(self) -> None:
         if self._error is not None:
-            raise self._error
+            raise InferenceFailed(f"the inference thread failed: {self._error!r}") from self._error
         if self._closing:
             raise RuntimeError("controller is closed")
         if self._thread is None:

@@ -27,6 +27,7 @@ Choices where Algorithm 1 is silent (and the inputs can violate ``d <= s <= H - 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from typing import Any
@@ -85,7 +86,12 @@ class ExecutionState:
         strategy: Strategy,
         min_execution_horizon: int,
         estimator: DelayEstimator,
+        history: int | None = None,
     ) -> None:
+        """``history``: keep only the last this many step and inference records (``None``: all,
+        as the simulated clock needs); ``step`` and ``inference_count`` count every one."""
+        if history is not None and history < 1:
+            raise ValueError(f"history must be >= 1 (or None for unbounded), got {history}")
         if horizon < 2:
             raise ValueError(f"horizon must be >= 2, got {horizon}")
         if not 1 <= min_execution_horizon <= horizon:
@@ -101,8 +107,9 @@ class ExecutionState:
         self.chunks: list[Chunk] = []
         self.in_flight: InferenceRequest | None = None
         self.underruns = 0
-        self.inferences: list[InferenceRecord] = []
-        self.steps: list[StepRecord] = []
+        self.inferences: collections.deque[InferenceRecord] = collections.deque(maxlen=history)
+        self.steps: collections.deque[StepRecord] = collections.deque(maxlen=history)
+        self.inference_count = 0
         self._last_start = 0
         self._next_id = 0
         self._last_action: np.ndarray | None = None
@@ -179,6 +186,7 @@ class ExecutionState:
             req.warmup,
         )
         self.inferences.append(record)
+        self.inference_count += 1
         return record
 
     def next_action(self, time: float = math.nan) -> StepRecord:

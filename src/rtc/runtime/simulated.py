@@ -86,4 +86,4 @@ def simulate(
             obs = env_step(state.next_action(float(tick)).action)
         tick += 1
     actions = np.stack([r.action for r in state.steps]) if state.steps else np.zeros((0, policy.action_dim))
-    return SimulatedRun(state.steps, state.inferences, actions, tick, pauses, state.underruns)
+    return SimulatedRun(list(state.steps), list(state.inferences), actions, tick, pauses, state.underruns)

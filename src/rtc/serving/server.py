@@ -7,7 +7,10 @@ methods, model name). Each request is one binary msgpack frame, a map with the o
 are implied by the method. The reply is ``{"actions": [H, A], "server_timing": {...}}`` with
 decode / queue / model / encode milliseconds. A bad request gets a *text* frame with the error and
 the connection is closed with 1011 (what openpi's client expects); other clients are unaffected.
-``GET /healthz`` answers 200.
+Every failure takes that one path: a client's mistake gets a message naming the field, anything
+else a generic ``internal error (id ...)`` whose detail goes to the server log only, so no
+exception text of the model's stack reaches a client. Replies are checked finite and of shape
+``[H, A]`` before they are sent. ``GET /healthz`` answers 200.
 
 Concurrency: one asyncio task per client; the model runs in one worker thread, so requests from
 all clients queue FIFO in front of the model and nothing else; each client's requests are answered
@@ -24,6 +27,7 @@ import hmac
 import http
 import logging
 import math
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -100,7 +104,8 @@ class PolicyServer:
             raise RequestError(f"method must be one of {POLICY_METHODS}, got {method!r}")
         _check_finite("state", msg["state"])
         prev = opts.get("prev_chunk")
-        d, s = int(opts.get("inference_delay", 0)), int(opts.get("execution_horizon", self.horizon))
+        d = _int_field(opts, "inference_delay", 0)
+        s = _int_field(opts, "execution_horizon", self.horizon)
         if prev is not None:
             if not isinstance(prev, np.ndarray) or prev.dtype.kind != "f":
                 raise RequestError("prev_chunk must be a float array")
@@ -120,6 +125,10 @@ class PolicyServer:
         if method not in self._policies:
             self._policies[method] = self.factory(method)
         chunk = np.asarray(self._policies[method].infer(obs, prev, d, s), dtype=np.float32)
+        if chunk.shape != (self.horizon, self.action_dim):
+            raise RuntimeError(f"the policy answered shape {chunk.shape}, not {(self.horizon, self.action_dim)}")
+        if not np.all(np.isfinite(chunk)):
+            raise RequestError("the policy produced NaN or inf actions for this request (is the state in range?)")
         done = time.perf_counter()
         return {
             "actions": chunk,
@@ -132,8 +141,9 @@ class PolicyServer:
         if request.path == "/healthz":
             return conn.respond(http.HTTPStatus.OK, "ok\n")
         if self.config.token is not None:
-            given = request.headers.get("Authorization", "")
-            if not hmac.compare_digest(given, f"Api-Key {self.config.token}"):
+            # bytes, not str: compare_digest refuses non-ASCII strings (a header may hold anything)
+            given = request.headers.get("Authorization", "").encode("utf-8", "surrogateescape")
+            if not hmac.compare_digest(given, f"Api-Key {self.config.token}".encode()):
                 return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
         return None
 
@@ -149,10 +159,14 @@ class PolicyServer:
                     msg = wire.unpackb(frame)
                     t1 = time.perf_counter()
                     reply = await loop.run_in_executor(self._model, self._infer, msg, t1)
-                except (wire.WireError, RequestError, ValueError) as exc:
+                except (wire.WireError, RequestError) as exc:  # the client's mistake: say what it was
                     log.warning("bad request from %s: %s", conn.remote_address, exc)
-                    await conn.send(f"rtc server error: {exc}")
-                    await conn.close(1011, "bad request")
+                    await self._refuse(conn, str(exc))
+                    return
+                except Exception:  # a fault on this side: the detail stays in the log
+                    error_id = secrets.token_hex(4)
+                    log.exception("internal error %s handling a request from %s", error_id, conn.remote_address)
+                    await self._refuse(conn, f"internal error (id {error_id}); the server log has the details")
                     return
                 if self.config.inject_latency_ms > 0:
                     await asyncio.sleep(self.config.inject_latency_ms / 1e3)
@@ -166,6 +180,12 @@ class PolicyServer:
         except ConnectionClosed:
             return
 
+    async def _refuse(self, conn: ServerConnection, message: str) -> None:
+        """The one error path: a text frame, then close 1011 (openpi's client reads both)."""
+        with contextlib.suppress(ConnectionClosed):
+            await conn.send(f"rtc server error: {message}")
+            await conn.close(1011, "bad request")
+
     async def _serve(self) -> None:
         self._loop = asyncio.get_running_loop()
         async with serve(self._handle, self.config.host, self.config.port, process_request=self._health_and_auth,
@@ -176,8 +196,8 @@ class PolicyServer:
             await server.serve_forever()
 
     def serve_forever(self) -> None:
-        """Block and serve (``rtc serve``)."""
-        with contextlib.suppress(asyncio.CancelledError):
+        """Block and serve (``rtc serve``); Ctrl-C stops it quietly."""
+        with contextlib.suppress(asyncio.CancelledError, KeyboardInterrupt):
             asyncio.run(self._serve())
 
     def start(self) -> PolicyServer:
@@ -202,14 +222,26 @@ class PolicyServer:
         self.stop()
 
 
-def _check_finite(name: str, tree: Any) -> None:
+def _int_field(opts: dict[str, Any], name: str, default: int) -> int:
+    """An integer option: a Python or NumPy integer, nothing that merely converts to one."""
+    value = opts.get(name, default)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise RequestError(f"{name} must be an integer, got {type(value).__name__} {value!r:.40}")
+    return int(value)
+
+
+def _check_finite(name: str, tree: Any, depth: int = 0) -> None:
+    """Every number in the observation is of a supported kind and finite (arrays, NumPy scalars,
+    Python floats), and the tree is at most 32 levels deep."""
+    if depth > 32:
+        raise RequestError(f"{name} is nested more than 32 levels deep")
     if isinstance(tree, dict):
         for k, v in tree.items():
-            _check_finite(f"{name}.{k}", v)
+            _check_finite(f"{name}.{k}", v, depth + 1)
     elif isinstance(tree, (list, tuple)):
         for i, v in enumerate(tree):
-            _check_finite(f"{name}[{i}]", v)
-    elif isinstance(tree, np.ndarray):
+            _check_finite(f"{name}[{i}]", v, depth + 1)
+    elif isinstance(tree, (np.ndarray, np.generic)):
         if tree.dtype.kind not in "fiub":
             raise RequestError(f"{name} has unsupported dtype {tree.dtype}")
         if tree.dtype.kind == "f" and not np.all(np.isfinite(tree)):

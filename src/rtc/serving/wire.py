@@ -34,14 +34,27 @@ def _encode(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__} on the wire")
 
 
-def _decode(obj: dict) -> Any:
-    if b"__ndarray__" in obj:
+def _dtype(obj: dict) -> np.dtype:
+    try:
         dtype = np.dtype(obj[b"dtype"])
-        if dtype.kind in _REFUSED_KINDS:
-            raise WireError(f"unsupported dtype on the wire: {dtype}")
-        return np.frombuffer(obj[b"data"], dtype=dtype).reshape(obj[b"shape"]).copy()
-    if b"__npgeneric__" in obj:
-        return np.dtype(obj[b"dtype"]).type(obj[b"data"])
+    except Exception as exc:  # a missing key or a string NumPy does not know
+        raise WireError(f"bad dtype on the wire: {exc}") from exc
+    if dtype.kind in _REFUSED_KINDS:
+        raise WireError(f"unsupported dtype on the wire: {dtype}")
+    return dtype
+
+
+def _decode(obj: dict) -> Any:
+    """openpi's array and scalar maps -> NumPy (only when the flag is True; refused dtypes raise)."""
+    try:
+        if obj.get(b"__ndarray__") is True:
+            return np.frombuffer(obj[b"data"], dtype=_dtype(obj)).reshape(obj[b"shape"]).copy()
+        if obj.get(b"__npgeneric__") is True:
+            return _dtype(obj).type(obj[b"data"])
+    except WireError:
+        raise
+    except Exception as exc:  # wrong sizes, shapes or payloads
+        raise WireError(f"malformed array on the wire: {exc}") from exc
     return obj
 
 
