@@ -9,7 +9,7 @@ import pytest
 from websockets.sync.client import connect
 
 from rtc.runtime import RealTimeController
-from rtc.serving import RemotePolicy, timing_table, wire
+from rtc.serving import RemoteDropped, RemotePolicy, RemoteTimeout, timing_table, wire
 from rtc.serving.server import PolicyServer, ServerConfig, build_factory
 
 H, A = 16, 2
@@ -254,3 +254,51 @@ def test_client_reconnects_after_server_restart():
     finally:
         time.sleep(0.1)
         restarted["srv"].stop()
+
+
+class _RudeServer:
+    """A server that sends the metadata, then either drops every request or sits on it."""
+
+    def __init__(self, behaviour):
+        from websockets.sync.server import serve
+
+        self.connections = 0
+
+        def handler(ws):
+            self.connections += 1
+            ws.send(wire.packb({"horizon": H, "action_dim": A, "methods": ["naive", "rtc"]}))
+            ws.recv()
+            if behaviour == "freeze":
+                time.sleep(3)
+            ws.close()
+
+        self._server = serve(handler, "127.0.0.1", 0)
+        self.port = self._server.socket.getsockname()[1]
+        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+
+    def stop(self):
+        self._server.shutdown()
+
+
+def test_client_gives_up_on_a_server_that_drops_every_request():
+    rude = _RudeServer("drop")
+    try:
+        policy = RemotePolicy(f"ws://127.0.0.1:{rude.port}", max_retries=2, reconnect_timeout_s=5)
+        t0 = time.monotonic()
+        with pytest.raises(RemoteDropped, match="3 times"):
+            policy.infer(np.float32(1.0), None, 0, H)
+        assert time.monotonic() - t0 < 5 and policy.reconnects == 2 and rude.connections == 3
+    finally:
+        rude.stop()
+
+
+def test_client_times_out_on_a_frozen_server():
+    rude = _RudeServer("freeze")
+    try:
+        policy = RemotePolicy(f"ws://127.0.0.1:{rude.port}", request_timeout_s=0.3)
+        t0 = time.monotonic()
+        with pytest.raises(RemoteTimeout, match=r"within 0\.3 s"):
+            policy.infer(np.float32(1.0), None, 0, H)
+        assert time.monotonic() - t0 < 2
+    finally:
+        rude.stop()

@@ -2,6 +2,6 @@
 
 The client side imports only NumPy, msgpack and websockets, so a robot computer stays light."""
 
-from rtc.serving.client import CallTiming, RemotePolicy, timing_table
+from rtc.serving.client import CallTiming, RemoteDropped, RemotePolicy, RemoteTimeout, timing_table
 
-__all__ = ["CallTiming", "RemotePolicy", "timing_table"]
+__all__ = ["CallTiming", "RemoteDropped", "RemotePolicy", "RemoteTimeout", "timing_table"]

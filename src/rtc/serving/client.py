@@ -4,7 +4,10 @@ Every call is timed: the round trip measured here, the server's own breakdown (d
 model, encode, injected) from the reply; ``timing_table`` prints the paper's Table 2 from them. If
 the server goes away, ``infer`` reconnects with exponential backoff for up to
 ``reconnect_timeout_s``; meanwhile the real-time controller keeps executing (and then holds) the
-current chunk, as the runtime defines.
+current chunk, as the runtime defines. Every reply must come within ``request_timeout_s`` (else
+``RemoteTimeout``, and the connection is dropped so that a late reply cannot be taken for the next
+one), and a request the server drops is resent at most ``max_retries`` times (else
+``RemoteDropped``): a server that accepts and then drops every request is not retried forever.
 """
 
 from __future__ import annotations
@@ -46,6 +49,14 @@ class CallTiming:
         }
 
 
+class RemoteTimeout(TimeoutError):
+    """No reply within ``request_timeout_s``."""
+
+
+class RemoteDropped(ConnectionError):
+    """The server closed the connection on the same request more than ``max_retries`` times."""
+
+
 class RemotePolicy:
     """``infer(obs, prev_chunk, d, s)`` over the network. ``method`` is sent with every RTC request."""
 
@@ -57,7 +68,14 @@ class RemotePolicy:
         inject_latency_ms: float = 0.0,
         reconnect_timeout_s: float = 30.0,
         max_message_bytes: int = 16 * 1024 * 1024,
+        request_timeout_s: float = 10.0,
+        max_retries: int = 3,
     ) -> None:
+        if request_timeout_s <= 0 or max_retries < 0:
+            raise ValueError(
+                f"request_timeout_s must be > 0 and max_retries >= 0, got {request_timeout_s}, {max_retries}"
+            )
+        self.request_timeout_s, self.max_retries = request_timeout_s, max_retries
         self.url, self.method, self.token = url, method, token
         self.inject_latency_ms, self.reconnect_timeout_s, self.max_message_bytes = (
             inject_latency_ms,
@@ -84,10 +102,10 @@ class RemotePolicy:
                     open_timeout=5,
                     legacy=True,
                 )
-                return conn, wire.unpackb(conn.recv())
+                return conn, wire.unpackb(conn.recv(timeout=self.request_timeout_s))
             except InvalidStatus:
                 raise  # e.g. 401: retrying will not help
-            except OSError:
+            except (OSError, ConnectionClosed):
                 if time.monotonic() + delay > deadline:
                     raise
                 time.sleep(delay)
@@ -95,7 +113,11 @@ class RemotePolicy:
 
     def _request(self, frame: bytes) -> Any:
         self._conn.send(frame)
-        reply = self._conn.recv()
+        try:
+            reply = self._conn.recv(timeout=self.request_timeout_s)
+        except TimeoutError as exc:
+            self._conn.close()  # a late reply must not be read as the answer to the next request
+            raise RemoteTimeout(f"no reply from {self.url} within {self.request_timeout_s} s") from exc
         if isinstance(reply, str):
             raise RuntimeError(f"inference server refused the request: {reply}")
         return wire.unpackb(reply)
@@ -105,18 +127,28 @@ class RemotePolicy:
     ) -> np.ndarray:
         msg: dict[str, Any] = {"state": obs}
         if prev_chunk is not None:
-            msg["rtc"] = {"prev_chunk": np.asarray(prev_chunk, np.float32), "inference_delay": int(inference_delay),
-                          "execution_horizon": int(execution_horizon), "method": self.method}  # fmt: skip
+            msg["rtc"] = {
+                "prev_chunk": np.asarray(prev_chunk, np.float32),
+                "inference_delay": int(inference_delay),
+                "execution_horizon": int(execution_horizon),
+                "method": self.method,
+            }
         t0 = time.perf_counter()
         if self.inject_latency_ms > 0:
             time.sleep(self.inject_latency_ms / 1e3)
         frame = wire.packb(msg)
         deadline = time.monotonic() + self.reconnect_timeout_s
-        while True:
+        for attempt in range(self.max_retries + 1):
             try:
                 reply = self._request(frame)
                 break
-            except (ConnectionClosed, OSError):
+            except RemoteTimeout:
+                raise  # the connection is closed: the next call reconnects
+            except (ConnectionClosed, OSError) as exc:
+                if attempt == self.max_retries:
+                    raise RemoteDropped(
+                        f"{self.url} closed the connection on this request {attempt + 1} times; not retrying"
+                    ) from exc
                 self._conn, self.metadata = self._connect(deadline)
                 self.reconnects += 1
         self.timings.append(
