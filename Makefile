@@ -19,7 +19,7 @@ run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU pres
 
 test: $(STAMP)  ## lint + the whole test suite
 	$(VENV)/bin/ruff check src tests
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 clean:
 	rm -rf $(VENV) rtc-results

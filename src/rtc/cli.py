@@ -74,10 +74,10 @@ def _kinetix(args: argparse.Namespace) -> None:
 def _serve(args: argparse.Namespace) -> None:
     import logging
 
-    from rtc.serving.server import PolicyServer, ServerConfig, build_factory
+    from rtc.serving.server import ServerConfig, build_factory
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    factory, horizon, action_dim, name = build_factory(args.policy, args.checkpoint, args.num_steps)
+    served = build_factory(args.policy, args.checkpoint, args.num_steps)
     cfg = ServerConfig(
         host=args.host,
         port=args.port,
@@ -85,8 +85,11 @@ def _serve(args: argparse.Namespace) -> None:
         max_message_bytes=int(args.max_message_mb * 2**20),
         inject_latency_ms=args.inject_latency,
     )
-    server = PolicyServer(factory, horizon, action_dim, name, cfg)
-    print(f"serving {name} (H={horizon}, action_dim={action_dim}) on ws://{args.host}:{args.port} (GET /healthz)")
+    server = served.server(cfg)
+    print(
+        f"serving {served.name} (H={served.horizon}, action_dim={served.action_dim}) on ws://{args.host}:{args.port} "
+        "(GET /healthz)"
+    )
     server.serve_forever()
     print("stopped")
 

@@ -239,13 +239,17 @@ def _policy(
         return LatencyInjected(models[key], latency_ms / 1e3), server
     from rtc.serving import RemotePolicy
     from rtc.serving.server import PolicyServer, ServerConfig
+    from rtc.serving.spec import ArraySpec
 
     if server is None:
 
         def factory(m: str) -> Any:
             return VelocityPolicy(_model_for(models, m), h, action_dim, method=m)
 
-        server = PolicyServer(factory, h, action_dim, f"bench-policy:{cfg.task}", ServerConfig(port=0)).start()
+        obs0 = np.asarray(models["obs0"])
+        spec = ArraySpec(tuple(obs0.shape), str(obs0.dtype))
+        name = f"bench-policy:{cfg.task}"
+        server = PolicyServer(factory, h, action_dim, name, ServerConfig(port=0), observation_spec=spec).start()
     remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method)
     # build and compile the method's policy on the server before the clock starts (the controller's
     # own warm-up request carries no prev_chunk, so it only reaches the plain sampler)

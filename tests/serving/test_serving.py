@@ -11,13 +11,13 @@ from websockets.sync.client import connect
 from rtc.runtime import RealTimeController
 from rtc.serving import RemoteDropped, RemotePolicy, RemoteTimeout, timing_table, wire
 from rtc.serving.server import PolicyServer, ServerConfig, build_factory
+from rtc.serving.spec import ArraySpec
 
 H, A = 16, 2
 
 
 def _server(**kw):
-    factory, h, a, name = build_factory("obstacle")
-    return PolicyServer(factory, h, a, name, ServerConfig(port=0, **kw)).start()
+    return build_factory("obstacle").server(ServerConfig(port=0, **kw)).start()
 
 
 @pytest.fixture(scope="module")
@@ -101,19 +101,58 @@ _BAD = [  # (request, what the error text must say); each once dropped the conne
     ({"state": np.float32(1.0), "rtc": _RTC | {"execution_horizon": "3"}}, "execution_horizon must be an integer"),
     ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": None}}, "inference_delay must be an integer"),
     ({"state": np.float32(1.0), "rtc": _RTC | {"inference_delay": True}}, "inference_delay must be an integer"),
+    ({"state": np.float32(1.0), "rtc": _RTC | {"method": "training_time"}}, "what this model can run"),
     ({"state": np.float32("nan")}, "state contains NaN"),  # a NumPy scalar, not a Python float
     ({"state": np.float32(1e30)}, "NaN or inf actions"),  # the reply itself is checked
-    ({"state": _nested(40)}, "nested more than 32 levels"),
-    ({"state": "abc"}, "internal error \\(id [0-9a-f]{8}\\)"),
-    ({"state": {}}, "internal error \\(id [0-9a-f]{8}\\)"),
-    ({"state": 2**63 - 1}, "internal error \\(id [0-9a-f]{8}\\)"),
-    ({"state": np.ones(5, np.float32)}, "internal error \\(id [0-9a-f]{8}\\)"),  # no JAX text leaks
+    ({"state": np.float64(1e300)}, "too large for float32"),
+    ({"state": _nested(40)}, r"shape \(\) and dtype float32, got dict"),
+    ({"state": "abc"}, r"shape \(\) and dtype float32, got str"),
+    ({"state": {}}, "got dict"),
+    ({"state": 2**64 - 1}, "integer out of range"),
+    ({"state": np.ones(5, np.float32)}, r"got shape \(5,\)"),  # no JAX text leaks
+    ({"state": np.array(1.0, ">f8")}, None),  # a big-endian scalar is fine: converted, answered
 ]
 
 
 @pytest.mark.parametrize(("request_", "match"), _BAD)
 def test_every_failure_gets_a_text_frame_without_internals(server, request_, match):
+    if match is None:
+        with connect(_url(server)) as ws:
+            ws.recv()
+            ws.send(wire.packb(request_))
+            assert wire.unpackb(ws.recv())["actions"].shape == (H, A)
+        return
     _expect_error_frame(server, wire.packb(request_), match)
+
+
+def test_without_a_spec_the_state_is_still_checked():
+    factory = build_factory("obstacle").factory
+    with PolicyServer(factory, H, A, "no-spec", ServerConfig(port=0)) as srv:
+        assert srv.metadata()["observation_spec"] is None
+        _expect_error_frame(srv, wire.packb({"state": _nested(40)}), "nested more than 32 levels")
+        _expect_error_frame(srv, wire.packb({"state": {"x": np.float32("inf")}}), "state.x contains NaN")
+
+
+class _Failing:
+    horizon, action_dim, method = H, A, "naive"
+
+    def infer(self, obs, prev_chunk, inference_delay, execution_horizon):
+        raise ValueError("Incompatible shapes for broadcasting: shapes=[(1, 1, 5), (1, 16)]")
+
+
+def test_a_model_fault_is_answered_by_id_and_its_text_stays_in_the_log(caplog):
+    with PolicyServer(lambda m: _Failing(), H, A, "failing", ServerConfig(port=0), ArraySpec(())) as srv:
+        frame = wire.packb({"state": np.float32(1.0)})
+        reply = _expect_error_frame(srv, frame, r"internal error \(id [0-9a-f]{8}\)", still_serves=False)
+    assert "Incompatible" not in reply
+    error_id = reply.split("(id ")[1][:8]
+    assert any(error_id in r.getMessage() and r.exc_info for r in caplog.records)
+
+
+def test_metadata_states_the_observation_spec_and_the_methods(server):
+    meta = RemotePolicy(_url(server)).metadata
+    assert meta["observation_spec"] == {"shape": [], "dtype": "float32"}
+    assert "training_time" not in meta["methods"] and "rtc" in meta["methods"]
 
 
 def test_the_wire_refuses_what_it_cannot_decode_safely():
@@ -151,7 +190,7 @@ def test_a_non_ascii_token_is_refused_not_a_server_error():
             ),
             "method must be one of",
         ),
-        (wire.packb({"state": np.array([np.nan], np.float32)}), "NaN"),
+        (wire.packb({"state": np.array(np.nan, np.float32)}), "NaN"),
         (
             wire.packb({"state": np.float32(1.0), "rtc": {"prev_chunk": np.zeros((3, A), np.float32)}}),
             "prev_chunk must have shape",
@@ -171,7 +210,7 @@ def test_bad_requests_get_an_error_frame_and_1011(server, frame, match):
     _expect_error_frame(server, frame, match)
 
 
-def _expect_error_frame(server, frame, match):
+def _expect_error_frame(server, frame, match, still_serves=True):
     with connect(_url(server)) as ws:
         ws.recv()  # metadata
         ws.send(frame)
@@ -181,8 +220,9 @@ def _expect_error_frame(server, frame, match):
         with pytest.raises(Exception):  # noqa: B017 - the server closed the connection
             ws.recv(timeout=5)
         assert ws.close_code == 1011
-    # and it keeps serving everyone else
-    assert RemotePolicy(_url(server)).infer(np.float32(1.0), None, 0, H).shape == (H, A)
+    if still_serves:  # and it keeps serving everyone else
+        assert RemotePolicy(_url(server)).infer(np.float32(1.0), None, 0, H).shape == (H, A)
+    return reply
 
 
 def test_healthz_and_token():
@@ -240,12 +280,11 @@ def test_client_reconnects_after_server_restart():
     policy = RemotePolicy(f"ws://127.0.0.1:{port}", reconnect_timeout_s=20)
     policy.infer(np.float32(1.0), None, 0, H)
     srv.stop()
-    factory, h, a, name = build_factory("obstacle")
     restarted = {}
 
     def restart():
         time.sleep(0.5)
-        restarted["srv"] = PolicyServer(factory, h, a, name, ServerConfig(port=port)).start()
+        restarted["srv"] = build_factory("obstacle").server(ServerConfig(port=port)).start()
 
     threading.Thread(target=restart).start()
     try:

@@ -30,8 +30,8 @@ import math
 import secrets
 import threading
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
@@ -41,6 +41,7 @@ from websockets.http11 import Request, Response
 import rtc
 from rtc.runtime.policy import POLICY_METHODS, Policy
 from rtc.serving import wire
+from rtc.serving.spec import ArraySpec, ObservationSpec, RequestError, check_observation, spec_to_wire
 
 log = logging.getLogger("rtc.serve")
 
@@ -57,10 +58,6 @@ class ServerConfig:
     default_method: str = "rtc"
 
 
-class RequestError(ValueError):
-    pass
-
-
 class PolicyServer:
     """Serves one model to many robots. ``factory(method)`` builds the policy for a method (once)."""
 
@@ -71,7 +68,12 @@ class PolicyServer:
         action_dim: int,
         model_name: str,
         config: ServerConfig = ServerConfig(),
+        observation_spec: ObservationSpec | None = None,
+        methods: Sequence[str] | None = None,
     ):
+        """``observation_spec``: what ``"state"`` must be (``rtc.serving.spec``); without one any
+        pytree of finite numbers is passed on, and each new shape or dtype compiles on the model
+        thread. ``methods``: those this model can run (default: every runtime method)."""
         self.factory, self.horizon, self.action_dim, self.model_name, self.config = (
             factory,
             horizon,
@@ -79,6 +81,13 @@ class PolicyServer:
             model_name,
             config,
         )
+        self.observation_spec = observation_spec
+        self.methods = tuple(POLICY_METHODS if methods is None else methods)
+        unknown = [m for m in self.methods if m not in POLICY_METHODS]
+        if unknown:
+            raise ValueError(f"methods must be among {POLICY_METHODS}, got {unknown}")
+        if self.config.default_method not in self.methods:
+            raise ValueError(f"default_method {self.config.default_method!r} is not among {self.methods}")
         self._policies: dict[str, Policy] = {}
         self._model = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="rtc-model")
         self._server: Any = None
@@ -90,8 +99,16 @@ class PolicyServer:
 
     # --- validation and inference (model thread) -------------------------------------------
     def metadata(self) -> dict[str, Any]:
-        return {"horizon": self.horizon, "action_dim": self.action_dim, "methods": list(POLICY_METHODS),
-                "model": self.model_name, "server": f"rtc {rtc.__version__}", "default_method": self.config.default_method}  # fmt: skip
+        spec = None if self.observation_spec is None else spec_to_wire(self.observation_spec)
+        return {
+            "horizon": self.horizon,
+            "action_dim": self.action_dim,
+            "methods": list(self.methods),
+            "observation_spec": spec,
+            "model": self.model_name,
+            "server": f"rtc {rtc.__version__}",
+            "default_method": self.config.default_method,
+        }
 
     def _parse(self, msg: Any) -> tuple[Any, np.ndarray | None, int, int, str]:
         if not isinstance(msg, dict) or "state" not in msg:
@@ -100,9 +117,13 @@ class PolicyServer:
         if not isinstance(opts, dict):
             raise RequestError('"rtc" must be a map')
         method = opts.get("method", self.config.default_method if "prev_chunk" in opts else "naive")
-        if method not in POLICY_METHODS:
-            raise RequestError(f"method must be one of {POLICY_METHODS}, got {method!r}")
-        _check_finite("state", msg["state"])
+        if not isinstance(method, str) or method not in self.methods:
+            raise RequestError(f"method must be one of {self.methods} (what this model can run), got {method!r:.60}")
+        if self.observation_spec is None:
+            _check_finite("state", msg["state"])
+            state = msg["state"]
+        else:
+            state = check_observation(self.observation_spec, msg["state"])
         prev = opts.get("prev_chunk")
         d = _int_field(opts, "inference_delay", 0)
         s = _int_field(opts, "execution_horizon", self.horizon)
@@ -117,7 +138,7 @@ class PolicyServer:
                 rtc.validation.check_chunk_args(d, s, self.horizon)
             except ValueError as exc:
                 raise RequestError(str(exc)) from exc
-        return msg["state"], prev, d, s, method
+        return state, prev, d, s, method
 
     def _infer(self, msg: Any, received: float) -> dict[str, Any]:
         start = time.perf_counter()
@@ -250,20 +271,38 @@ def _check_finite(name: str, tree: Any, depth: int = 0) -> None:
         raise RequestError(f"{name} is not finite")
 
 
-def build_factory(
-    policy: str, checkpoint: str | None = None, num_steps: int = 5
-) -> tuple[PolicyFactory, int, int, str]:
-    """``(factory, horizon, action_dim, model name)`` for ``rtc serve``'s model choices.
+class Served(NamedTuple):
+    """What ``rtc serve`` serves: the policy factory and everything the metadata states."""
 
-    ``policy="obstacle"``: the analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = phase).
-    ``policy="checkpoint"``: a ``rtc bench`` checkpoint (``state`` = the task observation).
+    factory: PolicyFactory
+    horizon: int
+    action_dim: int
+    name: str
+    observation_spec: ObservationSpec
+    methods: tuple[str, ...]
+
+    def server(self, config: ServerConfig = ServerConfig()) -> PolicyServer:
+        return PolicyServer(
+            self.factory, self.horizon, self.action_dim, self.name, config, self.observation_spec, self.methods
+        )
+
+
+def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5) -> Served:
+    """``rtc serve``'s model choices.
+
+    ``policy="obstacle"``: the analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = the
+    phase, a float32 scalar; no training-time RTC: it was never trained for it).
+    ``policy="checkpoint"``: a ``rtc bench`` checkpoint (``state`` = the task observation,
+    ``[obs_dim]`` float32; ``training_time`` only for a model trained for it).
     """
     from rtc.runtime.policy import VelocityPolicy
 
+    plain = tuple(m for m in POLICY_METHODS if m != "training_time")
     if policy == "obstacle":
         from rtc.testing import obstacle_field
 
         field, horizon, action_dim, name = obstacle_field(16), 16, 2, "analytic-obstacle"
+        spec, methods = ArraySpec(()), plain
     elif policy == "checkpoint":
         import json
         from pathlib import Path
@@ -280,10 +319,13 @@ def build_factory(
         cfg = MixerConfig(**meta["model"])
         model = load_checkpoint(path, meta["obs_dim"], meta["action_dim"], cfg)
         field, horizon, action_dim, name = model, cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
+        spec = ArraySpec((meta["obs_dim"],))
+        trained_for_it = meta.get("train", {}).get("training_time_max_delay", 0) > 0
+        methods = POLICY_METHODS if trained_for_it else plain
     else:
         raise ValueError(f"policy must be 'obstacle' or 'checkpoint', got {policy!r}")
 
     def factory(method: str) -> Policy:
         return VelocityPolicy(field, horizon, action_dim, method=method, num_steps=num_steps)
 
-    return factory, horizon, action_dim, name
+    return Served(factory, horizon, action_dim, name, spec, tuple(methods))
