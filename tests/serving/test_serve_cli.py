@@ -1,0 +1,47 @@
+"""`rtc serve` as a user runs it: the token from the environment, a quiet stop on Ctrl-C."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from rtc.serving import RemotePolicy
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_reads_the_token_from_the_environment_and_stops_quietly_on_ctrl_c():
+    port = _free_port()
+    env = os.environ | {"RTC_SERVE_TOKEN": "from-env", "JAX_PLATFORMS": "cpu"}
+    cmd = [sys.executable, "-c", "from rtc.cli import main; main()", "serve", "--port", str(port)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        policy = None
+        while policy is None:
+            try:
+                policy = RemotePolicy(f"ws://127.0.0.1:{port}", token="from-env", reconnect_timeout_s=1)
+            except OSError:
+                assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+        assert policy.infer(np.float32(1.0), None, 0, 16).shape == (16, 2)
+        with pytest.raises(Exception, match="401"):
+            RemotePolicy(f"ws://127.0.0.1:{port}", token="wrong", reconnect_timeout_s=1)
+        policy.close()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped" in out
+    assert "Traceback" not in err and "CancelledError" not in err, err
+    assert "from-env" not in " ".join(cmd)  # the token never was on the command line
