@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install -q --no-deps openpi-client==0.1.2
 	touch $(STAMP)
 
-run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset (~15 min on 2 cores)
+run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset (~18 min on 2 cores)
 	$(VENV)/bin/rtc bench
 
 test: $(STAMP)  ## lint + the whole test suite

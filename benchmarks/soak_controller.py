@@ -5,7 +5,7 @@ Run: ``.venv/bin/python benchmarks/soak_controller.py [--seconds 180] [--dt 0.00
 A fast fake policy (NumPy, ~1 ms per chunk) behind ``RealTimeController`` with ``rtc``; the robot
 loop calls ``get_action`` every ``dt`` and, once a second, reads ``ctrl.steps`` and
 ``ctrl.inferences`` as a monitoring thread would. Printed: resident memory at the start (after a
-warm-up of ``history`` steps, when the record buffers are full) and at the end, the steps run, and
+warm-up that fills both record buffers, ``history`` steps and inferences) and at the end, the steps run, and
 ``get_action`` p50 / p99 / max, each for the first and the last tenth of the run in the same run
 (the baseline): a leak shows as memory growth, a lock held too long as a p99 that grows.
 """
@@ -50,9 +50,12 @@ def main() -> None:
     times = np.zeros(int(args.seconds / args.dt) + 1)  # preallocated: the benchmark's own memory stays put
     n = 0
     with ctrl:
-        for k in range(args.history):  # fill the record buffers first: the start is the steady state
+        k = 0  # fill both record buffers first (steps and inferences): the start is the steady state
+        while len(ctrl.inferences) < args.history or len(ctrl.steps) < args.history:
             ctrl.get_action(np.float32(k))
-        start_mb, t_end, last_read, k = rss_mb(), time.monotonic() + args.seconds, time.monotonic(), 0
+            k += 1
+            time.sleep(0.0002)
+        start_mb, t_end, last_read = rss_mb(), time.monotonic() + args.seconds, time.monotonic()
         while time.monotonic() < t_end and n < len(times):
             t0 = time.perf_counter()
             ctrl.get_action(np.float32(k))

@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="train flow policies on the task suite and sweep methods x delays")
     bench.add_argument(
-        "--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~15 min on 2 cores), paper, smoke"
+        "--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~16 min on 2 cores), paper, smoke"
     )
     bench.add_argument("--tasks", default="", help="comma-separated subset of the preset's tasks")
     bench.add_argument(
