@@ -132,12 +132,12 @@ class PolicyServer:
                 raise RequestError("prev_chunk must be a float array")
             if prev.shape != (self.horizon, self.action_dim):
                 raise RequestError(f"prev_chunk must have shape {(self.horizon, self.action_dim)}, got {prev.shape}")
-            if not np.all(np.isfinite(prev[: self.horizon - s])):
-                raise RequestError("prev_chunk has NaN or inf inside the overlap")
             try:
                 rtc.validation.check_chunk_args(d, s, self.horizon)
             except ValueError as exc:
                 raise RequestError(str(exc)) from exc
+            if not np.all(np.isfinite(prev[: self.horizon - s])):
+                raise RequestError("prev_chunk has NaN or inf inside the overlap")
         return state, prev, d, s, method
 
     def _infer(self, msg: Any, received: float) -> dict[str, Any]:
