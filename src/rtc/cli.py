@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -86,6 +87,10 @@ def _serve(args: argparse.Namespace) -> None:
         inject_latency_ms=args.inject_latency,
     )
     server = served.server(cfg)
+    # Ctrl-C and SIGTERM (docker stop, systemd) stop the server quietly, also when the shell that
+    # started it ignores SIGINT (a background job inherits SIG_IGN)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(
         f"serving {served.name} (H={served.horizon}, action_dim={served.action_dim}) on ws://{args.host}:{args.port} "
         "(GET /healthz)"
