@@ -42,8 +42,8 @@ def _bench(args: argparse.Namespace) -> None:
     cfg = PRESETS[args.preset]
     if args.tasks:
         names = tuple(args.tasks.split(","))
-        cfg = dc.replace(cfg, tasks=names, control_tasks=tuple(t for t in cfg.control_tasks if t in names))
-        cfg = dc.replace(cfg, tasks=tuple(t for t in names if t not in cfg.control_tasks))
+        control = tuple(t for t in cfg.control_tasks if t in names)
+        cfg = dc.replace(cfg, tasks=tuple(t for t in names if t not in control), control_tasks=control)
     if args.rollouts:
         cfg = dc.replace(cfg, rollouts=args.rollouts)
     tasks = None
@@ -87,8 +87,8 @@ def _serve(args: argparse.Namespace) -> None:
         inject_latency_ms=args.inject_latency,
     )
     server = served.server(cfg)
-    # Ctrl-C and SIGTERM (docker stop, systemd) stop the server quietly, also when the shell that
-    # started it ignores SIGINT (a background job inherits SIG_IGN)
+    # Ctrl-C and SIGTERM (docker stop, systemd) raise KeyboardInterrupt, which serve_forever
+    # suppresses, even when the starting shell ignored SIGINT (not verified by a test: README)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(
