@@ -56,13 +56,17 @@ def test_delay_estimate_tracks_injected_latency():
 
 
 def test_warmup_is_not_a_delay_sample():
-    policy = CountingPolicy(horizon=16, latency_s=0.0, first_latency_s=0.3)
-    with RealTimeController(policy, method="rtc", dt=0.005, min_execution_horizon=4) as ctrl:
-        _drive(ctrl, 40, 0.005)
+    dt, warmup_s = 0.005, 0.3
+    policy = CountingPolicy(horizon=16, latency_s=0.0, first_latency_s=warmup_s)
+    with RealTimeController(policy, method="rtc", dt=dt, min_execution_horizon=4) as ctrl:
+        _drive(ctrl, 40, dt)
     recs = ctrl.inferences
     assert recs[0].warmup and not any(r.warmup for r in recs[1:])
+    assert recs[0].latency_s >= warmup_s
     assert len(ctrl.delay_window) == min(10, len(recs) - 1)
-    assert max(ctrl.delay_window) <= 2  # the 300 ms warm-up (60 steps) left no trace
+    # the 300 ms warm-up is 60 steps; a loaded machine delays a zero-latency inference by a few
+    # steps at most, so anything near 60 in the window could only be the warm-up
+    assert max(ctrl.delay_window) < warmup_s / dt / 2, ctrl.delay_window
 
 
 def test_underrun_holds_last_action_and_keeps_going():
