@@ -88,7 +88,7 @@ def _serve(args: argparse.Namespace) -> None:
     )
     server = served.server(cfg)
     # Ctrl-C and SIGTERM (docker stop, systemd) raise KeyboardInterrupt, which serve_forever
-    # suppresses, even when the starting shell ignored SIGINT (not verified by a test: README)
+    # suppresses, even when the starting shell ignored SIGINT (a background job inherits SIG_IGN)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(
