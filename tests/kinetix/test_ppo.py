@@ -6,7 +6,18 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from rtc.kinetix.ppo import ExpertResult, PPOConfig, actor_mean, survivors, train_experts
+from rtc.kinetix.ppo import (
+    Carry,
+    ExpertResult,
+    PPOConfig,
+    RunningStats,
+    actor_mean,
+    held_above,
+    init_params,
+    make_update,
+    survivors,
+    train_experts,
+)
 from rtc.testing import Reach
 
 
@@ -28,7 +39,7 @@ def test_ppo_learns_a_goal_conditioned_action():
 
 def test_survivors_keep_the_seeds_over_threshold():
     params = {"w": jnp.arange(3.0)}
-    kept, idx = survivors(ExpertResult(params, np.array([0.2, 0.7, 0.9]), np.zeros((1, 3))), 0.5)
+    kept, idx = survivors(ExpertResult(params, np.array([0.2, 0.7, 0.9]), np.zeros((1, 3)), np.zeros((1, 3))), 0.5)
     assert idx.tolist() == [1, 2] and kept["w"].tolist() == [1.0, 2.0]
 
 
@@ -64,3 +75,67 @@ def test_bad_checkpoint_arguments_are_refused(tmp_path):
         train_experts(Reach(), cfg, progress=False, until=5)
     with pytest.raises(ValueError, match="checkpoint_every"):
         train_experts(Reach(), cfg, progress=False, checkpoint=tmp_path / "c", checkpoint_every=0)
+
+
+def test_running_stats_of_two_batches_are_the_stats_of_both():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(3.0, 2.0, (50, 4)), rng.normal(-1.0, 0.5, (70, 4))
+    stats = RunningStats(jnp.zeros(4), jnp.zeros(4), jnp.float32(0.0)).update(jnp.asarray(a)).update(jnp.asarray(b))
+    both = np.concatenate([a, b])
+    np.testing.assert_allclose(stats.mean, both.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(stats.var, both.var(0), rtol=1e-4)
+    assert float(stats.count) == 120
+
+
+def test_the_actor_reads_its_own_normalisation():
+    """A consumer passes raw features; the statistics inside the parameters do the rest."""
+    params = init_params(jax.random.key(0), 3, 2, 8)
+    x = jnp.array([0.3, -1.0, 2.0])
+    shifted = {**params, "obs_norm": {"mean": jnp.full(3, 100.0), "var": jnp.full(3, 4.0), "count": jnp.float32(1)}}
+    np.testing.assert_allclose(actor_mean(shifted, 100.0 + 2.0 * x), actor_mean(params, x), atol=1e-5)
+    far = actor_mean(params, jnp.array([1e6, 0.0, 0.0]))  # clipped to 10, not 1e6
+    np.testing.assert_allclose(far, actor_mean(params, jnp.array([10.0, 0.0, 0.0])), atol=1e-6)
+
+
+def test_an_update_tracks_the_features_and_leaves_them_untrained():
+    task = Reach()
+    # 8 steps: exactly one Reach episode, so the rollout's features are the first goals
+    cfg = PPOConfig(num_envs=8, rollout_steps=8, total_steps=8 * 8 * 2, minibatches=2, width=16)
+    update, tx = make_update(task, cfg)
+
+    params = init_params(jax.random.key(1), task.feature_dim, task.action_dim, cfg.width)
+    env, _ = jax.vmap(task.reset)(jax.random.split(jax.random.key(2), cfg.num_envs))
+    carry = Carry(env, jnp.zeros(8), RunningStats.init(()), jnp.zeros(8))
+    new, _, carry, _ = jax.jit(update)(params, tx.init(params), carry, jax.random.key(3))
+    goals = np.asarray(env.goal)  # Reach's features are the goal
+    np.testing.assert_allclose(new["obs_norm"]["mean"], goals.mean(0), atol=1e-4)
+    np.testing.assert_allclose(new["obs_norm"]["var"], goals.var(0), rtol=1e-3)
+    assert float(new["obs_norm"]["count"]) == pytest.approx(8 * 8, abs=1e-3)
+    assert float(carry.reward_stats.count) == pytest.approx(8 * 8, abs=1e-3)
+    off = PPOConfig(**{**cfg.__dict__, "obs_norm": False})
+    update_off, _ = make_update(task, off)
+    same, *_ = jax.jit(update_off)(params, tx.init(params), carry, jax.random.key(3))
+    np.testing.assert_array_equal(same["obs_norm"]["mean"], params["obs_norm"]["mean"])
+
+
+def test_held_above_needs_every_update_of_the_window():
+    h = np.array([[0.95, 0.5], [0.92, 0.95], [np.nan, 0.96], [0.91, 0.97]])
+    assert held_above(h, 0.9, 2).tolist() == [False, True]  # NaN breaks the streak
+    assert held_above(h[[0, 1, 3]], 0.9, 3).tolist() == [True, False]
+    assert held_above(h, 0.9, 0).tolist() == [False, False] and held_above(h, 0.9, 9).tolist() == [False, False]
+
+
+def test_a_run_stops_early_once_every_seed_held_the_rate():
+    cfg = PPOConfig(
+        seeds=2,
+        num_envs=8,
+        rollout_steps=16,
+        total_steps=8 * 16 * 20,
+        minibatches=2,
+        width=16,
+        stop_solve_rate=0.0,
+        stop_window=3,
+    )
+    result = train_experts(Reach(), cfg, progress=False)
+    assert result.history.shape == (3, 2) and result.returns.shape == (3, 2)
+    assert np.all(result.returns < 0)  # Reach's rewards are -||a - goal||^2

@@ -25,6 +25,7 @@ import numpy as np
 from flax import serialization
 
 from rtc.bench.presets import BenchConfig
+from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS
 from rtc.kinetix.ppo import PPOConfig, init_params, survivors, train_experts
 from rtc.models import MixerConfig
@@ -64,11 +65,12 @@ PRESETS = {
                 command="rtc kinetix run --preset smoke",
             ),
         ),
-        # One seed, 3M PPO steps, 1000 expert episodes: ~2.5 h per level (two levels at once on 2 cores).
+        # One seed, up to 5M PPO steps (~95 min on one core; it stops once the training solve rate
+        # held 0.9 for 20 updates), 128k expert transitions; two levels at once on 2 cores.
         KinetixPreset(
             "cpu",
             ("catapult", "hard_lunar_lander"),  # both reach an expert at this scale (README)
-            PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=3_000_000, success_threshold=0.3),
+            PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",
                 model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
@@ -136,16 +138,30 @@ def experts_for(
             log(f"[{level}] resuming PPO from {checkpoint}")
         mesh = batch_mesh("seeds", preset.ppo.seeds, devices, log)
         result = train_experts(task, preset.ppo, progress=progress, checkpoint=checkpoint, mesh=mesh)
+        write_learning_curve(result, preset.ppo, folder, f"PPO on {level} ({preset.name} preset)")
         params, keep = survivors(result, preset.ppo.success_threshold)
-        meta = {"level": level, "ppo": dataclasses.asdict(preset.ppo), "best_solve_rate": result.best_solve_rate.tolist(),
-                "survivors": keep.tolist(), "history": np.nan_to_num(result.history, nan=-1).tolist(),
-                "seconds": time.perf_counter() - t0, "versions": versions()}  # fmt: skip
+        meta = {
+            "level": level,
+            "ppo": dataclasses.asdict(preset.ppo),
+            "best_solve_rate": result.best_solve_rate.tolist(),
+            "survivors": keep.tolist(),
+            "updates": len(result.history),
+            "env_steps": len(result.history) * preset.ppo.num_envs * preset.ppo.rollout_steps,
+            "stopped_early": len(result.history) < preset.ppo.updates,
+            "history": np.nan_to_num(result.history, nan=-1).tolist(),
+            "seconds": time.perf_counter() - t0,
+            "versions": versions(),
+        }
         if len(keep):
             params_path.write_bytes(serialization.to_bytes(params))
         meta_path.write_text(json.dumps(meta, indent=1))
         checkpoint.unlink()
-        log(f"[{level}] PPO: best training solve rate per seed {np.round(result.best_solve_rate, 3).tolist()} "
-            f"in {meta['seconds']:.0f}s; {len(keep)} of {preset.ppo.seeds} reach {preset.ppo.success_threshold}")  # fmt: skip
+        rates = np.round(result.best_solve_rate, 3).tolist()
+        log(
+            f"[{level}] PPO: best training solve rate per seed {rates} after {meta['env_steps']:,} steps in "
+            f"{meta['seconds']:.0f}s; {len(keep)} of {preset.ppo.seeds} reach {preset.ppo.success_threshold}; "
+            f"learning curve in {folder / 'learning_curve.png'}"
+        )
     n = len(meta["survivors"])
     if n == 0:
         return None, fingerprint, meta

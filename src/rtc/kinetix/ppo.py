@@ -1,13 +1,31 @@
 """The Kinetix experts: PPO with the RPO variant (the paper's section 5.1), seeds vmapped.
 
 Pure JAX: parameters are pytrees, one ``update`` is a jitted function of (params, optimiser state,
-env state, key) for all seeds at once. The actor is a Gaussian over the 6-D action with a
+carry, key) for all seeds at once. The actor is a Gaussian over the 6-D action with a
 state-independent log-std; RPO perturbs the mean by U(-alpha, alpha) when the update re-evaluates
 log-probabilities, which keeps exploration alive. The observation is the task's expert features
 (the last 4 observations and actions). Rewards are the engine's sparse +1 / -1 plus the task's
 shaping term (``KinetixTask.transition``); success is ``GoalR`` at the episode end. Per seed the
 parameters with the best training solve rate (over ``eval_window`` updates) are kept; seeds whose
 best is under ``success_threshold`` are discarded by ``survivors``.
+
+What cleanrl's and purejaxrl's continuous PPO do, each behind a ``PPOConfig`` switch so that a
+learning curve can show what it is worth:
+
+- ``obs_norm``: running mean / variance of the features (all environments, every rollout), inputs
+  normalised and clipped to +-10. The statistics are *part of the parameters*
+  (``params["obs_norm"]``, never trained: the loss reads them through ``stop_gradient``, so Adam's
+  update for them is exactly 0), so every consumer of ``actor_mean`` -- data collection, the
+  benchmark's expert, a saved expert -- applies the same normalisation without knowing about it.
+  A rollout is collected and re-evaluated with the statistics of its start; they are updated
+  after the epochs.
+- ``reward_scaling``: rewards divided by the running standard deviation of the discounted return
+  (gymnasium's ``NormalizeReward``: per-environment return, reset at episode end); only for the
+  update, never for the reported returns.
+- advantages normalised per minibatch (always on, as both references do);
+- ``anneal_lr``: the learning rate decays linearly to 0 over all of ``total_steps``.
+- early stop: a run ends once every seed's training solve rate has stayed at or above
+  ``stop_solve_rate`` for ``stop_window`` consecutive updates (0 disables it).
 """
 
 from __future__ import annotations
@@ -36,6 +54,9 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 8
     learning_rate: float = 3e-4
+    anneal_lr: bool = True
+    obs_norm: bool = True
+    reward_scaling: bool = True
     gamma: float = 0.995
     gae_lambda: float = 0.9
     clip: float = 0.2
@@ -46,6 +67,8 @@ class PPOConfig:
     width: int = 256
     eval_window: int = 10  # updates over which the training solve rate is averaged
     success_threshold: float = 0.5  # seeds whose best solve rate is lower are discarded
+    stop_solve_rate: float = 0.9  # early stop: every seed at or above this ...
+    stop_window: int = 20  # ... for this many consecutive updates (0: never stop early)
     seed: int = 0
 
     @property
@@ -55,8 +78,43 @@ class PPOConfig:
     def __post_init__(self) -> None:
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
-                f"num_envs * rollout_steps ({self.num_envs * self.rollout_steps}) must divide into {self.minibatches} minibatches"
+                f"num_envs * rollout_steps ({self.num_envs * self.rollout_steps}) must divide into "
+                f"{self.minibatches} minibatches"
             )
+        if self.stop_window < 0:
+            raise ValueError(f"stop_window must be >= 0 (0: no early stop), got {self.stop_window}")
+
+
+class RunningStats(NamedTuple):
+    """Mean and variance of everything seen so far (Chan et al.'s parallel update)."""
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+
+    @staticmethod
+    def init(shape: tuple[int, ...]) -> RunningStats:
+        # count 1e-4: the first batch sets the statistics almost alone (the references' choice)
+        return RunningStats(jnp.zeros(shape), jnp.ones(shape), jnp.float32(1e-4))
+
+    def update(self, batch: jax.Array) -> RunningStats:
+        """Fold in ``batch`` ``[n, *shape]``."""
+        n = batch.shape[0]
+        b_mean, b_var = batch.mean(axis=0), batch.var(axis=0)
+        total = self.count + n
+        delta = b_mean - self.mean
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        return RunningStats(self.mean + delta * n / total, m2 / total, total)
+
+
+OBS_CLIP = 10.0
+
+
+def normalize(stats: dict[str, jax.Array], features: jax.Array) -> jax.Array:
+    """``features`` ``[..., F]`` standardised by ``params["obs_norm"]`` and clipped to +-10."""
+    stats = jax.lax.stop_gradient(stats)
+    z = (features - stats["mean"]) / jnp.sqrt(stats["var"] + 1e-8)
+    return jnp.clip(z, -OBS_CLIP, OBS_CLIP)
 
 
 def _dense(key: jax.Array, n_in: int, n_out: int, scale: float) -> dict[str, jax.Array]:
@@ -64,14 +122,16 @@ def _dense(key: jax.Array, n_in: int, n_out: int, scale: float) -> dict[str, jax
 
 
 def init_params(key: jax.Array, feature_dim: int, action_dim: int, width: int) -> dict[str, Any]:
-    """Separate actor and critic MLPs (two hidden layers of ``width``, tanh), orthogonal init."""
+    """Separate actor and critic MLPs (two hidden layers of ``width``, tanh), orthogonal init, and
+    the observation statistics (mean 0, variance 1: the identity until ``obs_norm`` updates them)."""
     ks = jax.random.split(key, 6)
     sizes = [(feature_dim, width, np.sqrt(2)), (width, width, np.sqrt(2))]
-    actor = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[:2], sizes, strict=True)] + [
-        _dense(ks[2], width, action_dim, 0.01)
-    ]
-    critic = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[3:5], sizes, strict=True)] + [_dense(ks[5], width, 1, 1.0)]
-    return {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5)}
+    actor = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[:2], sizes, strict=True)]
+    actor.append(_dense(ks[2], width, action_dim, 0.01))
+    critic = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[3:5], sizes, strict=True)]
+    critic.append(_dense(ks[5], width, 1, 1.0))
+    stats = RunningStats.init((feature_dim,))._asdict()
+    return {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5), "obs_norm": stats}
 
 
 def _mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
@@ -81,7 +141,12 @@ def _mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
 
 
 def actor_mean(params: dict[str, Any], features: jax.Array) -> jax.Array:
-    return _mlp(params["actor"], features)
+    """The expert's action for raw ``features`` ``[..., F]`` (normalised here, see the module doc)."""
+    return _mlp(params["actor"], normalize(params["obs_norm"], features))
+
+
+def _value(params: dict[str, Any], features: jax.Array) -> jax.Array:
+    return _mlp(params["critic"], normalize(params["obs_norm"], features))[..., 0]
 
 
 def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
@@ -90,7 +155,7 @@ def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Arr
 
 
 class Rollout(NamedTuple):
-    features: jax.Array  # [T, E, F]
+    features: jax.Array  # [T, E, F], raw
     action: jax.Array
     log_prob: jax.Array
     value: jax.Array
@@ -99,52 +164,80 @@ class Rollout(NamedTuple):
     success: jax.Array
 
 
-def make_update(task: Any, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
-    """``update(params, opt_state, env_state, key) -> (params, opt_state, env_state, metrics)`` for one seed."""
-    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate, eps=1e-5))
-    n_batch = cfg.num_envs * cfg.rollout_steps
+class Carry(NamedTuple):
+    """What one seed carries from update to update besides its parameters."""
 
-    def env_step(carry: Any, key: jax.Array) -> tuple[Any, Rollout]:
+    env: Any  # the task's state, [num_envs, ...]
+    discounted: jax.Array  # [num_envs] running discounted return, for reward scaling
+    reward_stats: RunningStats  # of ``discounted``
+    episode_return: jax.Array  # [num_envs] unscaled return of the running episode
+
+
+def _discounted_returns(cfg: PPOConfig, start: jax.Array, traj: Rollout) -> tuple[jax.Array, jax.Array]:
+    """Per step the running discounted return (reset after an episode ends): ``(last, [T, E])``."""
+
+    def step(acc: jax.Array, t: Rollout) -> tuple[jax.Array, jax.Array]:
+        acc = acc * cfg.gamma + t.reward
+        return acc * (1.0 - t.done), acc
+
+    return jax.lax.scan(step, start, traj)
+
+
+def make_update(task: Any, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
+    """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed."""
+    n_batch = cfg.num_envs * cfg.rollout_steps
+    lr: float | optax.Schedule = cfg.learning_rate
+    if cfg.anneal_lr:
+        lr = optax.linear_schedule(cfg.learning_rate, 0.0, cfg.updates * cfg.epochs * cfg.minibatches)
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=1e-5))
+
+    def env_step(carry: tuple[Any, Any], key: jax.Array) -> tuple[tuple[Any, Any], Rollout]:
         params, state = carry
         k_act, k_step, k_reset = jax.random.split(key, 3)
         feats = jax.vmap(task.features)(state)
-        mean, value = actor_mean(params, feats), _mlp(params["critic"], feats)[:, 0]
+        mean, value = actor_mean(params, feats), _value(params, feats)
         action = mean + jnp.exp(params["log_std"]) * jax.random.normal(k_act, mean.shape)
         new, _, reward, done, success = jax.vmap(task.transition)(jax.random.split(k_step, cfg.num_envs), state, action)
         fresh, _ = jax.vmap(task.reset)(jax.random.split(k_reset, cfg.num_envs))
         new = _select(done, fresh, new)
-        return (params, new), Rollout(
-            feats, action, _log_prob(mean, params["log_std"], action), value, reward, done, success
-        )
+        log_prob = _log_prob(mean, params["log_std"], action)
+        return (params, new), Rollout(feats, action, log_prob, value, reward, done, success)
 
     def loss_fn(params: Any, batch: Rollout, advantages: jax.Array, returns: jax.Array, key: jax.Array) -> jax.Array:
         mean = actor_mean(params, batch.features)
         mean = mean + jax.random.uniform(key, mean.shape, minval=-cfg.rpo_alpha, maxval=cfg.rpo_alpha)  # RPO
         log_prob = _log_prob(mean, params["log_std"], batch.action)
         ratio = jnp.exp(log_prob - batch.log_prob)
-        adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # per minibatch
         policy = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv).mean()
-        value = _mlp(params["critic"], batch.features)[:, 0]
+        value = _value(params, batch.features)
         entropy = jnp.sum(params["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
         return policy + cfg.vf_coef * jnp.mean((value - returns) ** 2) - cfg.ent_coef * entropy
 
-    def update(params: Any, opt_state: Any, state: Any, key: jax.Array) -> tuple[Any, Any, Any, dict[str, jax.Array]]:
+    def update(
+        params: Any, opt_state: Any, carry: Carry, key: jax.Array
+    ) -> tuple[Any, Any, Carry, dict[str, jax.Array]]:
         k_roll, k_epochs = jax.random.split(key)
-        (_, state), traj = jax.lax.scan(env_step, (params, state), jax.random.split(k_roll, cfg.rollout_steps))
-        last_value = _mlp(params["critic"], jax.vmap(task.features)(state))[:, 0]
+        (_, env), traj = jax.lax.scan(env_step, (params, carry.env), jax.random.split(k_roll, cfg.rollout_steps))
+        last_value = _value(params, jax.vmap(task.features)(env))
 
-        def gae(carry: tuple[jax.Array, jax.Array], t: Rollout) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
-            adv, next_value = carry
+        discounted, running = _discounted_returns(cfg, carry.discounted, traj)
+        reward_stats = carry.reward_stats.update(running.reshape(-1)) if cfg.reward_scaling else carry.reward_stats
+        scale = jnp.sqrt(reward_stats.var + 1e-8) if cfg.reward_scaling else 1.0
+        scaled = traj._replace(reward=traj.reward / scale)
+
+        def gae(acc: tuple[jax.Array, jax.Array], t: Rollout) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+            adv, next_value = acc
             not_done = 1.0 - t.done
             delta = t.reward + cfg.gamma * next_value * not_done - t.value
             adv = delta + cfg.gamma * cfg.gae_lambda * not_done * adv
             return (adv, t.value), adv
 
-        _, advantages = jax.lax.scan(gae, (jnp.zeros_like(last_value), last_value), traj, reverse=True)
+        _, advantages = jax.lax.scan(gae, (jnp.zeros_like(last_value), last_value), scaled, reverse=True)
         returns = advantages + traj.value
-        flat = jax.tree.map(lambda x: x.reshape((n_batch, *x.shape[2:])), (traj, advantages, returns))
+        flat = jax.tree.map(lambda x: x.reshape((n_batch, *x.shape[2:])), (scaled, advantages, returns))
 
-        def epoch(carry: Any, k: jax.Array) -> tuple[Any, None]:
+        def epoch(c: Any, k: jax.Array) -> tuple[Any, None]:
             k_perm, k_rpo = jax.random.split(k)
             perm = jax.random.permutation(k_perm, n_batch).reshape(cfg.minibatches, -1)
 
@@ -156,16 +249,25 @@ def make_update(task: Any, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.Gr
                 upd, o = tx.update(grads, o, p)
                 return (optax.apply_updates(p, upd), o), None
 
-            carry, _ = jax.lax.scan(minibatch, carry, (perm, jax.random.split(k_rpo, cfg.minibatches)))
-            return carry, None
+            c, _ = jax.lax.scan(minibatch, c, (perm, jax.random.split(k_rpo, cfg.minibatches)))
+            return c, None
 
         (params, opt_state), _ = jax.lax.scan(epoch, (params, opt_state), jax.random.split(k_epochs, cfg.epochs))
+        if cfg.obs_norm:
+            stats = RunningStats(**params["obs_norm"]).update(flat[0].features)
+            params = {**params, "obs_norm": stats._asdict()}
+
+        def ended_return(acc: jax.Array, t: Rollout) -> tuple[jax.Array, jax.Array]:
+            acc = acc + t.reward
+            return acc * (1.0 - t.done), jnp.where(t.done, acc, 0.0)
+
+        episode_return, ended = jax.lax.scan(ended_return, carry.episode_return, traj)
         metrics = {
             "episodes": traj.done.sum(),
             "successes": traj.success.sum(),
-            "reward": traj.reward.sum() / cfg.num_envs,
+            "returns": ended.sum(),  # of the episodes that ended in this rollout
         }
-        return params, opt_state, state, metrics
+        return params, opt_state, Carry(env, discounted, reward_stats, episode_return), metrics
 
     return update, tx
 
@@ -174,6 +276,7 @@ class ExpertResult(NamedTuple):
     best_params: Any  # stacked over seeds
     best_solve_rate: np.ndarray  # [seeds]
     history: np.ndarray  # [updates, seeds] training solve rate per update (NaN: no episode ended)
+    returns: np.ndarray  # [updates, seeds] mean unscaled return of the episodes ended in the update (NaN: none)
 
 
 def _select(mask: jax.Array, new: Any, old: Any) -> Any:
@@ -186,6 +289,14 @@ def _save(path: Path, tree: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(serialization.to_bytes(tree))
     tmp.replace(path)
+
+
+def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
+    """Per seed: has the solve rate been ``>= rate`` in each of the last ``window`` updates?
+    ``history`` ``[updates, seeds]`` (NaN never counts); ``window`` 0 is never."""
+    if window == 0 or len(history) < window:
+        return np.zeros(history.shape[1], dtype=bool)
+    return np.all(np.nan_to_num(history[-window:], nan=-1.0) >= rate, axis=0)
 
 
 def train_experts(
@@ -203,7 +314,9 @@ def train_experts(
     updates and at the end; it must belong to the same task and ``cfg`` (the pipeline keys its folder
     by both). ``until``: stop after this many updates in all (default ``cfg.updates``), for
     time-sliced runs that resume later. ``mesh``: split the seeds over its devices
-    (``rtc.sharding.batch_mesh``; seeds are independent, so nothing is communicated).
+    (``rtc.sharding.batch_mesh``; seeds are independent, so nothing is communicated). The run ends
+    early once every seed has held ``cfg.stop_solve_rate`` for ``cfg.stop_window`` updates; the
+    result's ``history`` is then shorter than ``cfg.updates``.
     """
     from tqdm.auto import tqdm
 
@@ -216,48 +329,69 @@ def train_experts(
     keys = jax.random.split(jax.random.key(cfg.seed), cfg.seeds)
     update, tx = make_update(task, cfg)
 
-    def init(key: jax.Array) -> tuple[Any, Any, Any]:
+    def init(key: jax.Array) -> tuple[Any, Any, Carry]:
         params = init_params(key, task.feature_dim, task.action_dim, cfg.width)
-        state, _ = jax.vmap(task.reset)(jax.random.split(key, cfg.num_envs))
-        return params, tx.init(params), state
+        env, _ = jax.vmap(task.reset)(jax.random.split(key, cfg.num_envs))
+        zeros = jnp.zeros(cfg.num_envs)
+        return params, tx.init(params), Carry(env, zeros, RunningStats.init(()), zeros)
 
-    params, opt_state, state = jax.jit(jax.vmap(init))(keys)
+    params, opt_state, carry = jax.jit(jax.vmap(init))(keys)
     step = jax.jit(jax.vmap(update))
     best = params
     best_rate = np.full(cfg.seeds, -np.inf)  # the first update always sets a best (no episode ended: 0)
     window = np.zeros((0, 2, cfg.seeds))  # [<= eval_window, (episodes, successes), seeds]
     history = np.zeros((0, cfg.seeds))
+    returns = np.zeros((0, cfg.seeds))
     start = 0
     if checkpoint is not None and checkpoint.exists():
         raw = serialization.msgpack_restore(checkpoint.read_bytes())
-        params, opt_state, state, best = (
+        params, opt_state, carry, best = (
             serialization.from_state_dict(template, raw[name])
-            for template, name in ((params, "params"), (opt_state, "opt_state"), (state, "state"), (best, "best"))
+            for template, name in ((params, "params"), (opt_state, "opt_state"), (carry, "carry"), (best, "best"))
         )
         best_rate, start = np.asarray(raw["best_rate"]), int(raw["update"])
         window = np.asarray(raw["window"]).reshape(-1, 2, cfg.seeds)
         history = np.asarray(raw["history"]).reshape(-1, cfg.seeds)
-    params, opt_state, state, best = put_leading((params, opt_state, state, best), mesh)
+        returns = np.asarray(raw["returns"]).reshape(-1, cfg.seeds)
+    params, opt_state, carry, best = put_leading((params, opt_state, carry, best), mesh)
 
     def save(u: int) -> None:
         if checkpoint is not None:
-            tree = {"update": u, "params": params, "opt_state": opt_state, "state": state, "best": best,
-                    "best_rate": best_rate, "window": window, "history": history}  # fmt: skip
+            tree = {
+                "update": u,
+                "params": params,
+                "opt_state": opt_state,
+                "carry": carry,
+                "best": best,
+                "best_rate": best_rate,
+                "window": window,
+                "history": history,
+                "returns": returns,
+            }
             _save(checkpoint, jax.device_get(tree))
 
     bar = tqdm(
-        range(start, last), desc=f"PPO {task.name}", disable=not progress, dynamic_ncols=True, initial=start,
+        range(start, last),
+        desc=f"PPO {task.name}",
+        disable=not progress,
+        dynamic_ncols=True,
+        initial=start,
         total=cfg.updates,
-    )  # fmt: skip
+    )
     for u in bar:
-        params, opt_state, state, m = step(
-            params, opt_state, state, jax.random.split(jax.random.fold_in(keys[0], u + 1), cfg.seeds)
+        if held_above(history, cfg.stop_solve_rate, cfg.stop_window).all():
+            break
+        params, opt_state, carry, m = step(
+            params, opt_state, carry, jax.random.split(jax.random.fold_in(keys[0], u + 1), cfg.seeds)
         )
-        window = np.concatenate([window, np.stack([np.asarray(m["episodes"]), np.asarray(m["successes"])])[None]])
+        episodes = np.asarray(m["episodes"])
+        window = np.concatenate([window, np.stack([episodes, np.asarray(m["successes"])])[None]])
         window = window[-cfg.eval_window :]
         ep_sum, ok_sum = window.sum(axis=0)
         rate = np.where(ep_sum > 0, ok_sum / np.maximum(ep_sum, 1), np.nan)
         history = np.concatenate([history, rate[None]])
+        mean_return = np.where(episodes > 0, np.asarray(m["returns"]) / np.maximum(episodes, 1), np.nan)
+        returns = np.concatenate([returns, mean_return[None]])
         improved = np.nan_to_num(rate, nan=0.0) > best_rate
         if improved.any():
             best = _select(jnp.asarray(improved), params, best)
@@ -266,8 +400,8 @@ def train_experts(
         if (u + 1) % checkpoint_every == 0 and u + 1 < last:
             save(u + 1)
     bar.close()
-    save(max(start, last))
-    return ExpertResult(best, best_rate, history)
+    save(len(history))
+    return ExpertResult(best, best_rate, history, returns)
 
 
 def survivors(result: ExpertResult, threshold: float) -> tuple[Any, np.ndarray]:
