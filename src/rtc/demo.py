@@ -137,8 +137,9 @@ def closed_loop(cfg: DemoConfig) -> tuple[dict[str, dict[str, float]], dict[str,
     Returns per-method means over episodes of the runtime's smoothness metrics, and the executed
     lateral action of the first episode per method ``[episode_steps]``.
     """
+    from rtc.methods import get_method
     from rtc.metrics import episode_metrics
-    from rtc.runtime import GUIDED_METHODS, VelocityPolicy, simulate
+    from rtc.runtime import VelocityPolicy, simulate
 
     field = obstacle_field(cfg.horizon)
     summary, traces = {}, {}
@@ -147,7 +148,7 @@ def closed_loop(cfg: DemoConfig) -> tuple[dict[str, dict[str, float]], dict[str,
             field,
             cfg.horizon,
             2,
-            method=method if method in GUIDED_METHODS else "naive",
+            method=get_method(method).policy_method,
             num_steps=cfg.num_steps,
             bid_samples=cfg.bid_samples,
             seed=cfg.seed,

@@ -25,9 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rtc.methods import METHODS, get_method
 from rtc.metrics import episode_metrics
 from rtc.plotting import pyplot, save
-from rtc.runtime import GUIDED_METHODS, METHODS, LatencyInjected, RealTimeController, VelocityPolicy
+from rtc.runtime import LatencyInjected, RealTimeController, VelocityPolicy
 
 # acceleration (2nd difference of commanded actions) beyond which a real arm would protective-stop
 ACC_LIMITS = {"obstacle": 1.5, "catch": 1.5, "swingup": 1.5}
@@ -158,7 +159,7 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print, models: dict[str, 
     episodes: list[Episode] = []
     try:
         for method in cfg.methods:
-            policy_method = method if method in GUIDED_METHODS else "naive"
+            policy_method = get_method(method).policy_method
             for latency in cfg.latencies_ms:
                 policy, server = _policy(models, task.action_dim, policy_method, cfg, server, latency)
                 for ep in range(cfg.episodes):
@@ -223,7 +224,7 @@ def load_models(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> dict[st
 
 
 def _model_for(models: dict[str, Any], method: str) -> Any:
-    return models["training_time" if method == "training_time" else "policy"]
+    return models["training_time" if get_method(method).needs_training_time else "policy"]
 
 
 def _policy(
@@ -364,11 +365,11 @@ def agreement(
     Rows whose wall-clock delay exceeds ``H/2`` get ``sim = None`` (the simulated protocol needs
     ``d <= s <= H - d``; clamping d would compare different experiments). ``synchronous`` is left out: on the simulated clock the world waits for each chunk, on the wall
     clock it runs on while the robot holds its last action, so the two are different experiments."""
-    from rtc.bench.engine import METHOD_SPECS, make_rollout_fn
+    from rtc.bench.engine import make_rollout_fn
     from rtc.bench.stats import wilson_interval
     from rtc.models import as_velocity_fn
 
-    rows_in = [r for r in summary(episodes) if r["method"] in METHOD_SPECS and r["method"] != "synchronous"]
+    rows_in = [r for r in summary(episodes) if r["method"] != "synchronous"]
     models = models if models is not None else load_models(cfg, out_dir, lambda *_: None)
     task = models["task"]
     h, rows, fns = models["horizon"], [], {}

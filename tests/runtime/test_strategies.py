@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from rtc.methods import REGISTRY
 from rtc.runtime import METHODS, Chunk, DelayEstimator, make_strategy, te_weights
 
 
@@ -27,31 +28,17 @@ def test_te_action_is_weighted_mean_of_covering_chunks():
     assert te.action([old, new], 6) is None
 
 
-def test_registry_covers_the_paper_methods():
-    assert set(METHODS) == {
-        "synchronous",
-        "naive",
-        "te_sparse",
-        "te_dense",
-        "rtc",
-        "hard",
-        "linear",
-        "inpaint",
-        "bid",
-        "training_time",
-    }
+def test_every_method_gets_the_strategy_its_entry_describes():
     for m in METHODS:
-        assert make_strategy(m).name == m
+        spec, strategy = REGISTRY[m], make_strategy(m)
+        assert strategy.name == m
+        assert strategy.blocking == (spec.execution == "synchronous")
+        assert strategy.ensembles == (spec.execution == "ensemble")
+        assert strategy.uses_prev_chunk == spec.uses_prev_chunk
     assert make_strategy("synchronous").blocking
-    assert not any(make_strategy(m).blocking for m in METHODS if m != "synchronous")
-    assert {m for m in METHODS if make_strategy(m).uses_prev_chunk} == {
-        "rtc",
-        "hard",
-        "linear",
-        "inpaint",
-        "bid",
-        "training_time",
-    }
+    assert {m for m in METHODS if make_strategy(m).ensembles} == {"te_sparse", "te_dense"}
+    with pytest.raises(ValueError, match="method must be one of"):
+        make_strategy("rtc2")
 
 
 def test_delay_estimator_window_max_and_quantile():

@@ -22,7 +22,6 @@ Noise: inference at step t draws from ``fold_in(policy_key, t)``, the environmen
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -30,43 +29,12 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh
 
-from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc, sample_training_time
+from rtc.jax import sample_chunk, sample_flow
+from rtc.methods import get_method
 from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
-
-
-@dataclasses.dataclass(frozen=True)
-class MethodSpec:
-    """How one benchmark method infers and executes."""
-
-    name: str
-    sampler: str  # "flow", "rtc", "inpaint", "bid", "training_time"
-    schedule: str = "exp"
-    ensemble: bool = False  # temporal ensembling of landed chunks
-    dense: bool = False  # infer as often as possible (s = max(d, 1))
-    synchronous: bool = False  # the world waits for each chunk
-    weak: bool = False  # BID's forward contrast against a weak policy
-
-
-METHOD_SPECS: dict[str, MethodSpec] = {
-    m.name: m
-    for m in (
-        MethodSpec("naive", "flow"),
-        MethodSpec("rtc", "rtc", "exp"),
-        MethodSpec("hard", "rtc", "hard"),
-        MethodSpec("linear", "rtc", "linear"),
-        MethodSpec("ones", "rtc", "ones"),
-        MethodSpec("inpaint", "inpaint", "hard"),
-        MethodSpec("bid", "bid"),
-        MethodSpec("bid_weak", "bid", weak=True),
-        MethodSpec("te_sparse", "flow", ensemble=True),
-        MethodSpec("te_dense", "flow", ensemble=True, dense=True),
-        MethodSpec("synchronous", "flow", synchronous=True),
-        MethodSpec("training_time", "training_time"),  # needs a model trained with training-time RTC
-    )
-}
 
 
 class RolloutStats(NamedTuple):
@@ -110,33 +78,34 @@ def make_rollout_fn(
 
     ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
     scalars stay replicated."""
-    if method not in METHOD_SPECS:
-        raise ValueError(f"method must be one of {tuple(METHOD_SPECS)}, got {method!r}")
+    spec = get_method(method)
     check_divisible("num_rollouts", num_rollouts, mesh)
-    spec = METHOD_SPECS[method]
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
+    synchronous, ensemble = spec.execution == "synchronous", spec.execution == "ensemble"
 
     def sample(
         params: Any, weak: Any, obs: Any, key: jax.Array, prev: jax.Array, d: Any, s: Any, beta: Any, steps: Any
     ) -> jax.Array:
-        field = lambda o, x, t: apply(params, o, x, t)  # noqa: E731
-        if spec.sampler == "bid":
-            noise = jax.random.normal(key, (bid_samples, n, h, a))
-            weak_field = (lambda o, x, t: apply(weak, o, x, t)) if spec.weak else None
-            return sample_bid(field, obs, noise, prev, d, s, steps, bid_mode_size, weak_field)
-        noise = jax.random.normal(key, (n, h, a))
-        if spec.sampler == "rtc":
-            return sample_rtc(field, obs, noise, prev, d, s, steps, spec.schedule, beta)
-        if spec.sampler == "inpaint":
-            return sample_inpaint(field, obs, noise, prev, d, s, steps, spec.schedule)
-        if spec.sampler == "training_time":
-            return sample_training_time(field, obs, noise, prev, d, steps)
-        return sample_flow(field, obs, noise, steps)
+        return sample_chunk(
+            spec,
+            lambda o, x, t: apply(params, o, x, t),
+            obs,
+            key,
+            prev,
+            d,
+            s,
+            steps,
+            (n, h, a),
+            max_guidance_weight=beta,
+            bid_samples=bid_samples,
+            bid_mode_size=bid_mode_size,
+            weak_velocity_fn=lambda o, x, t: apply(weak, o, x, t),
+        )
 
     def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
         d = jnp.asarray(d, jnp.int32)
         every = jnp.maximum(d, 1) if spec.dense else jnp.asarray(s, jnp.int32)
-        lands_after = jnp.int32(0) if spec.synchronous else d
+        lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
         first = sample_flow(
@@ -184,7 +153,7 @@ def make_rollout_fn(
                 :, :, 0
             ]  # [N, K, A]
             newest_live = jnp.argmax(jnp.where(live, c["starts"], -big))
-            if spec.ensemble:
+            if ensemble:
                 rank = jnp.argsort(jnp.argsort(jnp.where(live, c["starts"], big)))  # 0 = oldest live
                 w = jnp.where(live, jnp.exp(-ensemble_decay * rank), 0.0)
                 action = jnp.einsum("k,nka->na", w / jnp.maximum(w.sum(), 1e-12), at_t)
@@ -206,7 +175,7 @@ def make_rollout_fn(
                                action - 3 * hist[:, 1] + 3 * hist[:, 2] - c["hist"][:, 2]], axis=1)  # fmt: skip
             norms = jnp.linalg.norm(diffs, axis=-1)  # [N, 3]
             valid = running[:, None] & (t >= jnp.arange(1, 4))[None]
-            pause = jnp.where(inferring & spec.synchronous, d, 0).astype(jnp.float32)
+            pause = jnp.where(inferring & synchronous, d, 0).astype(jnp.float32)
             c = c | dict(
                 state=jax.tree.map(keep, c["state"], new_state), obs=keep(c["obs"], new_obs), last=action, shown=shown,
                 hist=hist, done=c["done"] | ended, success=c["success"] | (succeeded & running),

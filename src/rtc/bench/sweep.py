@@ -14,8 +14,9 @@ import numpy as np
 from jax.sharding import Mesh
 
 from rtc.bench.claims import outcomes_to_hex
-from rtc.bench.engine import METHOD_SPECS, RolloutStats, make_rollout_fn
+from rtc.bench.engine import RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
+from rtc.methods import get_method
 from rtc.tasks.base import Task
 
 
@@ -125,8 +126,7 @@ def run_cells(
     rows = []
     fns: dict[str, Callable[..., RolloutStats]] = {}
     for cell in todo:
-        if cell.method not in METHOD_SPECS:
-            raise ValueError(f"method must be one of {tuple(METHOD_SPECS)}, got {cell.method!r}")
+        get_method(cell.method)  # a clear error for an unknown method, before any compilation
         if cell.s not in valid_horizons(cell.d, horizon):
             raise ValueError(f"cell {cell}: s must satisfy max(1, d) <= s <= H - d = {horizon - cell.d}")
         if cell.method not in fns:

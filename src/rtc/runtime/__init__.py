@@ -4,12 +4,13 @@ NumPy at its boundaries and no JAX import unless a ``VelocityPolicy`` is built, 
 can run it against a remote policy with NumPy alone.
 """
 
+from rtc.methods import GUIDED_METHODS, METHODS, POLICY_METHODS
 from rtc.runtime.controller import InferenceFailed, RealTimeController
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
-from rtc.runtime.policy import POLICY_METHODS, LatencyInjected, Policy, VelocityPolicy
+from rtc.runtime.policy import LatencyInjected, Policy, VelocityPolicy
 from rtc.runtime.simulated import SimulatedRun, simulate
-from rtc.runtime.strategies import GUIDED_METHODS, METHODS, Chunk, make_strategy, te_weights
+from rtc.runtime.strategies import Chunk, make_strategy, te_weights
 
 __all__ = [
     "GUIDED_METHODS",

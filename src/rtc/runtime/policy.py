@@ -16,8 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-POLICY_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "training_time", "naive")
-_SCHEDULE_OF = {"rtc": "exp", "hard": "hard", "linear": "linear"}
+from rtc.methods import POLICY_METHODS, get_method
 
 
 @runtime_checkable
@@ -33,12 +32,14 @@ class Policy(Protocol):
 class VelocityPolicy:
     """Turns a JAX velocity field ``v(obs, x_t, t)`` and a method name into a runtime policy.
 
-    ``method``: ``"rtc"`` (exp soft mask), ``"hard"``, ``"linear"``, ``"inpaint"`` (Diffuser),
-    ``"bid"`` (``bid_samples`` candidates, optional ``weak_velocity_fn``), ``"training_time"`` (the
-    prefix held at time 1: the field must accept per-token ``t [batch, horizon]``) or ``"naive"``
-    (plain sampling, ignores ``prev_chunk``). Any method samples plainly when ``prev_chunk`` is None.
-    ``obs`` is one unbatched observation (a pytree); each call draws fresh noise from ``seed``.
-    One jitted function per method serves every delay (d and s are traced).
+    ``method``: one of ``rtc.methods.POLICY_METHODS`` -- ``"naive"`` (plain sampling, ignores
+    ``prev_chunk``) or a method that reads the previous chunk (``"rtc"``, ``"hard"``, ``"bid"``,
+    ...; ``"bid_weak"`` needs ``weak_velocity_fn``, ``"training_time"`` a field that accepts
+    per-token ``t [batch, horizon]``). Methods that differ only in execution (``te_*``,
+    ``synchronous``) use a ``"naive"`` policy: ``rtc.methods.Method.policy_method``. Any method
+    samples plainly when ``prev_chunk`` is None. ``obs`` is one unbatched observation (a pytree);
+    each call draws fresh noise from ``seed``. One jitted function per method serves every delay
+    (d and s are traced).
     """
 
     def __init__(
@@ -54,46 +55,38 @@ class VelocityPolicy:
         weak_velocity_fn: Callable[..., Any] | None = None,
         seed: int = 0,
     ) -> None:
-        if method not in POLICY_METHODS:
-            raise ValueError(f"method must be one of {POLICY_METHODS}, got {method!r}")
+        spec = get_method(method, among=POLICY_METHODS)
+        if spec.weak_policy and weak_velocity_fn is None:
+            raise ValueError(f"method {method!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
         import jax
         import jax.numpy as jnp
 
-        from rtc import jax as rtc_jax
+        from rtc.jax import sample_chunk
 
-        self.horizon, self.action_dim, self.method = horizon, action_dim, method
+        self.horizon, self.action_dim, self.method, self._spec = horizon, action_dim, method, spec
         self._jax, self._jnp = jax, jnp
         self._key = jax.random.key(seed)
         shape = (1, horizon, action_dim)
 
-        def plain(obs: Any, key: Any) -> Any:
-            return rtc_jax.sample_flow(velocity_fn, obs, jax.random.normal(key, shape), num_steps)
-
-        def guided(obs: Any, key: Any, prev: Any, d: Any, s: Any) -> Any:
-            if method == "bid":
-                noise = jax.random.normal(key, (bid_samples, *shape))
-                return rtc_jax.sample_bid(
-                    velocity_fn,
-                    obs,
-                    noise,
-                    prev,
-                    d,
-                    s,
-                    num_steps,
-                    mode_size=mode_size,
-                    weak_velocity_fn=weak_velocity_fn,
-                )
-            noise = jax.random.normal(key, shape)
-            if method == "inpaint":
-                return rtc_jax.sample_inpaint(velocity_fn, obs, noise, prev, d, s, num_steps)
-            if method == "training_time":
-                return rtc_jax.sample_training_time(velocity_fn, obs, noise, prev, d, num_steps)
-            return rtc_jax.sample_rtc(
-                velocity_fn, obs, noise, prev, d, s, num_steps, _SCHEDULE_OF[method], max_guidance_weight
+        def sample(obs: Any, key: Any, prev: Any, d: Any, s: Any) -> Any:
+            return sample_chunk(
+                spec,
+                velocity_fn,
+                obs,
+                key,
+                prev,
+                d,
+                s,
+                num_steps,
+                shape,
+                max_guidance_weight=max_guidance_weight,
+                bid_samples=bid_samples,
+                bid_mode_size=mode_size,
+                weak_velocity_fn=weak_velocity_fn,
             )
 
-        self._plain = jax.jit(plain)
-        self._guided = jax.jit(guided)
+        self._plain = jax.jit(lambda obs, key: sample(obs, key, None, 0, horizon))
+        self._guided = jax.jit(sample)
         self._compiled = False
 
     def warmup(self, batched_obs: Any) -> None:
@@ -102,7 +95,7 @@ class VelocityPolicy:
         jnp = self._jnp
         key = self._jax.random.key(0)
         self._plain(batched_obs, key).block_until_ready()
-        if self.method != "naive":
+        if self._spec.uses_prev_chunk:
             prev = jnp.zeros((1, self.horizon, self.action_dim), jnp.float32)
             self._guided(batched_obs, key, prev, jnp.int32(0), jnp.int32(self.horizon)).block_until_ready()
         self._compiled = True
@@ -115,7 +108,7 @@ class VelocityPolicy:
         batched = jax.tree.map(lambda x: jnp.asarray(x)[None], obs)
         if not self._compiled:
             self.warmup(batched)
-        if prev_chunk is None or self.method == "naive":
+        if prev_chunk is None or not self._spec.uses_prev_chunk:
             out = self._plain(batched, key)
         else:
             prev = jnp.asarray(prev_chunk, jnp.float32)[None]

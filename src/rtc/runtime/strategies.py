@@ -2,26 +2,26 @@
 
 Each strategy answers three questions for the clock-agnostic ``ExecutionState``:
 when may the next inference start, does the policy see the previous chunk, and which action runs
-at a step given the chunks that have arrived. Strategies are registered by name; the controller
-never branches on the method.
+at a step given the chunks that have arrived. A strategy is built from the method's entry in
+``rtc.methods`` (its ``execution``, ``dense`` and ``uses_prev_chunk``); the controller never
+branches on the method.
 
-- ``synchronous``: run s actions, then *pause* until the next chunk exists (the prior default).
-- ``naive``: asynchronous, ignore the previous chunk, switch as soon as the new one is ready.
-- ``rtc`` / ``hard`` / ``linear`` / ``inpaint`` / ``bid`` / ``training_time``: asynchronous, the
-  policy sees the rest of the current chunk (guided with that mask or sampler, or conditioned on
-  its prefix for training-time RTC), switch as soon as ready.
-- ``te_sparse`` / ``te_dense``: temporal ensembling (ACT, Zhao et al. 2023): every arrived chunk
-  that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the oldest;
-  sparse infers every s steps like RTC, dense as often as it can.
+- ``switch`` (naive and every guided method): asynchronous, execute the newest arrived chunk.
+- ``synchronous``: the same, but ``get_action`` *pauses* until the next chunk exists.
+- ``ensemble`` (``te_sparse`` / ``te_dense``): temporal ensembling (ACT, Zhao et al. 2023): every
+  arrived chunk that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the
+  oldest; sparse infers every s steps like RTC, dense as often as it can.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
+
+from rtc.methods import get_method
 
 
 @dataclasses.dataclass
@@ -101,20 +101,10 @@ class TemporalEnsemble:
         return mixed.astype(live[-1].actions.dtype), live[-1]
 
 
-GUIDED_METHODS = ("rtc", "hard", "linear", "inpaint", "bid", "training_time")
-
-_REGISTRY: dict[str, Callable[[float], Strategy]] = {
-    "synchronous": lambda _: Switch("synchronous", uses_prev_chunk=False, policy_method=None, blocking=True),
-    "naive": lambda _: Switch("naive", uses_prev_chunk=False, policy_method=None),
-    "te_sparse": lambda decay: TemporalEnsemble("te_sparse", dense=False, decay=decay),
-    "te_dense": lambda decay: TemporalEnsemble("te_dense", dense=True, decay=decay),
-    **{m: (lambda _, m=m: Switch(m, uses_prev_chunk=True, policy_method=m)) for m in GUIDED_METHODS},
-}
-METHODS: tuple[str, ...] = tuple(_REGISTRY)
-
-
 def make_strategy(method: str, ensemble_decay: float = 0.01) -> Strategy:
-    """The strategy registered under ``method`` (one of ``METHODS``)."""
-    if method not in _REGISTRY:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    return _REGISTRY[method](ensemble_decay)
+    """The strategy for ``method`` (one of ``rtc.methods.METHODS``)."""
+    spec = get_method(method)
+    if spec.execution == "ensemble":
+        return TemporalEnsemble(spec.name, dense=spec.dense, decay=ensemble_decay)
+    policy_method = spec.policy_method if spec.uses_prev_chunk else None
+    return Switch(spec.name, spec.uses_prev_chunk, policy_method, blocking=spec.execution == "synchronous")

@@ -39,7 +39,8 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 import rtc
-from rtc.runtime.policy import POLICY_METHODS, Policy
+from rtc.methods import POLICY_METHODS, servable
+from rtc.runtime.policy import Policy
 from rtc.serving import wire
 from rtc.serving.spec import ArraySpec, ObservationSpec, RequestError, check_observation, spec_to_wire
 
@@ -73,7 +74,8 @@ class PolicyServer:
     ):
         """``observation_spec``: what ``"state"`` must be (``rtc.serving.spec``); without one any
         pytree of finite numbers is passed on, and each new shape or dtype compiles on the model
-        thread. ``methods``: those this model can run (default: every runtime method)."""
+        thread. ``methods``: those this model can run (default: ``rtc.methods.servable()``, every
+        policy method except training-time RTC and BID against a weak checkpoint)."""
         self.factory, self.horizon, self.action_dim, self.model_name, self.config = (
             factory,
             horizon,
@@ -82,7 +84,7 @@ class PolicyServer:
             config,
         )
         self.observation_spec = observation_spec
-        self.methods = tuple(POLICY_METHODS if methods is None else methods)
+        self.methods = servable() if methods is None else tuple(methods)
         unknown = [m for m in self.methods if m not in POLICY_METHODS]
         if unknown:
             raise ValueError(f"methods must be among {POLICY_METHODS}, got {unknown}")
@@ -297,12 +299,11 @@ def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5
     """
     from rtc.runtime.policy import VelocityPolicy
 
-    plain = tuple(m for m in POLICY_METHODS if m != "training_time")
     if policy == "obstacle":
         from rtc.testing import obstacle_field
 
         field, horizon, action_dim, name = obstacle_field(16), 16, 2, "analytic-obstacle"
-        spec, methods = ArraySpec(()), plain
+        spec, methods = ArraySpec(()), servable()
     elif policy == "checkpoint":
         import json
         from pathlib import Path
@@ -321,7 +322,7 @@ def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5
         field, horizon, action_dim, name = model, cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
         spec = ArraySpec((meta["obs_dim"],))
         trained_for_it = meta.get("train", {}).get("training_time_max_delay", 0) > 0
-        methods = POLICY_METHODS if trained_for_it else plain
+        methods = servable(training_time=trained_for_it)
     else:
         raise ValueError(f"policy must be 'obstacle' or 'checkpoint', got {policy!r}")
 

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.runtime.policy import POLICY_METHODS
+from rtc.methods import POLICY_METHODS, get_method
 from rtc.torch import sampling
 
 
@@ -32,8 +32,9 @@ class TorchVelocityPolicy:
         obs_to_tensor: Callable[[Any], Any] | None = None,
         seed: int = 0,
     ) -> None:
-        if method not in POLICY_METHODS:
-            raise ValueError(f"method must be one of {POLICY_METHODS}, got {method!r}")
+        self.spec = get_method(method, among=POLICY_METHODS)
+        if self.spec.weak_policy and weak_velocity_fn is None:
+            raise ValueError(f"method {method!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
         self.velocity_fn, self.horizon, self.action_dim, self.method = velocity_fn, horizon, action_dim, method
         self.num_steps, self.beta, self.bid_samples, self.mode_size = (
             num_steps,
@@ -54,20 +55,21 @@ class TorchVelocityPolicy:
         self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
     ) -> np.ndarray:
         o = self.obs_to_tensor(obs)
-        fn, d, s, n = self.velocity_fn, inference_delay, execution_horizon, self.num_steps
-        if prev_chunk is None or self.method == "naive":
-            out = sampling.sample_flow(fn, o, self._noise(), n)
-        else:
+        prev = None
+        if prev_chunk is not None:
             prev = torch.as_tensor(prev_chunk, device=self.device, dtype=self.dtype)[None]
-            if self.method == "bid":
-                out = sampling.sample_bid(
-                    fn, o, self._noise(self.bid_samples), prev, d, s, n, self.mode_size, self.weak_velocity_fn
-                )
-            elif self.method == "inpaint":
-                out = sampling.sample_inpaint(fn, o, self._noise(), prev, d, s, n)
-            elif self.method == "training_time":
-                out = sampling.sample_training_time(fn, o, self._noise(), prev, d, n)
-            else:
-                schedule = {"rtc": "exp", "hard": "hard", "linear": "linear"}[self.method]
-                out = sampling.sample_rtc(fn, o, self._noise(), prev, d, s, n, schedule, self.beta)
+        out = sampling.sample_chunk(
+            self.spec,
+            self.velocity_fn,
+            o,
+            self._noise,
+            prev,
+            inference_delay,
+            execution_horizon,
+            self.num_steps,
+            max_guidance_weight=self.beta,
+            bid_samples=self.bid_samples,
+            bid_mode_size=self.mode_size,
+            weak_velocity_fn=self.weak_velocity_fn,
+        )
         return out[0].float().cpu().numpy()

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
+from rtc.methods import Method
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -228,3 +229,37 @@ def reversed_time(velocity_fn: VelocityFn) -> VelocityFn:
         return -velocity_fn(obs, x_t, 1.0 - tau)
 
     return ours
+
+
+def sample_chunk(
+    method: Method,
+    velocity_fn: VelocityFn,
+    obs: Any,
+    noise: Callable[..., torch.Tensor],
+    prev_chunk: torch.Tensor | None,
+    inference_delay: int,
+    execution_horizon: int,
+    num_steps: int,
+    max_guidance_weight: float = 5.0,
+    bid_samples: int = 32,
+    bid_mode_size: int = 3,
+    weak_velocity_fn: VelocityFn | None = None,
+) -> torch.Tensor:
+    """One chunk for a registered method (``rtc.methods``), as ``rtc.jax.sample_chunk``.
+    ``noise(*lead)``: a fresh ``[*lead, batch, horizon, action_dim]`` tensor (BID asks for
+    ``bid_samples`` leading samples)."""
+    if prev_chunk is None or not method.uses_prev_chunk:
+        return sample_flow(velocity_fn, obs, noise(), num_steps)
+    d, s = inference_delay, execution_horizon
+    if method.sampler == "bid":
+        if method.weak_policy and weak_velocity_fn is None:
+            raise ValueError(f"method {method.name!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
+        weak = weak_velocity_fn if method.weak_policy else None
+        return sample_bid(velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
+    if method.sampler == "guided":
+        return sample_rtc(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule, max_guidance_weight)
+    if method.sampler == "inpaint":
+        return sample_inpaint(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
+    if method.sampler == "training_time":
+        return sample_training_time(velocity_fn, obs, noise(), prev_chunk, d, num_steps)
+    raise ValueError(f"method {method.name!r}: unknown sampler {method.sampler!r}")

@@ -1,0 +1,103 @@
+"""Every inference-and-execution method, defined once (the paper's section 5.2 and its ablations).
+
+A method is one ``Method`` entry: which sampler makes a chunk (and with which prefix-weight
+schedule and Jacobian), how chunks become executed actions, and what it needs besides the policy.
+Everything else derives from this table: the runtime's strategies (``rtc.runtime``), both
+``VelocityPolicy`` backends (``rtc.jax.sample_chunk``, ``rtc.torch.sampling.sample_chunk``), the
+benchmark engine, the server's advertised methods, ``rtc realtime`` and the CLI choices. Adding a
+method is one entry here (plus its sampler, if it needs a new one).
+
+Backend-neutral: no JAX or torch import here.
+
+Executions:
+
+- ``switch``: asynchronous; execute the newest chunk that has arrived (naive and all the guided
+  methods). The first chunk of an episode is always sampled plainly (there is nothing to continue).
+- ``ensemble``: temporal ensembling (ACT): every arrived chunk covering a step votes, weight
+  ``exp(-decay * k)``, k = 0 for the oldest (``te_weights``).
+- ``synchronous``: run s actions, then the world waits for the next chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from rtc.masks import Schedule
+
+Sampler = Literal["flow", "guided", "inpaint", "bid", "training_time"]
+Jacobian = Literal["vjp"]
+Execution = Literal["switch", "ensemble", "synchronous"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One method. ``schedule`` is the prefix-weight schedule of ``guided`` and ``inpaint``
+    (``rtc.masks.prefix_weights``); ``jacobian`` says how ``guided`` backpropagates the error:
+    ``"vjp"`` through the network (the paper's eq. 2)."""
+
+    name: str
+    summary: str
+    sampler: Sampler = "flow"
+    schedule: Schedule = "exp"
+    jacobian: Jacobian = "vjp"
+    execution: Execution = "switch"
+    dense: bool = False  # infer as often as possible (te_dense), else every s steps
+    weak_policy: bool = False  # BID's forward contrast needs a weaker checkpoint of the policy
+    needs_training_time: bool = False  # only a model trained with training-time RTC can run it
+
+    @property
+    def uses_prev_chunk(self) -> bool:
+        """The policy is handed the rest of the current chunk."""
+        return self.sampler != "flow"
+
+    @property
+    def policy_method(self) -> str:
+        """The method a policy (``VelocityPolicy``, a server) must be built for to serve this one:
+        the method itself when it reads the previous chunk, else plain sampling (``naive``)."""
+        return self.name if self.uses_prev_chunk else "naive"
+
+
+REGISTRY: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("naive", "asynchronous, ignores the previous chunk, switches when the new one lands"),
+        Method("rtc", "real-time chunking: guided inpainting, exponential soft mask (the paper)", "guided", "exp"),
+        Method("hard", "RTC with a hard mask (weight 1 on the first d actions only)", "guided", "hard"),
+        Method("linear", "RTC with a linear soft mask", "guided", "linear"),
+        Method("ones", "RTC with weight 1 on every non-free action (no decay)", "guided", "ones"),
+        Method("inpaint", "Diffuser-style overwrite of the frozen prefix at every step", "inpaint", "hard"),
+        Method("bid", "bidirectional decoding: best of N samples (backward coherence, forward contrast)", "bid"),
+        Method("bid_weak", "BID with the forward contrast against a weak checkpoint", "bid", weak_policy=True),
+        Method("te_sparse", "temporal ensembling, a new chunk every s steps", execution="ensemble"),
+        Method("te_dense", "temporal ensembling, a new chunk as often as possible", execution="ensemble", dense=True),
+        Method("synchronous", "run s actions, then pause for the next chunk", execution="synchronous"),
+        Method(
+            "training_time",
+            "training-time RTC: the prefix is held at flow time 1 (a model trained for it)",
+            "training_time",
+            needs_training_time=True,
+        ),
+    )
+}
+METHODS: tuple[str, ...] = tuple(REGISTRY)
+# What a policy object can be built for: plain sampling and every method that reads the previous chunk.
+POLICY_METHODS: tuple[str, ...] = tuple(m.name for m in REGISTRY.values() if m.policy_method == m.name)
+GUIDED_METHODS: tuple[str, ...] = tuple(m.name for m in REGISTRY.values() if m.uses_prev_chunk)
+
+
+def get_method(name: str, param: str = "method", among: tuple[str, ...] = METHODS) -> Method:
+    """The entry for ``name``; a clear error naming ``param`` and the valid choices otherwise."""
+    if name not in among:
+        raise ValueError(f"{param} must be one of {among}, got {name!r}")
+    return REGISTRY[name]
+
+
+def servable(training_time: bool = False, weak_policy: bool = False) -> tuple[str, ...]:
+    """The policy methods a model can run per request (execution is the client's business):
+    ``training_time`` only for a model trained for it, ``bid_weak`` only with a weak checkpoint."""
+    return tuple(
+        name
+        for name in POLICY_METHODS
+        if (training_time or not REGISTRY[name].needs_training_time) and (weak_policy or not REGISTRY[name].weak_policy)
+    )
