@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from rtc.bench.engine import make_rollout_fn, shift_chunk
-from rtc.jax import sample_flow, sample_rtc
+from rtc.jax import sample_chunk
+from rtc.methods import METHODS, get_method
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.runtime import simulate
 from rtc.tasks import Obstacle
@@ -27,30 +28,36 @@ def policy():
 class EngineNoisePolicy:
     """A runtime policy that draws the engine's noise: inference at step t uses fold_in(k_policy, t)."""
 
-    def __init__(self, apply, params, k_policy, every, schedule, method):
+    def __init__(self, apply, params, k_policy, every, method):
         self.horizon, self.action_dim = H, TASK.action_dim
-        self.apply, self.params, self.k_policy, self.every, self.schedule = apply, params, k_policy, every, schedule
-        self.method, self.calls = method, 0
+        self.apply, self.params, self.k_policy, self.every = apply, params, k_policy, every
+        self.spec, self.calls = get_method(method), 0
+        self.first = 1 if self.spec.dense else every  # the engine's first inference after step 0
 
     def infer(self, obs, prev, d, s):
-        t = self.calls * self.every
+        t = 0 if self.calls == 0 else self.first + (self.calls - 1) * self.every
         self.calls += 1
         field = lambda o, x, tt: self.apply(self.params, o, x, tt)  # noqa: E731
-        noise = jax.random.normal(jax.random.fold_in(self.k_policy, t), (1, H, self.action_dim))
-        o = jnp.asarray(obs)[None]
-        if prev is None:
-            return np.asarray(sample_flow(field, o, noise, 5)[0])
-        return np.asarray(sample_rtc(field, o, noise, jnp.asarray(prev)[None], d, s, 5, self.schedule, 5.0)[0])
+        key = jax.random.fold_in(self.k_policy, t)
+        prev = None if prev is None else jnp.asarray(prev)[None]
+        shape = (1, H, self.action_dim)
+        # the engine's own s for the guidance mask: every s steps (te_dense: every max(d, 1))
+        obs = jnp.asarray(obs)[None]
+        chunk = sample_chunk(
+            self.spec, field, obs, key, prev, d, self.every, 5, shape, bid_samples=4, weak_velocity_fn=field
+        )
+        return np.asarray(chunk[0])
 
 
-@pytest.mark.parametrize(
-    ("method", "d", "s"),
-    [("naive", 2, 3), ("rtc", 2, 3), ("rtc", 0, 1), ("hard", 3, 4), ("te_sparse", 1, 2), ("synchronous", 2, 3)],
-)
+# every method, and the corner cases of the schedule: d = 0, d = s, s = H - d
+CASES = [(m, 2, 3) for m in METHODS] + [("rtc", 0, 1), ("hard", 3, 4), ("rtc", 3, 5), ("te_dense", 0, 1)]
+
+
+@pytest.mark.parametrize(("method", "d", "s"), CASES)
 def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
     apply, params = policy
     key = jax.random.key(42)
-    fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 1, record_actions=True)
+    fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 1, bid_samples=4, record_actions=True)
     _, actions, running = fn(params, params, key, d, s, 5.0, 5)
     engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
 
@@ -64,8 +71,8 @@ def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
         box["t"] += 1
         return np.asarray(o)
 
-    schedule = {"rtc": "exp", "hard": "hard"}.get(method, "exp")
-    rt_policy = EngineNoisePolicy(apply, params, k_policy, s, schedule, None)
+    every = max(d, 1) if get_method(method).dense else s
+    rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
     run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s)
     # same executed actions up to float32 rounding (one is compiled batched, the other per call)
     np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=1e-4)

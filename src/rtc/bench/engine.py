@@ -8,8 +8,9 @@ where it starts. ``d``, ``s``, beta and the number of flow steps are traced: a s
 per method, not once per cell.
 
 The protocol is the runtime's (``rtc.runtime.simulate`` gives the same executed actions on the same
-keys: tested): the first chunk is computed at step 0 with no delay; then an inference starts every
-``s`` steps (``te_dense``: every ``max(d, 1)``), conditioned on that step's observation and on the
+keys: tested on every method): the first chunk is computed at step 0 with no delay; then an
+inference starts every ``s`` steps from step ``s`` (``te_dense``: every ``max(d, 1)`` steps from
+step 1, as the runtime starts the next one as soon as the last has landed), conditioned on that step's observation and on the
 rest of the newest chunk, and lands ``d`` steps later. Chunks live in a ring buffer; the action at a
 step is the newest landed chunk covering it (switching methods) or the weighted mean of all landed
 chunks covering it (temporal ensembling, ACT weights oldest first). ``synchronous`` lands every
@@ -105,6 +106,7 @@ def make_rollout_fn(
     def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
         d = jnp.asarray(d, jnp.int32)
         every = jnp.maximum(d, 1) if spec.dense else jnp.asarray(s, jnp.int32)
+        second = jnp.int32(1) if spec.dense else every  # the step of the inference after step 0's
         lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
@@ -144,7 +146,7 @@ def make_rollout_fn(
             )
 
         def step(c: dict[str, Any], t: jax.Array) -> tuple[dict[str, Any], None]:
-            inferring = (t > 0) & (t % every == 0)
+            inferring = (t >= second) & ((t - second) % every == 0)
             # once every rollout has ended nothing can change a statistic: skip the model
             c = jax.lax.cond(inferring & ~jnp.all(c["done"]), infer, lambda c_, _t: c_, c, t)
             offset = t - c["starts"]  # [K]

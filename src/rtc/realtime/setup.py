@@ -1,0 +1,112 @@
+"""The task and its ``rtc bench`` policies, loaded once per run, and the policy each method runs on."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from rtc.methods import get_method
+from rtc.realtime.config import RealtimeConfig
+from rtc.runtime import LatencyInjected, VelocityPolicy
+
+
+@dataclasses.dataclass
+class Models:
+    """What a run needs: the task, the bench configuration its policy was trained with, the
+    policy, and the training-time twin when a method needs it. ``compiled`` keeps one compiled
+    in-process ``VelocityPolicy`` per method, reused across latencies."""
+
+    task: Any
+    bench_cfg: Any  # rtc.bench.presets.BenchConfig
+    policy: Any  # the flow model (rtc.models.FlowMixer)
+    obs0: np.ndarray  # a first observation: the server's observation spec, the compile warm-up
+    training_time: Any = None
+    compiled: dict[str, VelocityPolicy] = dataclasses.field(default_factory=dict, repr=False)
+
+    @property
+    def horizon(self) -> int:
+        return self.bench_cfg.horizon
+
+    def model_for(self, method: str) -> Any:
+        if not get_method(method).needs_training_time:
+            return self.policy
+        if self.training_time is None:
+            raise ValueError(f"method {method!r} needs the training-time model: load_models with it in cfg.methods")
+        return self.training_time
+
+
+def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, Any]:
+    """The task and the bench configuration whose cached policy drives it. ``kinetix-<level>``:
+    that level with the experts ``rtc kinetix run --preset <preset>`` trained (they must exist)."""
+    from rtc.bench.presets import PRESETS
+    from rtc.tasks import get_task
+
+    if not cfg.task.startswith("kinetix-"):
+        return get_task(cfg.task), dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
+    from rtc.kinetix.env import KinetixTask
+    from rtc.kinetix.levels import levels_dir
+    from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
+    from rtc.kinetix.pipeline import experts_for
+
+    level, preset, folder = cfg.task.removeprefix("kinetix-"), KINETIX_PRESETS[cfg.preset], levels_dir(cfg.levels_dir)
+    params, fingerprint, _ = experts_for(level, preset, folder, out_dir, log=log)
+    if params is None:
+        raise ValueError(f"no expert reached the '{cfg.preset}' preset's threshold on {level}: no policy to run")
+    task = KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint)
+    return task, dataclasses.replace(preset.bench, tasks=(task.name,))
+
+
+def load_models(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> Models:
+    """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
+    training-time twin only when a method in ``cfg.methods`` needs it."""
+    from rtc.bench.pipeline import policy_for
+
+    task, bench_cfg = _task_and_bench(cfg, out_dir, log)
+    policy = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
+    training_time = None
+    if any(get_method(m).needs_training_time for m in cfg.methods):
+        tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
+        training_time = policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=tt)[0]
+    obs0 = np.asarray(task.reset(jax.random.key(0))[1])
+    return Models(task, bench_cfg, policy, obs0, training_time)
+
+
+def local_policy(models: Models, method: str, latency_ms: float) -> LatencyInjected:
+    """In-process: the method's policy behind ``LatencyInjected``."""
+    if method not in models.compiled:
+        model = models.model_for(method)
+        models.compiled[method] = VelocityPolicy(model, models.horizon, models.task.action_dim, method=method)
+    return LatencyInjected(models.compiled[method], latency_ms / 1e3)
+
+
+def start_server(models: Models, task_name: str) -> Any:
+    """One loopback ``PolicyServer`` for the whole run, with the task's observation spec."""
+    from rtc.serving.server import PolicyServer, ServerConfig
+    from rtc.serving.spec import ArraySpec
+
+    h, action_dim = models.horizon, models.task.action_dim
+
+    def factory(method: str) -> Any:
+        return VelocityPolicy(models.model_for(method), h, action_dim, method=method)
+
+    spec = ArraySpec(tuple(models.obs0.shape), str(models.obs0.dtype))
+    return PolicyServer(
+        factory, h, action_dim, f"bench-policy:{task_name}", ServerConfig(port=0), observation_spec=spec
+    ).start()
+
+
+def remote_policy(models: Models, method: str, server: Any, latency_ms: float) -> Any:
+    """A client that injects the latency itself (so it shows in the Table-2 breakdown)."""
+    from rtc.serving import RemotePolicy
+
+    h = models.horizon
+    remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method=method)
+    # build and compile the method's policy on the server before the clock starts (the controller's
+    # own warm-up request carries no prev_chunk, so it only reaches the plain sampler)
+    remote.infer(models.obs0, np.zeros((h, models.task.action_dim), np.float32), 0, h)
+    remote.inject_latency_ms = latency_ms
+    return remote
