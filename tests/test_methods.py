@@ -45,3 +45,30 @@ def test_unknown_method_names_the_parameter_and_the_choices():
         get_method("rtcc")
     with pytest.raises(ValueError, match="policy method must be one of"):
         get_method("te_sparse", param="policy method", among=POLICY_METHODS)
+
+
+def test_rtc_identity_runs_in_the_runtime_the_server_and_realtime():
+    """The method added through one registry entry reaches every consumer (the engine: its
+    step-for-step test in tests/bench/test_engine.py runs every registered method)."""
+    import numpy as np
+
+    from rtc.realtime import RealtimeConfig
+    from rtc.runtime import VelocityPolicy, make_strategy
+    from rtc.serving import RemotePolicy
+    from rtc.serving.server import ServerConfig, build_factory
+    from rtc.testing import obstacle_field
+
+    assert make_strategy("rtc_identity").uses_prev_chunk
+    policy = VelocityPolicy(obstacle_field(16), 16, 2, method="rtc_identity")
+    prev = np.zeros((16, 2), np.float32)
+    assert np.isfinite(policy.infer(np.float32(1.0), prev, 2, 4)).all()
+    served = build_factory("obstacle")
+    assert "rtc_identity" in served.methods
+    server = served.server(ServerConfig(port=0)).start()
+    try:
+        remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method="rtc_identity")
+        assert remote.infer(np.float32(1.0), prev, 2, 4).shape == (16, 2)
+        remote.close()
+    finally:
+        server.stop()
+    assert RealtimeConfig(methods=("rtc_identity",)).methods == ("rtc_identity",)

@@ -26,7 +26,7 @@ from typing import Literal
 from rtc.masks import Schedule
 
 Sampler = Literal["flow", "guided", "inpaint", "bid", "training_time"]
-Jacobian = Literal["vjp"]
+Jacobian = Literal["vjp", "identity"]
 Execution = Literal["switch", "ensemble", "synchronous"]
 
 
@@ -34,7 +34,7 @@ Execution = Literal["switch", "ensemble", "synchronous"]
 class Method:
     """One method. ``schedule`` is the prefix-weight schedule of ``guided`` and ``inpaint``
     (``rtc.masks.prefix_weights``); ``jacobian`` says how ``guided`` backpropagates the error:
-    ``"vjp"`` through the network (the paper's eq. 2)."""
+    ``"vjp"`` through the network (the paper's eq. 2), ``"identity"`` taking dA1_hat/dA_tau = I."""
 
     name: str
     summary: str
@@ -66,6 +66,13 @@ REGISTRY: dict[str, Method] = {
         Method("hard", "RTC with a hard mask (weight 1 on the first d actions only)", "guided", "hard"),
         Method("linear", "RTC with a linear soft mask", "guided", "linear"),
         Method("ones", "RTC with weight 1 on every non-free action (no decay)", "guided", "ones"),
+        Method(
+            "rtc_identity",
+            "RTC with the network's Jacobian taken as the identity: no backward pass (the guidance shortcut)",
+            "guided",
+            "exp",
+            jacobian="identity",
+        ),
         Method("inpaint", "Diffuser-style overwrite of the frozen prefix at every step", "inpaint", "hard"),
         Method("bid", "bidirectional decoding: best of N samples (backward coherence, forward contrast)", "bid"),
         Method("bid_weak", "BID with the forward contrast against a weak checkpoint", "bid", weak_policy=True),
@@ -84,6 +91,11 @@ METHODS: tuple[str, ...] = tuple(REGISTRY)
 # What a policy object can be built for: plain sampling and every method that reads the previous chunk.
 POLICY_METHODS: tuple[str, ...] = tuple(m.name for m in REGISTRY.values() if m.policy_method == m.name)
 GUIDED_METHODS: tuple[str, ...] = tuple(m.name for m in REGISTRY.values() if m.uses_prev_chunk)
+
+
+def check_jacobian(jacobian: str) -> None:
+    if jacobian not in ("vjp", "identity"):
+        raise ValueError(f"jacobian must be 'vjp' or 'identity', got {jacobian!r}")
 
 
 def get_method(name: str, param: str = "method", among: tuple[str, ...] = METHODS) -> Method:

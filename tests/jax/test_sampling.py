@@ -58,6 +58,23 @@ def test_guided_step_equals_full_jacobian_formula(nonlinear, tau):
     np.testing.assert_allclose(got, expected, atol=1e-4)
     # The test can tell: skipping the Jacobian (LeRobot-style) gives a clearly different field.
     assert float(jnp.max(jnp.abs(identity_shortcut - expected))) > 0.1
+    # ... which is exactly what rtc_identity computes
+    shortcut = guided_velocity(field, obs, noise, jnp.float32(tau), prev, w, 5.0, jacobian="identity")
+    np.testing.assert_allclose(shortcut, identity_shortcut, atol=1e-5)
+
+
+def test_identity_jacobian_is_exact_for_a_field_that_ignores_the_actions():
+    """v = f(obs, t) only: dA1_hat/dA_tau is exactly I, so both guidances agree."""
+    obs = jnp.arange(B, dtype=jnp.float32)[:, None]
+    field = lambda o, x, t: jnp.broadcast_to(jnp.sin(o + t[:, None])[:, :, None], x.shape)  # noqa: E731
+    noise, prev = jax.random.normal(jax.random.key(1), (2, B, H, A))
+    for jacobian in ("vjp", "identity"):
+        out = sample_rtc(field, obs, noise, prev, 2, 3, 5, jacobian=jacobian)
+        if jacobian == "vjp":
+            exact = out
+    np.testing.assert_allclose(out, exact, atol=1e-5)
+    with pytest.raises(ValueError, match="jacobian must be"):
+        sample_rtc(field, obs, noise, prev, 2, 3, 5, jacobian="none")
 
 
 def test_one_step_rtc_sampler_equals_formula(nonlinear):

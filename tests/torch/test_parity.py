@@ -43,6 +43,13 @@ def test_rtc_every_schedule(fields, schedule, d, s):
     _close(t_out, rj.sample_rtc(jf, obs, noise, prev, d, s, 5, schedule, 5.0))
 
 
+def test_rtc_identity_jacobian(fields):
+    jf, _, tf, _, obs, noise, prev = fields
+    args = (2, 3, 5, "exp", 5.0, "identity")
+    t_out = rt.sample_rtc(tf, torch.tensor(obs), torch.tensor(noise), torch.tensor(prev), *args)
+    _close(t_out, rj.sample_rtc(jf, obs, noise, prev, *args))
+
+
 def test_inpaint_and_training_time(fields):
     jf, _, tf, _, obs, noise, prev = fields
     o, n, p = torch.tensor(obs), torch.tensor(noise), torch.tensor(prev)

@@ -42,7 +42,8 @@ def sample_chunk(
         return sample_bid(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, bid_mode_size, weak)
     noise = jax.random.normal(key, shape)
     if method.sampler == "guided":
-        return sample_rtc(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule, max_guidance_weight)
+        beta = max_guidance_weight
+        return sample_rtc(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule, beta, method.jacobian)
     if method.sampler == "inpaint":
         return sample_inpaint(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule)
     if method.sampler == "training_time":

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
+from rtc.methods import Jacobian, check_jacobian
 from rtc.validation import (
     check_chunk_args,
     check_chunk_ndim,
@@ -87,13 +88,22 @@ def guided_velocity(
     target: jax.Array,
     weights: jax.Array,
     max_guidance_weight: Any,
+    jacobian: Jacobian = "vjp",
 ) -> jax.Array:
     """The paper's eq. (2): ``v + min(beta, (1-tau)/(tau r^2)) * ((Y - A1_hat) * W)^T dA1_hat/dA_tau``.
 
     ``A1_hat = A_tau + (1 - tau) v(A_tau)`` and the vector-Jacobian product goes through
     ``velocity_fn`` by reverse-mode autodiff. ``weights``: ``[horizon]``. Entries of ``target``
     where the weight is 0 are never read (they may be NaN: the runtime pads with anything).
+    ``jacobian="identity"`` skips the backward pass and takes dA1_hat/dA_tau = I, so the
+    correction is the weighted error itself (a cheaper shortcut; the benchmark measures its cost).
     """
+    check_jacobian(jacobian)
+    if jacobian == "identity":
+        v = velocity(velocity_fn, obs, x, tau)
+        w = weights[None, :, None]
+        error = jnp.where(w > 0, (target - (x + (1.0 - tau) * v)) * w, 0.0).astype(x.dtype)
+        return v + guidance_weight(tau, max_guidance_weight, xp=jnp).astype(x.dtype) * error
 
     def denoise(x_: jax.Array) -> tuple[jax.Array, jax.Array]:
         v_ = velocity(velocity_fn, obs, x_, tau)
@@ -117,6 +127,7 @@ def sample_rtc(
     num_steps: Any,
     schedule: Schedule = "exp",
     max_guidance_weight: Any = 5.0,
+    jacobian: Jacobian = "vjp",
 ) -> jax.Array:
     """Real-time chunking (paper Algorithm 1, GUIDEDINFERENCE): inpaint the new chunk so that it
     continues ``prev_chunk``, with the soft mask of eq. (5) and guidance clipped at beta.
@@ -131,6 +142,7 @@ def sample_rtc(
         execution_horizon: s; the last s actions of the chunk are free (weight 0).
         schedule: ``"exp"`` (paper), ``"linear"``, ``"hard"`` or ``"ones"`` (see ``prefix_weights``).
         max_guidance_weight: beta, the clip of the guidance weight (paper: 5).
+        jacobian: ``"vjp"`` (the paper) or ``"identity"`` (see ``guided_velocity``).
     """
     _check_guided(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
     check_schedule(schedule)
@@ -139,7 +151,7 @@ def sample_rtc(
     target = prev_chunk.astype(noise.dtype)
 
     def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
-        v = guided_velocity(velocity_fn, obs, x, tau, target, weights, max_guidance_weight)
+        v = guided_velocity(velocity_fn, obs, x, tau, target, weights, max_guidance_weight, jacobian)
         return x + dt * v
 
     return integrate(update, noise, num_steps)

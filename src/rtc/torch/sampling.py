@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
-from rtc.methods import Method
+from rtc.methods import Jacobian, Method, check_jacobian
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -67,8 +67,17 @@ def guided_velocity(
     target: torch.Tensor,
     weights: torch.Tensor,
     beta: float,
+    jacobian: Jacobian = "vjp",
 ) -> torch.Tensor:
-    """Eq. (2) of the paper; the VJP ``((Y - A1_hat) * W)^T dA1_hat/dA_tau`` by reverse-mode autodiff."""
+    """Eq. (2) of the paper; the VJP ``((Y - A1_hat) * W)^T dA1_hat/dA_tau`` by reverse-mode autodiff
+    (``jacobian="identity"``: no backward pass, dA1_hat/dA_tau taken as I, as ``rtc.jax``)."""
+    check_jacobian(jacobian)
+    scale = float(guidance_weight(tau, beta, xp=np))
+    if jacobian == "identity":
+        v = _velocity(velocity_fn, obs, x, tau)
+        w = weights[None, :, None]
+        error = torch.where(w > 0, (target - (x + (1.0 - tau) * v)) * w, torch.zeros_like(x))
+        return v + scale * error
     if torch.is_inference_mode_enabled():
         raise RuntimeError(
             "RTC guidance needs autograd (a vector-Jacobian product through the velocity network), which "
@@ -81,7 +90,6 @@ def guided_velocity(
         w = weights[None, :, None]
         error = torch.where(w > 0, (target - x1_hat.detach()) * w, torch.zeros_like(x1_hat))
         (correction,) = torch.autograd.grad(x1_hat, x_in, grad_outputs=error)
-    scale = float(guidance_weight(tau, beta, xp=np))
     return (v + scale * correction).detach()
 
 
@@ -95,6 +103,7 @@ def sample_rtc(
     num_steps: int,
     schedule: str = "exp",
     max_guidance_weight: float = 5.0,
+    jacobian: Jacobian = "vjp",
 ) -> torch.Tensor:
     """Real-time chunking; see ``rtc.jax.sample_rtc`` for the arguments."""
     _check(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
@@ -104,7 +113,7 @@ def sample_rtc(
     target = prev_chunk.to(noise.dtype)
     x, dt = noise, 1.0 / num_steps
     for tau in _taus(num_steps):
-        x = x + dt * guided_velocity(velocity_fn, obs, x, tau, target, w, max_guidance_weight)
+        x = x + dt * guided_velocity(velocity_fn, obs, x, tau, target, w, max_guidance_weight, jacobian)
     return x
 
 
@@ -257,7 +266,10 @@ def sample_chunk(
         weak = weak_velocity_fn if method.weak_policy else None
         return sample_bid(velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
     if method.sampler == "guided":
-        return sample_rtc(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule, max_guidance_weight)
+        beta = max_guidance_weight
+        return sample_rtc(
+            velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule, beta, method.jacobian
+        )
     if method.sampler == "inpaint":
         return sample_inpaint(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
     if method.sampler == "training_time":
