@@ -42,3 +42,20 @@ def test_episode_metrics_counts_jumps_and_underruns():
         episode_metrics([])
     with pytest.raises(ValueError, match="dt must be > 0"):
         smoothness(np.zeros((3, 1)), dt=0)
+
+
+def test_the_online_accumulator_is_the_batch_definition():
+    """The engine's one-step-at-a-time form gives ``smoothness`` of each rollout's executed prefix."""
+    from rtc.metrics import Smoothness
+
+    rng = np.random.default_rng(3)
+    actions = rng.normal(size=(4, 12, 2))  # [batch, T, A]
+    lengths = np.array([12, 7, 3, 1])  # rollouts that stopped early: their later steps are not counted
+    acc = Smoothness.init(4, 2)
+    for t in range(12):
+        acc = acc.update(actions[:, t], t, t < lengths)
+    online = acc.result()
+    for b, n in enumerate(lengths):
+        batch = smoothness(actions[b, :n])
+        for k, v in batch.items():
+            assert online[k][b] == pytest.approx(float(v), rel=1e-9, abs=1e-12), (b, k)

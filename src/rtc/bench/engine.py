@@ -32,6 +32,7 @@ from jax.sharding import Mesh
 
 from rtc.jax import sample_chunk, sample_flow
 from rtc.methods import get_method
+from rtc.metrics import Smoothness
 from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task
 
@@ -59,6 +60,85 @@ def shift_chunk(chunk: jax.Array, by: jax.Array) -> jax.Array:
     h = chunk.shape[1]
     idx = jnp.minimum(jnp.arange(h) + by, h - 1)
     return jnp.take(chunk, idx, axis=1)
+
+
+_NEVER = 1 << 30  # a start / landing time no step reaches
+
+
+class Schedule(NamedTuple):
+    """Algorithm 1's timeline, shared by every rollout (replicated, never split over devices):
+    for each of the ``K = H + 1`` buffer slots when its chunk's inference started and when the
+    chunk lands, the newest slot, and the slot executed at the previous step."""
+
+    starts: jax.Array  # [K]
+    lands: jax.Array  # [K]
+    newest: jax.Array  # int32
+    shown: jax.Array  # int32
+
+
+class World(NamedTuple):
+    """Per rollout (leading axis N): the task, the chunk buffer, the last action, the outcome."""
+
+    state: Any
+    obs: Any
+    buf: jax.Array  # [N, K, H, A]
+    last: jax.Array  # [N, A]
+    done: jax.Array  # [N]
+    success: jax.Array  # [N]
+
+
+class Stats(NamedTuple):
+    """Per rollout running statistics (leading axis N)."""
+
+    smooth: Smoothness
+    elapsed: jax.Array  # control periods, pauses included
+    pauses: jax.Array
+    jump_max: jax.Array
+    jump_sum: jax.Array
+    jump_count: jax.Array
+
+
+class Carry(NamedTuple):
+    schedule: Schedule
+    world: World
+    stats: Stats
+
+
+def select_action(
+    at_t: jax.Array, live: jax.Array, starts: jax.Array, ensemble: bool, decay: float
+) -> tuple[jax.Array, jax.Array]:
+    """The action at a step from every buffered chunk's plan for it, ``at_t`` ``[N, K, A]``;
+    ``live`` ``[K]``: landed and covering the step. Switching: the newest live chunk's; ensemble:
+    the ACT-weighted mean of the live ones (``rtc.runtime.te_weights``, oldest first).
+    Returns ``(action [N, A], newest live slot)``; with no live chunk the caller holds on."""
+    newest_live = jnp.argmax(jnp.where(live, starts, -_NEVER))
+    if not ensemble:
+        return at_t[:, newest_live], newest_live
+    rank = jnp.argsort(jnp.argsort(jnp.where(live, starts, _NEVER)))  # 0 = oldest live
+    w = jnp.where(live, jnp.exp(-decay * rank), 0.0)
+    return jnp.einsum("k,nka->na", w / jnp.maximum(w.sum(), 1e-12), at_t), newest_live
+
+
+def accumulate(
+    stats: Stats,
+    action: jax.Array,
+    t: jax.Array,
+    running: jax.Array,
+    switched: jax.Array,
+    jump: jax.Array,
+    pause: jax.Array,
+) -> Stats:
+    """Fold step ``t`` into the statistics of the ``running`` rollouts: smoothness, time (one
+    period plus ``pause``), and the chunk-boundary ``jump`` where a new chunk took over."""
+    at_switch = running & switched
+    return Stats(
+        stats.smooth.update(action, t, running, xp=jnp),
+        stats.elapsed + running * (1.0 + pause),
+        stats.pauses + running * pause,
+        jnp.where(at_switch, jnp.maximum(stats.jump_max, jump), stats.jump_max),
+        stats.jump_sum + at_switch * jump,
+        stats.jump_count + at_switch,
+    )
 
 
 def make_rollout_fn(
@@ -116,86 +196,90 @@ def make_rollout_fn(
             jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)),
             num_steps,
         )
-        buf = jnp.zeros((n, k_buf, h, a)).at[:, 0].set(first)
-        big = jnp.int32(1 << 30)
-        starts = jnp.full((k_buf,), -big).at[0].set(0)
-        lands = jnp.full((k_buf,), big).at[0].set(0)
         zeros = jnp.zeros(n)
-        carry = dict(
-            state=state, obs=obs, buf=buf, starts=starts, lands=lands, newest=jnp.int32(0), shown=jnp.int32(0),
-            last=first[:, 0], hist=jnp.zeros((n, 3, a)), done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
-            elapsed=zeros, pauses=zeros, vmax=jnp.zeros((n, 3)), vsq=jnp.zeros((n, 3)), vcount=jnp.zeros((n, 3)),
-            jmax=zeros, jsum=zeros, jcount=zeros,
-        )  # fmt: skip
-        shared = ("starts", "lands", "newest", "shown")  # the schedule, one value for all rollouts
+        carry = Carry(
+            Schedule(
+                starts=jnp.full((k_buf,), -_NEVER).at[0].set(0),
+                lands=jnp.full((k_buf,), _NEVER).at[0].set(0),
+                newest=jnp.int32(0),
+                shown=jnp.int32(0),
+            ),
+            World(
+                state=state,
+                obs=obs,
+                buf=jnp.zeros((n, k_buf, h, a)).at[:, 0].set(first),
+                last=first[:, 0],
+                done=jnp.zeros(n, bool),
+                success=jnp.zeros(n, bool),
+            ),
+            Stats(Smoothness.init(n, a, xp=jnp), zeros, zeros, zeros, zeros, zeros),
+        )
 
-        def split(c: dict[str, Any]) -> dict[str, Any]:
-            return c | split_leading({k: v for k, v in c.items() if k not in shared}, mesh)
+        def split(c: Carry) -> Carry:
+            """The per-rollout parts over the devices; the schedule stays replicated."""
+            return Carry(c.schedule, split_leading(c.world, mesh), split_leading(c.stats, mesh))
 
-        carry = split(carry)
-
-        def infer(c: dict[str, Any], t: jax.Array) -> dict[str, Any]:
-            prev = shift_chunk(c["buf"][:, c["newest"]], t - c["starts"][c["newest"]])
-            new = sample(params, weak, c["obs"], jax.random.fold_in(k_policy, t), prev, d, every, beta, num_steps)
-            slot = (c["newest"] + 1) % k_buf
-            return c | dict(
-                buf=c["buf"].at[:, slot].set(new),
-                starts=c["starts"].at[slot].set(t),
-                lands=c["lands"].at[slot].set(t + lands_after),
-                newest=slot,
+        def infer(c: Carry, t: jax.Array) -> Carry:
+            sched, world = c.schedule, c.world
+            prev = shift_chunk(world.buf[:, sched.newest], t - sched.starts[sched.newest])
+            new = sample(params, weak, world.obs, jax.random.fold_in(k_policy, t), prev, d, every, beta, num_steps)
+            slot = (sched.newest + 1) % k_buf
+            sched = sched._replace(
+                starts=sched.starts.at[slot].set(t), lands=sched.lands.at[slot].set(t + lands_after), newest=slot
             )
+            return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new)))
 
-        def step(c: dict[str, Any], t: jax.Array) -> tuple[dict[str, Any], None]:
+        def step(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
             inferring = (t >= second) & ((t - second) % every == 0)
             # once every rollout has ended nothing can change a statistic: skip the model
-            c = jax.lax.cond(inferring & ~jnp.all(c["done"]), infer, lambda c_, _t: c_, c, t)
-            offset = t - c["starts"]  # [K]
-            live = (offset >= 0) & (offset < h) & (c["lands"] <= t)
-            at_t = jnp.take_along_axis(c["buf"], jnp.clip(offset, 0, h - 1)[None, :, None, None], axis=2)[
-                :, :, 0
-            ]  # [N, K, A]
-            newest_live = jnp.argmax(jnp.where(live, c["starts"], -big))
-            if ensemble:
-                rank = jnp.argsort(jnp.argsort(jnp.where(live, c["starts"], big)))  # 0 = oldest live
-                w = jnp.where(live, jnp.exp(-ensemble_decay * rank), 0.0)
-                action = jnp.einsum("k,nka->na", w / jnp.maximum(w.sum(), 1e-12), at_t)
-            else:
-                action = at_t[:, newest_live]
+            c = jax.lax.cond(inferring & ~jnp.all(c.world.done), infer, lambda c_, _t: c_, c, t)
+            sched, world = c.schedule, c.world
+            offset = t - sched.starts  # [K]
+            live = (offset >= 0) & (offset < h) & (sched.lands <= t)
+            index = jnp.clip(offset, 0, h - 1)[None, :, None, None]
+            at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
+            action, newest_live = select_action(at_t, live, sched.starts, ensemble, ensemble_decay)
             any_live = jnp.any(live)
-            action = jnp.where(any_live, action, c["last"])
-            shown = jnp.where(any_live, newest_live, c["shown"])
-            switched = (shown != c["shown"]) & (t > 0)
-            old_plan = at_t[:, c["shown"]]  # the old chunk's plan for t (its last action once it has run out)
+            action = jnp.where(any_live, action, world.last)
+            shown = jnp.where(any_live, newest_live, sched.shown)
+            switched = (shown != sched.shown) & (t > 0)
+            old_plan = at_t[:, sched.shown]  # the old chunk's plan for t (its last action once it has run out)
             jump = jnp.linalg.norm(action - old_plan, axis=-1)
-            running = ~c["done"]
+            running = ~world.done
             new_state, new_obs, ended, succeeded = jax.vmap(task.step)(
-                jax.random.split(jax.random.fold_in(k_env, t), n), c["state"], action
+                jax.random.split(jax.random.fold_in(k_env, t), n), world.state, action
             )
-            keep = lambda old, new: jnp.where(running.reshape((n,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
-            hist = jnp.concatenate([action[:, None], c["hist"][:, :2]], axis=1)  # newest first
-            diffs = jnp.stack([hist[:, 0] - hist[:, 1], hist[:, 0] - 2 * hist[:, 1] + hist[:, 2],
-                               action - 3 * hist[:, 1] + 3 * hist[:, 2] - c["hist"][:, 2]], axis=1)  # fmt: skip
-            norms = jnp.linalg.norm(diffs, axis=-1)  # [N, 3]
-            valid = running[:, None] & (t >= jnp.arange(1, 4))[None]
+
+            def keep(old: jax.Array, new: jax.Array) -> jax.Array:
+                return jnp.where(running.reshape((n,) + (1,) * (new.ndim - 1)), new, old)
+
+            world = world._replace(
+                state=jax.tree.map(keep, world.state, new_state),
+                obs=keep(world.obs, new_obs),
+                last=action,
+                done=world.done | ended,
+                success=world.success | (succeeded & running),
+            )
             pause = jnp.where(inferring & synchronous, d, 0).astype(jnp.float32)
-            c = c | dict(
-                state=jax.tree.map(keep, c["state"], new_state), obs=keep(c["obs"], new_obs), last=action, shown=shown,
-                hist=hist, done=c["done"] | ended, success=c["success"] | (succeeded & running),
-                elapsed=c["elapsed"] + running * (1.0 + pause), pauses=c["pauses"] + running * pause,
-                vmax=jnp.where(valid, jnp.maximum(c["vmax"], norms), c["vmax"]),
-                vsq=c["vsq"] + valid * norms**2, vcount=c["vcount"] + valid,
-                jmax=jnp.where(running & switched, jnp.maximum(c["jmax"], jump), c["jmax"]),
-                jsum=c["jsum"] + (running & switched) * jump, jcount=c["jcount"] + (running & switched),
-            )  # fmt: skip
+            stats = accumulate(c.stats, action, t, running, switched, jump, pause)
+            c = Carry(sched._replace(shown=shown), world, stats)
             return split(c), (action, running) if record_actions else None
 
-        c, trace = jax.lax.scan(step, carry, jnp.arange(task.max_steps))
-        rms = jnp.sqrt(c["vsq"] / jnp.maximum(c["vcount"], 1))
+        c, trace = jax.lax.scan(step, split(carry), jnp.arange(task.max_steps))
+        smooth, st = c.stats.smooth.result(xp=jnp), c.stats
         stats = RolloutStats(
-            c["success"], c["elapsed"], c["pauses"],
-            c["vmax"][:, 0], rms[:, 0], c["vmax"][:, 1], rms[:, 1], c["vmax"][:, 2], rms[:, 2],
-            c["jmax"], c["jsum"] / jnp.maximum(c["jcount"], 1),
-        )  # fmt: skip
+            success=c.world.success,
+            elapsed=st.elapsed,
+            pauses=st.pauses,
+            vel_max=smooth["vel_max"],
+            vel_rms=smooth["vel_rms"],
+            acc_max=smooth["acc_max"],
+            acc_rms=smooth["acc_rms"],
+            jerk_max=smooth["jerk_max"],
+            jerk_rms=smooth["jerk_rms"],
+            jump_max=st.jump_max,
+            jump_mean=st.jump_sum / jnp.maximum(st.jump_count, 1),
+        )
         return (stats, *trace) if record_actions else stats
 
     return jax.jit(run)
