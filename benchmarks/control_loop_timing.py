@@ -58,11 +58,24 @@ def free_port() -> int:
 
 def serve_in_subprocess(model: FlowMixer, task, cfg: MixerConfig, tmp: Path) -> tuple[subprocess.Popen, int]:
     path = tmp / "policy.msgpack"
-    save_checkpoint(path, model, {"model": dataclasses.asdict(cfg), "obs_dim": task.obs_dim,
-                                  "action_dim": task.action_dim, "task": task.name})  # fmt: skip
+    save_checkpoint(
+        path,
+        model,
+        {"model": dataclasses.asdict(cfg), "obs_dim": task.obs_dim, "action_dim": task.action_dim, "task": task.name},
+    )
     port = free_port()
-    cmd = [sys.executable, "-c", "from rtc.cli import main; main()", "serve", "--policy", "checkpoint",
-           "--checkpoint", str(path), "--port", str(port)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-c",
+        "from rtc.cli import main; main()",
+        "serve",
+        "--policy",
+        "checkpoint",
+        "--checkpoint",
+        str(path),
+        "--port",
+        str(port),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -102,10 +115,17 @@ def main() -> None:
         late = np.concatenate([e.tick_late_ms for e in eps])
         cost = np.concatenate([e.get_action_us for e in eps])
         lat = [x * 1e3 for e in eps for x in e.latency_s]
-        return {"name": name, "ticks": len(late), "misses": sum(e.deadline_misses for e in eps),
-                "late_p50": np.median(late), "late_p99": np.percentile(late, 99), "late_max": late.max(),
-                "cost_p99": np.percentile(cost, 99), "infer_ms": np.median(lat) if lat else 0.0,
-                "d": np.median([x for e in eps for x in e.observed_delays] or [0])}  # fmt: skip
+        return {
+            "name": name,
+            "ticks": len(late),
+            "misses": sum(e.deadline_misses for e in eps),
+            "late_p50": np.median(late),
+            "late_p99": np.percentile(late, 99),
+            "late_max": late.max(),
+            "cost_p99": np.percentile(cost, 99),
+            "infer_ms": np.median(lat) if lat else 0.0,
+            "d": np.median([x for e in eps for x in e.observed_delays] or [0]),
+        }
 
     rows = [rows_for("no model (baseline)", Instant(h, a), "naive")]
     for method in ("synchronous", "naive", "te_sparse", "te_dense", "rtc"):
@@ -125,14 +145,34 @@ def main() -> None:
             proc.wait(10)
 
     base = rows[0]["late_p99"]
-    print(f"control loop at {1 / args.dt:.0f} Hz on swingup, MLP-Mixer channel {args.channel}, "
-          f"{args.episodes} episodes per row, {jax.device_count()} x {jax.devices()[0].platform}")  # fmt: skip
-    head = ("ticks", "misses", "late p50 ms", "late p99 ms", "late max ms", "p99/base", "get_action p99 us",
-            "infer ms", "median d")  # fmt: skip
+    print(
+        f"control loop at {1 / args.dt:.0f} Hz on swingup, MLP-Mixer channel {args.channel}, "
+        f"{args.episodes} episodes per row, {jax.device_count()} x {jax.devices()[0].platform}"
+    )
+    head = (
+        "ticks",
+        "misses",
+        "late p50 ms",
+        "late p99 ms",
+        "late max ms",
+        "p99/base",
+        "get_action p99 us",
+        "infer ms",
+        "median d",
+    )
     print(f"{'configuration':<24}" + "".join(f"{c:>18}" for c in head))
     for r in rows:
-        vals = (r["ticks"], r["misses"], r["late_p50"], r["late_p99"], r["late_max"], r["late_p99"] / base,
-                r["cost_p99"], r["infer_ms"], r["d"])  # fmt: skip
+        vals = (
+            r["ticks"],
+            r["misses"],
+            r["late_p50"],
+            r["late_p99"],
+            r["late_max"],
+            r["late_p99"] / base,
+            r["cost_p99"],
+            r["infer_ms"],
+            r["d"],
+        )
         print(f"{r['name']:<24}" + "".join(f"{v:>18.2f}" if isinstance(v, float) else f"{v:>18}" for v in vals))
 
 

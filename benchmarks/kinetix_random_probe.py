@@ -54,8 +54,11 @@ def main() -> None:
     for level in LEVELS:
         t0 = time.perf_counter()
         ok, first, closest = probe(load_level(level, folder), jax.random.key(0))
-        print(f"{level:<20} {np.mean(ok):>10.3f} {np.mean(first):>11.2f} {np.mean(closest):>8.2f} "
-              f"{time.perf_counter() - t0:>5.0f}", flush=True)  # fmt: skip
+        print(
+            f"{level:<20} {np.mean(ok):>10.3f} {np.mean(first):>11.2f} {np.mean(closest):>8.2f} "
+            f"{time.perf_counter() - t0:>5.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

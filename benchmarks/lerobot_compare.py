@@ -107,8 +107,10 @@ def one_step(lerobot: LeRobotGuidance, beta: float) -> None:
             theirs = lerobot.velocity(f, obs, x, tau, prev, d, s)
             ident = identity_jacobian_velocity(f, obs, x, tau, prev, w, beta)
             plain = f(obs, x, t)
-        print(f"{name:<20} {(theirs - ours).abs().max():>15.4f} {(theirs - ident).abs().max():>20.2e} "
-              f"{(ours - plain).abs().max():>11.4f}")  # fmt: skip
+        print(
+            f"{name:<20} {(theirs - ours).abs().max():>15.4f} {(theirs - ident).abs().max():>20.2e} "
+            f"{(ours - plain).abs().max():>11.4f}"
+        )
 
 
 def chunk_quality(lerobot: LeRobotGuidance, beta: float) -> None:
@@ -129,8 +131,10 @@ def chunk_quality(lerobot: LeRobotGuidance, beta: float) -> None:
             "ours (rtc)": sample_rtc(tfield, obs, noise, prev, d, s, n, max_guidance_weight=beta),
             "LeRobot RTC": lerobot.sample(tfield, obs, noise, prev, d, s, n),
         }
-    print(f"\n2. chunk quality, analytic obstacle policy (H={cfg.horizon}, d={d}, s={s}, n={n}, beta={beta}, "
-          f"{cfg.batch} trials, same noise)")  # fmt: skip
+    print(
+        f"\n2. chunk quality, analytic obstacle policy (H={cfg.horizon}, d={d}, s={s}, n={n}, beta={beta}, "
+        f"{cfg.batch} trials, same noise)"
+    )
     cols = ("frozen_err", "overlap_err", "same_mode")
     print(f"{'method':<14}" + "".join(f"{c:>13}" for c in cols))
     for name, c in chunks.items():
@@ -152,8 +156,10 @@ def latency(lerobot: LeRobotGuidance, beta: float, width: int, layers: int, repe
             "LeRobot RTC": timed(lambda: lerobot.sample(model, obs, noise, prev, d, s, n), repeats),
         }
     params = sum(p.numel() for p in model.parameters()) / 1e6
-    print(f"\n3. per-chunk latency, transformer expert {params:.1f}M params, H={h}, A={a}, n={n}, "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads")  # fmt: skip
+    print(
+        f"\n3. per-chunk latency, transformer expert {params:.1f}M params, H={h}, A={a}, n={n}, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads"
+    )
     print(f"{'sampler':<14} {'ms/chunk':>9} {'vs flow':>8}")
     for name, t in rows.items():
         print(f"{name:<14} {t:>9.1f} {t / rows['sample_flow']:>7.2f}x")

@@ -21,10 +21,18 @@ def test_paper_protocol_first_d_from_previous_then_new():
     # H = 8, d = 2, s = 3: inference starts every 3 steps and arrives 2 steps later.
     _, run = _run(d=2, s_min=3, steps=12)
     assert _timeline(run)[:11] == [
-        (0, 0), (0, 1), (0, 2), (0, 3), (0, 4),  # warm-up chunk; inference 1 starts at step 3
-        (1, 2), (1, 3), (1, 4),  # chunk 1 from its index d = 2
-        (2, 2), (2, 3), (2, 4),
-    ]  # fmt: skip
+        (0, 0),
+        (0, 1),
+        (0, 2),
+        (0, 3),
+        (0, 4),  # warm-up chunk; inference 1 starts at step 3
+        (1, 2),
+        (1, 3),
+        (1, 4),  # chunk 1 from its index d = 2
+        (2, 2),
+        (2, 3),
+        (2, 4),
+    ]
     starts = [r.start_step for r in run.inferences[1:]]
     assert starts == [3, 6, 9]
     assert all(r.observed_delay == 2 and r.predicted_delay == 2 for r in run.inferences[1:])

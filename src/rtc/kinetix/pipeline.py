@@ -192,8 +192,10 @@ def run(
             raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
         params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices)
         if params is None:
-            log(f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "
-                f"'{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})")  # fmt: skip
+            log(
+                f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "
+                f"'{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})"
+            )
             continue
         tasks.append(KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint))
     if not tasks:

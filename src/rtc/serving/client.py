@@ -163,8 +163,14 @@ class RemotePolicy:
 def timing_table(timings: list[CallTiming], skip_first: int = 1) -> str:
     """The paper's Table 2 (model / network / other / total, mean +- std in ms) for a run."""
     rows = timings[skip_first:] or timings
-    labels = {"model": "Model", "queue": "Queue", "network": "Network", "injected": "Injected",
-              "other": "Other (encode/decode)", "total": "Total"}  # fmt: skip
+    labels = {
+        "model": "Model",
+        "queue": "Queue",
+        "network": "Network",
+        "injected": "Injected",
+        "other": "Other (encode/decode)",
+        "total": "Total",
+    }
     parts = [t.components() for t in rows]
     cols = {label: [p[key] for p in parts] for key, label in labels.items()}
     lines = [f"{'component':<22} {'time (ms)':>18}"]

@@ -211,8 +211,14 @@ class PolicyServer:
 
     async def _serve(self) -> None:
         self._loop = asyncio.get_running_loop()
-        async with serve(self._handle, self.config.host, self.config.port, process_request=self._health_and_auth,
-                         max_size=self.config.max_message_bytes, compression=None) as server:  # fmt: skip
+        async with serve(
+            self._handle,
+            self.config.host,
+            self.config.port,
+            process_request=self._health_and_auth,
+            max_size=self.config.max_message_bytes,
+            compression=None,
+        ) as server:
             self._server = server
             self.port = server.sockets[0].getsockname()[1]
             self._ready.set()
