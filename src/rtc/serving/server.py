@@ -31,7 +31,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
@@ -47,6 +47,15 @@ from rtc.serving.spec import ArraySpec, ObservationSpec, RequestError, check_obs
 log = logging.getLogger("rtc.serve")
 
 PolicyFactory = Callable[[str], Policy]  # method -> policy
+
+
+@dataclasses.dataclass(frozen=True)
+class ServeOptions:
+    """What ``rtc serve`` serves (``build_factory``); how is ``ServerConfig``."""
+
+    policy: Literal["obstacle", "checkpoint"] = "obstacle"  # the analytic Figure-2 policy, or a trained one
+    checkpoint: str | None = None  # with policy=checkpoint: a policy.msgpack written by rtc bench
+    num_steps: int = 5  # flow steps
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,82 @@
+"""Config dataclasses as flags: every subcommand's options, presets overridden field by field."""
+
+import dataclasses
+from typing import Literal
+
+import pytest
+
+from rtc import cli
+from rtc.bench.presets import PRESETS
+from rtc.flags import add_config_flags, config_from_args
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    steps: int = 10
+    rate: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class Outer:
+    name: str = "a"
+    fast: bool = False
+    delays: tuple[int, ...] = (0, 1)
+    mode: Literal["x", "y"] = "x"
+    folder: str | None = None
+    inner: Inner = dataclasses.field(default_factory=Inner)
+
+
+def _parse(argv, base=Outer()):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_config_flags(parser, Outer)
+    return config_from_args(base, parser.parse_args(argv))
+
+
+def test_flags_replace_only_the_fields_given():
+    base = Outer(name="preset", delays=(4,))
+    assert _parse([], base) is base  # nothing given: the preset itself
+    got = _parse(["--fast", "--delays", "1,2,3", "--mode", "y", "--inner-steps", "7", "--folder", "f"], base)
+    assert got == Outer("preset", True, (1, 2, 3), "y", "f", Inner(7, 0.5))
+    assert _parse(["--no-fast", "--delays", ""], Outer(fast=True)) == Outer(fast=False, delays=())
+
+
+def test_bad_values_name_the_flag(capsys):
+    with pytest.raises(SystemExit):
+        _parse(["--mode", "z"])
+    assert "--mode" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _parse(["--inner-steps", "many"])
+    assert "--inner-steps" in capsys.readouterr().err
+
+
+def test_every_subcommand_builds_its_config_from_flags():
+    parser = cli.build_parser()
+    args = parser.parse_args(["bench", "--rollouts", "64", "--methods", "naive,rtc_identity", "--train-steps", "9"])
+    cfg = config_from_args(PRESETS[args.preset], args)
+    assert (cfg.rollouts, cfg.methods, cfg.train.steps) == (64, ("naive", "rtc_identity"), 9)
+    assert cfg.delays == PRESETS["cpu"].delays  # untouched fields keep the preset's value
+    args = parser.parse_args(["realtime", "--latencies-ms", "0,50", "--remote", "--seed", "3"])
+    from rtc.realtime import RealtimeConfig
+
+    rt = config_from_args(RealtimeConfig(), args)
+    assert (rt.latencies_ms, rt.remote, rt.seed) == ((0.0, 50.0), True, 3)
+    args = parser.parse_args(["kinetix", "train-expert", "--levels", "catapult", "--ppo-total-steps", "1000"])
+    from rtc.kinetix.pipeline import PRESETS as KINETIX
+
+    kp = config_from_args(KINETIX[args.preset], args)
+    assert kp.levels == ("catapult",) and kp.ppo.total_steps == 1000
+    args = parser.parse_args(["serve", "--policy", "checkpoint", "--port", "9"])
+    assert (args.cfg__policy, args.cfg__port) == ("checkpoint", 9)
+
+
+def test_a_config_field_without_a_command_line_form_is_refused():
+    import argparse
+
+    @dataclasses.dataclass(frozen=True)
+    class Odd:
+        table: dict = dataclasses.field(default_factory=dict)
+
+    with pytest.raises(TypeError, match="no command-line form"):
+        add_config_flags(argparse.ArgumentParser(), Odd)
