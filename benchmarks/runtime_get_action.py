@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
+from rtc.analytic import obstacle_field
 from rtc.runtime import DelayEstimator, ExecutionState, RealTimeController, VelocityPolicy, make_strategy
-from rtc.testing import obstacle_field
 
 H = 16
 

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from rtc.testing import obstacle_field
+from rtc.analytic import obstacle_field
 
 
 @dataclasses.dataclass(frozen=True)

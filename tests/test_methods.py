@@ -52,11 +52,11 @@ def test_rtc_identity_runs_in_the_runtime_the_server_and_realtime():
     step-for-step test in tests/bench/test_engine.py runs every registered method)."""
     import numpy as np
 
+    from rtc.analytic import obstacle_field
     from rtc.realtime import RealtimeConfig
     from rtc.runtime import VelocityPolicy, make_strategy
     from rtc.serving import RemotePolicy
     from rtc.serving.server import ServerConfig, build_factory
-    from rtc.testing import obstacle_field
 
     assert make_strategy("rtc_identity").uses_prev_chunk
     policy = VelocityPolicy(obstacle_field(16), 16, 2, method="rtc_identity")

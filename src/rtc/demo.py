@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import rtc
+from rtc.analytic import GaussianMixtureField, obstacle_field
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc
 from rtc.plotting import pyplot, save
-from rtc.testing import GaussianMixtureField, obstacle_field
 
 METHODS = ("naive", "rtc", "hard", "inpaint", "bid")
 

@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rtc.analytic import NonlinearField
 from rtc.jax import sample_flow, sample_training_time, training_time_loss
 from rtc.jax.training_time import delay_probabilities
 from rtc.models import FlowMixer, MixerConfig
-from rtc.testing import NonlinearField, perturb
+from rtc.testing import perturb
 
 H, A, OBS, B = 8, 2, 3, 16
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from rtc.analytic import obstacle_field
 from rtc.metrics import episode_metrics
 from rtc.runtime import LatencyInjected, VelocityPolicy, simulate
-from rtc.testing import obstacle_field
 
 H = 16
 

@@ -9,8 +9,8 @@ import torch
 import rtc
 from rtc import jax as rj
 from rtc import torch as rt
-from rtc.testing import NonlinearField, obstacle_field
-from rtc.torch.testing import TorchGaussianMixtureField, TorchNonlinearField
+from rtc.analytic import NonlinearField, obstacle_field
+from rtc.torch.analytic import TorchGaussianMixtureField, TorchNonlinearField
 
 H, A, OBS, B = 8, 3, 4, 5
 

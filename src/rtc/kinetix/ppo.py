@@ -33,7 +33,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -43,6 +43,26 @@ from flax import serialization
 from jax.sharding import Mesh
 
 from rtc.sharding import check_divisible, put_leading
+
+
+class PPOTask(Protocol):
+    """What PPO trains on (``rtc.kinetix.KinetixTask``; ``rtc.testing.Reach`` in tests): pure,
+    unbatched, jittable functions. ``features`` is what the expert sees (it may read history the
+    flow policy's observation lacks); ``transition`` also returns the (shaped) training reward."""
+
+    name: str
+    feature_dim: int
+    action_dim: int
+
+    def reset(self, key: jax.Array) -> tuple[Any, jax.Array]: ...
+
+    def features(self, state: Any) -> jax.Array: ...
+
+    def transition(
+        self, key: jax.Array, state: Any, action: jax.Array
+    ) -> tuple[Any, jax.Array, jax.Array, jax.Array, jax.Array]:
+        """``(state, obs, reward, done, success)``."""
+        ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,12 +128,13 @@ class RunningStats(NamedTuple):
 
 
 OBS_CLIP = 10.0
+OBS_MIN_VAR = 1e-8  # the references' epsilon; a larger floor keeps near-constant features from exploding
 
 
 def normalize(stats: dict[str, jax.Array], features: jax.Array) -> jax.Array:
     """``features`` ``[..., F]`` standardised by ``params["obs_norm"]`` and clipped to +-10."""
     stats = jax.lax.stop_gradient(stats)
-    z = (features - stats["mean"]) / jnp.sqrt(stats["var"] + 1e-8)
+    z = (features - stats["mean"]) / jnp.sqrt(jnp.maximum(stats["var"], OBS_MIN_VAR))
     return jnp.clip(z, -OBS_CLIP, OBS_CLIP)
 
 
@@ -183,7 +204,7 @@ def _discounted_returns(cfg: PPOConfig, start: jax.Array, traj: Rollout) -> tupl
     return jax.lax.scan(step, start, traj)
 
 
-def make_update(task: Any, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
+def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
     """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed."""
     n_batch = cfg.num_envs * cfg.rollout_steps
     lr: float | optax.Schedule = cfg.learning_rate
@@ -300,7 +321,7 @@ def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
 
 
 def train_experts(
-    task: Any,
+    task: PPOTask,
     cfg: PPOConfig,
     progress: bool = True,
     checkpoint: Path | None = None,

@@ -30,7 +30,7 @@ import numpy as np
 
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
-from rtc.runtime.policy import Policy
+from rtc.runtime.policy import BuiltForMethod, Policy
 from rtc.runtime.strategies import make_strategy
 
 
@@ -73,7 +73,7 @@ class RealTimeController:
         if dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {dt}")
         strategy = make_strategy(method, ensemble_decay)
-        policy_method = getattr(policy, "method", None)
+        policy_method = policy.method if isinstance(policy, BuiltForMethod) else None
         if strategy.policy_method is not None and policy_method not in (None, strategy.policy_method):
             raise ValueError(
                 f"method {method!r} needs a policy built for {strategy.policy_method!r}, "

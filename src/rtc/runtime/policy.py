@@ -29,6 +29,15 @@ class Policy(Protocol):
     ) -> np.ndarray: ...
 
 
+@runtime_checkable
+class BuiltForMethod(Protocol):
+    """A policy built for one method (``VelocityPolicy``, ``RemotePolicy``, ``LatencyInjected``
+    around one): the controller refuses to run it under a different guided method. A policy
+    without ``method`` (any plain ``Policy``) is trusted to handle whatever it is handed."""
+
+    method: str | None
+
+
 class VelocityPolicy:
     """Turns a JAX velocity field ``v(obs, x_t, t)`` and a method name into a runtime policy.
 
@@ -134,7 +143,7 @@ class LatencyInjected:
             raise ValueError(f"extra_latency_s must be >= 0, got {extra_latency_s}")
         self.policy = policy
         self.horizon, self.action_dim = policy.horizon, policy.action_dim
-        self.method = getattr(policy, "method", None)
+        self.method = policy.method if isinstance(policy, BuiltForMethod) else None
         self._latency = extra_latency_s
         self._rng = np.random.default_rng(seed)
         self._sleep = sleep

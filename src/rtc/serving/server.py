@@ -315,7 +315,7 @@ def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5
     from rtc.runtime.policy import VelocityPolicy
 
     if policy == "obstacle":
-        from rtc.testing import obstacle_field
+        from rtc.analytic import obstacle_field
 
         field, horizon, action_dim, name = obstacle_field(16), 16, 2, "analytic-obstacle"
         spec, methods = ArraySpec(()), servable()
