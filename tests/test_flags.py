@@ -54,7 +54,7 @@ def test_bad_values_name_the_flag(capsys):
 def test_every_subcommand_builds_its_config_from_flags():
     parser = cli.build_parser()
     args = parser.parse_args(["bench", "--rollouts", "64", "--methods", "naive,rtc_identity", "--train-steps", "9"])
-    cfg = config_from_args(PRESETS[args.preset], args)
+    cfg = config_from_args(PRESETS["cpu"], args)
     assert (cfg.rollouts, cfg.methods, cfg.train.steps) == (64, ("naive", "rtc_identity"), 9)
     assert cfg.delays == PRESETS["cpu"].delays  # untouched fields keep the preset's value
     args = parser.parse_args(["realtime", "--latencies-ms", "0,50", "--remote", "--seed", "3"])
@@ -65,7 +65,7 @@ def test_every_subcommand_builds_its_config_from_flags():
     args = parser.parse_args(["kinetix", "train-expert", "--levels", "catapult", "--ppo-total-steps", "1000"])
     from rtc.kinetix.pipeline import PRESETS as KINETIX
 
-    kp = config_from_args(KINETIX[args.preset], args)
+    kp = config_from_args(KINETIX["cpu"], args)
     assert kp.levels == ("catapult",) and kp.ppo.total_steps == 1000
     args = parser.parse_args(["serve", "--policy", "checkpoint", "--port", "9"])
     assert (args.cfg__policy, args.cfg__port) == ("checkpoint", 9)

@@ -13,17 +13,56 @@ from pathlib import Path
 
 from rtc.flags import add_config_flags, config_from_args
 
-_OUT = "output directory (default: rtc-results)"
-_DEVICES = (
-    "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (default; on a CPU every core is "
-    "a device unless XLA_FLAGS sets a count); results do not depend on it"
-)
+
+@dataclasses.dataclass(frozen=True)
+class OutDir:
+    out: str = "rtc-results"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """Where a long run writes, whether it shows progress bars, how many devices it uses."""
+
+    out: str = "rtc-results"
+    progress: bool = True
+    devices: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchCommand:
+    preset: str = "cpu"
+    tasks: tuple[str, ...] | None = None
+    task: tuple[str, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class KinetixCommand:
+    preset: str = "cpu"
+    levels_dir: str | None = None
+
+
+_HELP = {
+    "out": "output directory",
+    "progress": "progress bars",
+    "devices": "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (on a CPU every core "
+    "is a device unless XLA_FLAGS sets a count); results do not depend on it",
+    "tasks": "a subset of the preset's tasks (control tasks stay control tasks)",
+    "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
+    "or object with the rtc.tasks.Task attributes)",
+    "levels_dir": "folder with the paper's level files (or $RTC_KINETIX_LEVELS)",
+}
+
+
+def _preset(presets: dict[str, object], name: str) -> object:
+    if name not in presets:
+        raise SystemExit(f"--preset must be one of {sorted(presets)}, got {name!r}")
+    return presets[name]
 
 
 def _demo(args: argparse.Namespace) -> None:
     from rtc import demo
 
-    demo.main(config_from_args(demo.DemoConfig(), args), Path(args.out))
+    demo.main(config_from_args(demo.DemoConfig(), args), Path(config_from_args(OutDir(), args).out))
 
 
 def _command_line() -> str:
@@ -35,33 +74,36 @@ def _bench(args: argparse.Namespace) -> None:
     from rtc.bench.pipeline import run_bench
     from rtc.bench.presets import PRESETS
 
-    cfg = config_from_args(PRESETS[args.preset], args)
-    if args.tasks is not None:  # headline and control tasks in one flag: each goes where the preset puts it
-        names = tuple(t for t in args.tasks.split(",") if t)
-        control = tuple(t for t in cfg.control_tasks if t in names)
-        cfg = dataclasses.replace(cfg, tasks=tuple(t for t in names if t not in control), control_tasks=control)
-    if cfg != PRESETS[args.preset]:
+    cmd, run = config_from_args(BenchCommand(), args), config_from_args(RunOptions(), args)
+    preset = _preset(PRESETS, cmd.preset)
+    cfg = config_from_args(preset, args)
+    if cmd.tasks is not None:  # headline and control tasks in one flag: each goes where the preset puts it
+        control = tuple(t for t in cfg.control_tasks if t in cmd.tasks)
+        cfg = dataclasses.replace(cfg, tasks=tuple(t for t in cmd.tasks if t not in control), control_tasks=control)
+    if cfg != preset:
         cfg = dataclasses.replace(cfg, command=_command_line())
     tasks = None
-    if args.task:
+    if cmd.task:
         from rtc.tasks.user import load_task
 
-        tasks = [load_task(spec) for spec in args.task]
-    run_bench(cfg, Path(args.out), progress=not args.no_progress, tasks=tasks, devices=args.devices)
+        tasks = [load_task(spec) for spec in cmd.task]
+    run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices)
 
 
 def _kinetix(args: argparse.Namespace) -> None:
     from rtc.kinetix import levels_dir, pipeline
 
-    preset = config_from_args(pipeline.PRESETS[args.preset], args)
-    if preset != pipeline.PRESETS[args.preset]:
+    cmd, run = config_from_args(KinetixCommand(), args), config_from_args(RunOptions(), args)
+    base = _preset(pipeline.PRESETS, cmd.preset)
+    preset = config_from_args(base, args)
+    if preset != base:
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
-    out, progress = Path(args.out), not args.no_progress
+    out = Path(run.out)
     if args.stage == "train-expert":
-        folder = levels_dir(args.levels_dir)
+        folder = levels_dir(cmd.levels_dir)
         for level in preset.levels:
-            pipeline.experts_for(level, preset, folder, out, progress, devices=args.devices)
-    elif pipeline.run(preset, args.levels_dir, out, preset.levels, progress, devices=args.devices) is None:
+            pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices)
+    elif pipeline.run(preset, cmd.levels_dir, out, preset.levels, run.progress, devices=run.devices) is None:
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")
 
 
@@ -93,7 +135,7 @@ def _realtime(args: argparse.Namespace) -> None:
     from rtc import realtime
 
     cfg = config_from_args(realtime.RealtimeConfig(), args)
-    out = Path(args.out)
+    out = Path(config_from_args(OutDir(), args).out)
     models = realtime.load_models(cfg, out)
     episodes = realtime.run(cfg, out, models=models)
     rows = realtime.summary(episodes)
@@ -107,8 +149,9 @@ def _realtime(args: argparse.Namespace) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Every subcommand's options come from its config dataclass (``rtc.flags``): a flag replaces
-    that field of the chosen preset; the few options that are not config fields are added here."""
+    """Every subcommand's options come from config dataclasses (``rtc.flags``): the subcommand's
+    own config (a flag replaces that field of the chosen preset) and the small option dataclasses
+    above (where to write, progress bars, devices, which preset)."""
     from rtc.bench.presets import PRESETS
     from rtc.demo import DemoConfig
     from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
@@ -122,54 +165,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="RTC vs baselines on the analytic obstacle policy (table + plot)")
     add_config_flags(demo, DemoConfig)
-    demo.add_argument("--out", default="rtc-results", help=_OUT)
+    add_config_flags(demo, OutDir, help_of=_HELP)
     demo.set_defaults(func=_demo)
 
     bench = sub.add_parser(
         "bench",
         help="train flow policies on the task suite and sweep methods x delays",
         description="Any field of the preset's BenchConfig is a flag (nested: --train-steps, --model-channel-dim); "
-        f"methods: {', '.join(METHODS)}.",
+        f"presets: {', '.join(sorted(PRESETS))} (cpu: ~18 min on 2 cores); methods: {', '.join(METHODS)}.",
     )
-    bench.add_argument(
-        "--preset", choices=sorted(PRESETS), default="cpu", help="cpu (default, ~18 min on 2 cores), paper, smoke"
-    )
-    bench.add_argument(
-        "--tasks", default=None, help="comma-separated subset of the preset's tasks (control tasks stay control)"
-    )
-    bench.add_argument(
-        "--task",
-        action="append",
-        default=[],
-        metavar="MODULE:NAME",
-        help="your own task instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
-        "or object with the rtc.tasks.Task attributes); repeat for several",
-    )
+    add_config_flags(bench, BenchCommand, help_of=_HELP)
     add_config_flags(
         bench, type(PRESETS["cpu"]), shown=PRESETS["cpu"], shown_as="cpu preset", skip=("name", "tasks", "command")
     )
-    bench.add_argument("--out", default="rtc-results", help=_OUT)
-    bench.add_argument("--no-progress", action="store_true", help="no progress bars")
-    bench.add_argument("--devices", type=int, default=0, help=_DEVICES)
+    add_config_flags(bench, RunOptions, help_of=_HELP)
     bench.set_defaults(func=_bench)
 
     kin = sub.add_parser(
         "kinetix",
         help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep",
-        description="Any field of the preset (KinetixPreset: --levels, --ppo-*, --bench-*) is a flag.",
+        description="Any field of the preset (KinetixPreset: --levels, --ppo-*, --bench-*) is a flag; presets: "
+        f"{', '.join(sorted(KINETIX_PRESETS))} (cpu: up to ~95 min of PPO per level and core).",
     )
     kin.add_argument(
         "stage", choices=("run", "train-expert"), help="run: every stage (cached, resumable); train-expert: PPO only"
     )
-    kin.add_argument(
-        "--preset", choices=sorted(KINETIX_PRESETS), default="cpu", help="cpu: up to ~95 min of PPO per level a core"
-    )
+    add_config_flags(kin, KinetixCommand, help_of=_HELP)
     kin_skip = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")
     add_config_flags(kin, KinetixPreset, shown=KINETIX_PRESETS["cpu"], shown_as="cpu preset", skip=kin_skip)
-    kin.add_argument("--levels-dir", default=None, help="folder with the paper's level files (or $RTC_KINETIX_LEVELS)")
-    kin.add_argument("--out", default="rtc-results", help=_OUT)
-    kin.add_argument("--no-progress", action="store_true", help="no progress bars")
-    kin.add_argument("--devices", type=int, default=0, help=_DEVICES)
+    add_config_flags(kin, RunOptions, help_of=_HELP)
     kin.set_defaults(func=_kinetix)
 
     serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")
@@ -201,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
             "preset": "the rtc bench (or rtc kinetix) preset whose cached policy is used",
         },
     )
-    rt.add_argument("--out", default="rtc-results", help=_OUT)
+    add_config_flags(rt, OutDir, help_of=_HELP)
     rt.set_defaults(func=_realtime)
     return parser
 
