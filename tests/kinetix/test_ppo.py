@@ -100,7 +100,9 @@ def test_the_actor_reads_its_own_normalisation():
 def test_an_update_tracks_the_features_and_leaves_them_untrained():
     task = Reach()
     # 8 steps: exactly one Reach episode, so the rollout's features are the first goals
-    cfg = PPOConfig(num_envs=8, rollout_steps=8, total_steps=8 * 8 * 2, minibatches=2, width=16)
+    cfg = PPOConfig(
+        num_envs=8, rollout_steps=8, total_steps=8 * 8 * 2, minibatches=2, width=16, obs_norm=True, reward_scaling=True
+    )
     update, tx = make_update(task, cfg)
 
     params = init_params(jax.random.key(1), task.feature_dim, task.action_dim, cfg.width)

@@ -10,7 +10,8 @@ parameters with the best training solve rate (over ``eval_window`` updates) are 
 best is under ``success_threshold`` are discarded by ``survivors``.
 
 What cleanrl's and purejaxrl's continuous PPO do, each behind a ``PPOConfig`` switch so that a
-learning curve can show what it is worth:
+learning curve can show what it is worth (measured so far: observation normalisation and reward
+scaling each *prevent* learning on hard_lunar_lander at this scale, so both are off by default):
 
 - ``obs_norm``: running mean / variance of the features (all environments, every rollout), inputs
   normalised and clipped to +-10. The statistics are *part of the parameters*
@@ -74,9 +75,12 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 8
     learning_rate: float = 3e-4
-    anneal_lr: bool = True
-    obs_norm: bool = True
-    reward_scaling: bool = True
+    # The references' three extras, off by default: on hard_lunar_lander each of obs_norm and
+    # reward_scaling alone kept the solve rate at 0 for 60 updates where the run without them
+    # reached 0.25 (README, "PPO"); anneal_lr is unmeasured and stays off with them.
+    anneal_lr: bool = False
+    obs_norm: bool = False
+    reward_scaling: bool = False
     gamma: float = 0.995
     gae_lambda: float = 0.9
     clip: float = 0.2
