@@ -185,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
         "kinetix",
         help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep",
         description="Any field of the preset (KinetixPreset: --levels, --ppo-*, --bench-*) is a flag; presets: "
-        f"{', '.join(sorted(KINETIX_PRESETS))} (cpu: up to ~95 min of PPO per level and core).",
+        f"{', '.join(sorted(KINETIX_PRESETS))} (cpu: up to ~3 h of PPO per level and core).",
     )
     kin.add_argument(
         "stage", choices=("run", "train-expert"), help="run: every stage (cached, resumable); train-expert: PPO only"

@@ -65,7 +65,7 @@ PRESETS = {
                 command="rtc kinetix run --preset smoke",
             ),
         ),
-        # One seed, up to 5M PPO steps (~95 min on one core; it stops once the training solve rate
+        # One seed, up to 5M PPO steps (~1.5-3 h on one core, 4.6-10 s per update; it stops once the training solve rate
         # held 0.9 for 20 updates), 128k expert transitions; two levels at once on 2 cores.
         KinetixPreset(
             "cpu",
