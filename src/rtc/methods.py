@@ -21,7 +21,7 @@ Executions:
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal
 
 from rtc.masks import Schedule
 
@@ -50,6 +50,15 @@ class Method:
     def uses_prev_chunk(self) -> bool:
         """The policy is handed the rest of the current chunk."""
         return self.sampler != "flow"
+
+    def weak_field(self, weak_velocity_fn: Any) -> Any:
+        """The weak field BID contrasts against: ``weak_velocity_fn`` for a method that needs one
+        (a clear error when it is missing), None for every other method."""
+        if not self.weak_policy:
+            return None
+        if weak_velocity_fn is None:
+            raise ValueError(f"method {self.name!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
+        return weak_velocity_fn
 
     @property
     def policy_method(self) -> str:

@@ -36,9 +36,7 @@ def sample_chunk(
     d, s = inference_delay, execution_horizon
     if method.sampler == "bid":
         noise = jax.random.normal(key, (bid_samples, *shape))
-        weak = weak_velocity_fn if method.weak_policy else None
-        if method.weak_policy and weak is None:
-            raise ValueError(f"method {method.name!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
+        weak = method.weak_field(weak_velocity_fn)
         return sample_bid(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, bid_mode_size, weak)
     noise = jax.random.normal(key, shape)
     if method.sampler == "guided":

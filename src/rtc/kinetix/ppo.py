@@ -246,10 +246,11 @@ def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], opta
         (_, env), traj = jax.lax.scan(env_step, (params, carry.env), jax.random.split(k_roll, cfg.rollout_steps))
         last_value = _value(params, jax.vmap(task.features)(env))
 
-        discounted, running = _discounted_returns(cfg, carry.discounted, traj)
-        reward_stats = carry.reward_stats.update(running.reshape(-1)) if cfg.reward_scaling else carry.reward_stats
-        scale = jnp.sqrt(reward_stats.var + 1e-8) if cfg.reward_scaling else 1.0
-        scaled = traj._replace(reward=traj.reward / scale)
+        discounted, reward_stats, scaled = carry.discounted, carry.reward_stats, traj
+        if cfg.reward_scaling:
+            discounted, running = _discounted_returns(cfg, carry.discounted, traj)
+            reward_stats = reward_stats.update(running.reshape(-1))
+            scaled = traj._replace(reward=traj.reward / jnp.sqrt(reward_stats.var + 1e-8))
 
         def gae(acc: tuple[jax.Array, jax.Array], t: Rollout) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
             adv, next_value = acc

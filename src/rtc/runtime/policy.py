@@ -65,8 +65,7 @@ class VelocityPolicy:
         seed: int = 0,
     ) -> None:
         spec = get_method(method, among=POLICY_METHODS)
-        if spec.weak_policy and weak_velocity_fn is None:
-            raise ValueError(f"method {method!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
+        spec.weak_field(weak_velocity_fn)  # fail at construction, not at the first guided call
         import jax
         import jax.numpy as jnp
 

@@ -33,8 +33,7 @@ class TorchVelocityPolicy:
         seed: int = 0,
     ) -> None:
         self.spec = get_method(method, among=POLICY_METHODS)
-        if self.spec.weak_policy and weak_velocity_fn is None:
-            raise ValueError(f"method {method!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
+        self.spec.weak_field(weak_velocity_fn)  # fail at construction, not at the first guided call
         self.velocity_fn, self.horizon, self.action_dim, self.method = velocity_fn, horizon, action_dim, method
         self.num_steps, self.beta, self.bid_samples, self.mode_size = (
             num_steps,

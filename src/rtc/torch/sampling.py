@@ -261,9 +261,7 @@ def sample_chunk(
         return sample_flow(velocity_fn, obs, noise(), num_steps)
     d, s = inference_delay, execution_horizon
     if method.sampler == "bid":
-        if method.weak_policy and weak_velocity_fn is None:
-            raise ValueError(f"method {method.name!r} needs weak_velocity_fn (a weaker checkpoint of the policy)")
-        weak = weak_velocity_fn if method.weak_policy else None
+        weak = method.weak_field(weak_velocity_fn)
         return sample_bid(velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
     if method.sampler == "guided":
         beta = max_guidance_weight
