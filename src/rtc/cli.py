@@ -39,6 +39,7 @@ class BenchCommand:
 class KinetixCommand:
     preset: str = "cpu"
     levels_dir: str | None = None
+    retrain_experts: bool = False
 
 
 _HELP = {
@@ -50,6 +51,7 @@ _HELP = {
     "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
     "or object with the rtc.tasks.Task attributes)",
     "levels_dir": "folder with the paper's level files (or $RTC_KINETIX_LEVELS)",
+    "retrain_experts": "run PPO even for levels whose expert ships with the package (rtc/kinetix/experts/)",
 }
 
 
@@ -99,11 +101,16 @@ def _kinetix(args: argparse.Namespace) -> None:
     if preset != base:
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
     out = Path(run.out)
-    if args.stage == "train-expert":
+    if args.stage in ("train-expert", "ship-expert"):
         folder = levels_dir(cmd.levels_dir)
         for level in preset.levels:
-            pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices)
-    elif pipeline.run(preset, cmd.levels_dir, out, preset.levels, run.progress, devices=run.devices) is None:
+            if args.stage == "ship-expert":
+                pipeline.ship(level, preset, folder, out)
+            else:
+                pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
+    elif (
+        pipeline.run(preset, cmd.levels_dir, out, preset.levels, run.progress, run.devices, cmd.retrain_experts) is None
+    ):
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")
 
 
@@ -188,7 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
         f"{', '.join(sorted(KINETIX_PRESETS))} (cpu: up to ~3 h of PPO per level and core).",
     )
     kin.add_argument(
-        "stage", choices=("run", "train-expert"), help="run: every stage (cached, resumable); train-expert: PPO only"
+        "stage",
+        choices=("run", "train-expert", "ship-expert"),
+        help="run: every stage (cached, resumable; a shipped expert replaces PPO); train-expert: PPO only; "
+        "ship-expert: copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
     )
     add_config_flags(kin, KinetixCommand, help_of=_HELP)
     kin_skip = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")

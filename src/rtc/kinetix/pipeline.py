@@ -1,7 +1,8 @@
 """``rtc kinetix``: PPO experts -> expert data -> flow policy -> sweep, per level, resumable.
 
 Stages and their caches (under ``out/``):
-1. experts: ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
+1. experts: the shipped expert of the level (``rtc.kinetix.shipped``) when there is one for the
+   preset's PPO config (``retrain`` skips it), else ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
    stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions); while
    PPO runs, ``ppo-checkpoint.msgpack`` there (every 25 updates), from which a killed run resumes;
 2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
@@ -25,8 +26,9 @@ import numpy as np
 from flax import serialization
 
 from rtc.bench.presets import BenchConfig
+from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
-from rtc.kinetix.levels import LEVELS
+from rtc.kinetix.levels import LEVELS, level_path
 from rtc.kinetix.ppo import PPOConfig, init_params, survivors, train_experts
 from rtc.models import MixerConfig
 from rtc.sharding import batch_mesh
@@ -109,6 +111,12 @@ def _hash(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
+def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:
+    """Where PPO's experts for ``level`` at ``preset`` are cached, and their fingerprint."""
+    fingerprint = _hash({"level": level, "ppo": dataclasses.asdict(preset.ppo)})
+    return out_dir / "kinetix-experts" / f"{level}-{fingerprint}", fingerprint
+
+
 def experts_for(
     level: str,
     preset: KinetixPreset,
@@ -117,14 +125,24 @@ def experts_for(
     progress: bool = True,
     log: Any = print,
     devices: int = 1,
+    retrain: bool = False,
+    shipped_dir: Path = shipped.SHIPPED_DIR,
 ) -> tuple[Any, str, dict[str, Any]]:
-    """``(stacked survivor params or None, fingerprint, meta)``, trained now or loaded from the cache;
-    ``devices`` (0: all local ones) split the PPO seeds."""
+    """``(stacked survivor params or None, fingerprint, meta)``: the shipped expert (unless
+    ``retrain``), else trained now or loaded from the cache; ``devices`` (0: all local ones) split
+    the PPO seeds."""
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
-    fingerprint = _hash({"level": level, "ppo": dataclasses.asdict(preset.ppo)})
-    folder = out_dir / "kinetix-experts" / f"{level}-{fingerprint}"
+    known = None if retrain else shipped.shipped_meta(level, shipped_dir)
+    if known is not None and known["ppo"] == dataclasses.asdict(preset.ppo):
+        params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
+        log(
+            f"[{level}] using the shipped expert ({len(meta['survivors'])} seed(s), {meta['env_steps']:,} PPO steps, "
+            f"mean-action solve rate {meta['mean_action_solve_rate']['float16']:.3f}); --retrain-experts runs PPO"
+        )
+        return params, "shipped-" + meta["params_sha256"][:10], meta
+    folder, fingerprint = cache_folder(level, preset, out_dir)
     meta_path, params_path = folder / "experts.json", folder / "experts.msgpack"
     task = KinetixTask(level, levels_dir)
     if meta_path.exists():
@@ -170,6 +188,48 @@ def experts_for(
     return serialization.from_bytes(template, params_path.read_bytes()), fingerprint, meta
 
 
+def ship(
+    level: str,
+    preset: KinetixPreset,
+    levels_dir: Any,
+    out_dir: Path,
+    episodes: int = 512,
+    log: Any = print,
+    folder: Path = shipped.SHIPPED_DIR,
+) -> Path:
+    """Ship the experts PPO cached for ``level`` at ``preset``: measure the mean-action solve rate
+    in float32 and float16 on the same noise (``episodes`` each), refuse if float16 changes it by
+    more than ``shipped.FLOAT16_TOLERANCE``, and write the float16 expert into ``folder``."""
+    from rtc.kinetix.env import KinetixTask
+    from rtc.tasks.base import expert_solve_rate
+
+    cached = cache_folder(level, preset, out_dir)[0] / "experts.json"
+    if not cached.exists():
+        raise FileNotFoundError(
+            f"no trained experts for {level} at the '{preset.name}' preset in {out_dir} ({cached} is missing): "
+            "run `rtc kinetix train-expert` with the same --out first"
+        )
+    params, fingerprint, meta = experts_for(level, preset, levels_dir, out_dir, progress=False, log=log, retrain=True)
+    if params is None:
+        raise ValueError(f"{level}: no PPO seed reached {preset.ppo.success_threshold}; nothing to ship")
+    half = shipped.acting_params(params)
+    rates = {}
+    for name, acting in (("float32", shipped.acting_params(params, np.float32)), ("float16", shipped.as_float32(half))):
+        task = KinetixTask(level, levels_dir, expert_params=acting)
+        rates[name] = expert_solve_rate(task, jax.random.key(0), episodes)
+    log(
+        f"[{level}] mean-action solve rate over {episodes} episodes: float32 {rates['float32']:.3f}, float16 {rates['float16']:.3f}"
+    )
+    if abs(rates["float16"] - rates["float32"]) > shipped.FLOAT16_TOLERANCE:
+        raise ValueError(f"{level}: float16 changes the mean-action solve rate ({rates}); not shipped")
+    kept = ("ppo", "best_solve_rate", "survivors", "updates", "env_steps", "stopped_early", "seconds", "versions")
+    summary = {k: meta[k] for k in kept}
+    summary |= {"mean_action_solve_rate": rates, "episodes": episodes, "trained_as": fingerprint}
+    path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder)
+    log(f"[{level}] shipped {path} ({path.stat().st_size:,} bytes)")
+    return path
+
+
 def run(
     preset: KinetixPreset,
     levels_dir: Any,
@@ -178,9 +238,11 @@ def run(
     progress: bool = True,
     log: Any = print,
     devices: int = 1,
+    retrain: bool = False,
 ) -> Path | None:
     """Every stage for every level; returns the CSV (None when no level reached an expert).
-    ``devices`` (0: all local ones) split PPO's seeds and the sweep's rollouts."""
+    ``devices`` (0: all local ones) split PPO's seeds and the sweep's rollouts; ``retrain``: PPO
+    even where an expert is shipped."""
     from rtc.bench.pipeline import run_bench
     from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir as resolve
@@ -190,7 +252,7 @@ def run(
     for level in levels or preset.levels:
         if level not in LEVELS:
             raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
-        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices)
+        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices, retrain)
         if params is None:
             log(
                 f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "

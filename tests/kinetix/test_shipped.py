@@ -1,0 +1,147 @@
+"""Shipped PPO experts: what acting needs survives save/load, and a different level file is refused."""
+
+import dataclasses
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import serialization
+
+from rtc.kinetix import pipeline, shipped
+from rtc.kinetix.ppo import RunningStats, actor_mean, init_params
+
+from .test_env import LEVELS_DIR
+
+SMOKE = pipeline.PRESETS["smoke"]
+needs_levels = pytest.mark.skipif(not LEVELS_DIR.is_dir(), reason=f"level files not at {LEVELS_DIR}")
+
+
+def _trained_like(feature_dim: int = 12, action_dim: int = 3, seeds: int = 2) -> dict:
+    """Stacked PPO params whose observation statistics are far from the identity."""
+    one = init_params(jax.random.key(0), feature_dim, action_dim, 16)
+    stacked = jax.tree.map(lambda p: jnp.stack([p] * seeds), one)
+    x = jax.random.normal(jax.random.key(1), (64, feature_dim)) * 3.0 + 5.0
+    stats = RunningStats(**jax.tree.map(lambda p: p[0], stacked["obs_norm"])).update(x)
+    return {**stacked, "obs_norm": jax.tree.map(lambda p: jnp.stack([p] * seeds), stats._asdict())}
+
+
+def test_normalisation_statistics_round_trip_through_save_and_load(tmp_path):
+    level_file = tmp_path / "level.json"
+    level_file.write_text('{"a world": 1}')
+    params = _trained_like()
+    shipped.save_expert("catapult", shipped.acting_params(params), {"note": "x"}, level_file, tmp_path / "experts")
+    loaded, meta = shipped.load_expert("catapult", level_file, tmp_path / "experts")
+    for key in ("mean", "var", "count"):  # float32 in, float32 out: exact
+        np.testing.assert_array_equal(loaded["obs_norm"][key], np.asarray(params["obs_norm"][key]))
+    assert not np.allclose(loaded["obs_norm"]["mean"], 0.0)
+    assert set(loaded) == {"actor", "obs_norm"} and loaded["actor"][0]["w"].dtype == np.float32
+    x = jax.random.normal(jax.random.key(2), (5, 12)) * 3.0 + 5.0
+    seed0 = jax.tree.map(lambda p: p[0], params)
+    seed0_loaded = jax.tree.map(lambda p: p[0], loaded)
+    np.testing.assert_allclose(actor_mean(seed0_loaded, x), actor_mean(seed0, x), atol=2e-3)  # float16 weights
+    assert meta["note"] == "x" and meta["level_sha256"] == shipped.file_sha256(level_file)
+
+
+def test_a_shipped_expert_is_refused_against_a_modified_level_file(tmp_path):
+    level_file = tmp_path / "level.json"
+    level_file.write_text('{"a world": 1}')
+    shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+    level_file.write_text('{"a world": 2}')
+    with pytest.raises(ValueError, match=r"sha256.*--retrain-experts"):
+        shipped.load_expert("catapult", level_file, tmp_path)
+
+
+def test_a_damaged_or_oversized_expert_is_refused(tmp_path, monkeypatch):
+    level_file = tmp_path / "level.json"
+    level_file.write_text("{}")
+    path = shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+    path.write_bytes(path.read_bytes()[:-1] + b"\x00")
+    with pytest.raises(ValueError, match="does not match"):
+        shipped.load_expert("catapult", level_file, tmp_path)
+    monkeypatch.setattr(shipped, "MAX_BYTES", 1000)
+    with pytest.raises(ValueError, match="over the 1,000"):
+        shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+
+
+def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo) -> None:
+    meta = {
+        "ppo": dataclasses.asdict(ppo),
+        "survivors": [0],
+        "env_steps": 4096,
+        "mean_action_solve_rate": {"float16": 0.7},
+    }
+    shipped.save_expert(level, shipped.acting_params(_trained_like()), meta, levels_dir / f"{level}.json", folder)
+
+
+@needs_levels
+def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch):
+    def no_ppo(*args, **kwargs):
+        raise AssertionError("PPO ran")
+
+    monkeypatch.setattr(pipeline, "train_experts", no_ppo)
+    logs = []
+    _ship_fake("cartpole_thrust", LEVELS_DIR, tmp_path / "experts")
+    params, fingerprint, _ = pipeline.experts_for(
+        "cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, log=logs.append, shipped_dir=tmp_path / "experts"
+    )
+    assert fingerprint.startswith("shipped-") and "using the shipped expert" in logs[0]
+    assert params["actor"][0]["w"].shape[0] == 2  # both seeds
+    pytest.importorskip("kinetix", reason="the PPO path builds the Kinetix task")
+    other = dataclasses.replace(SMOKE, ppo=dataclasses.replace(SMOKE.ppo, total_steps=512))
+    for preset, retrain in ((SMOKE, True), (other, False)):  # --retrain-experts, or another PPO config
+        with pytest.raises(AssertionError, match="PPO ran"):
+            pipeline.experts_for(
+                "cartpole_thrust", preset, LEVELS_DIR, tmp_path, retrain=retrain, shipped_dir=tmp_path / "experts"
+            )
+
+
+@needs_levels
+def test_run_refuses_a_shipped_expert_on_an_edited_level(tmp_path):
+    levels = tmp_path / "levels"
+    shutil.copytree(LEVELS_DIR, levels)
+    _ship_fake("cartpole_thrust", levels, tmp_path / "experts")
+    edited = levels / "cartpole_thrust.json"
+    edited.chmod(0o644)
+    edited.write_text(edited.read_text() + " ")
+    with pytest.raises(ValueError, match="sha256"):
+        pipeline.experts_for("cartpole_thrust", SMOKE, levels, tmp_path, shipped_dir=tmp_path / "experts")
+
+
+@needs_levels
+def test_ship_refuses_when_float16_changes_the_solve_rate(tmp_path, monkeypatch):
+    pytest.importorskip("kinetix", reason="shipping builds the Kinetix task")
+    import rtc.tasks.base
+
+    folder, _ = pipeline.cache_folder("cartpole_thrust", SMOKE, tmp_path)
+    folder.mkdir(parents=True)
+    meta = {k: 0 for k in ("best_solve_rate", "updates", "env_steps", "stopped_early", "seconds", "versions")}
+    (folder / "experts.json").write_text(json.dumps({**meta, "ppo": dataclasses.asdict(SMOKE.ppo), "survivors": [0]}))
+    from rtc.kinetix.env import KinetixTask
+
+    task = KinetixTask("cartpole_thrust", LEVELS_DIR)
+    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, SMOKE.ppo.width)
+    (folder / "experts.msgpack").write_bytes(serialization.to_bytes(jax.tree.map(lambda p: p[None], one)))
+
+    rates = iter([0.5, 0.5, 0.5, 0.4])  # float32 then float16, twice
+    monkeypatch.setattr(rtc.tasks.base, "expert_solve_rate", lambda *a: next(rates))
+    path = pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, log=print, folder=tmp_path / "x")
+    written = json.loads(path.with_suffix(".json").read_text())
+    assert written["mean_action_solve_rate"] == {"float32": 0.5, "float16": 0.5} and path.stat().st_size < 2_000_000
+    with pytest.raises(ValueError, match="float16 changes"):
+        pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, folder=tmp_path / "y")
+    with pytest.raises(FileNotFoundError, match="train-expert"):
+        pipeline.ship("catapult", SMOKE, LEVELS_DIR, tmp_path, folder=tmp_path / "z")
+
+
+@pytest.mark.skipif(not shipped.SHIPPED_DIR.is_dir(), reason="no experts shipped yet")
+@needs_levels
+def test_the_shipped_experts_match_the_papers_level_files():
+    for meta_path in sorted(shipped.SHIPPED_DIR.glob("*.json")):
+        level = meta_path.stem
+        params, meta = shipped.load_expert(level, LEVELS_DIR / f"{level}.json")
+        assert meta["mean_action_solve_rate"]["float16"] >= 0.5
+        assert meta["ppo"] == dataclasses.asdict(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
+        assert params["actor"][0]["w"].shape[1] == meta["ppo"]["width"]
