@@ -38,18 +38,32 @@ class GaussianMixtureField:
     stds: tuple[float, ...]
     mode_weights: tuple[float, ...]
 
-    def __call__(self, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
+    def _modes(self, obs: Any, x: jax.Array, a: jax.Array, sigma: jax.Array) -> tuple[jax.Array, ...]:
+        """Per mode on the path ``a x1 + sigma eps``: ``(mu, posterior, std^2, var, x - a mu)``,
+        broadcast to ``[B, K, H, A]``; ``a``, ``sigma``: ``[batch]``."""
         mu = self.means_fn(obs)  # [B, K, H, A]
-        t = t.astype(jnp.float32)[:, None, None, None]
+        a, sigma = (jnp.asarray(c, jnp.float32)[:, None, None, None] for c in (a, sigma))
         std2 = jnp.asarray(self.stds, jnp.float32)[None, :, None, None] ** 2
-        var = (1.0 - t) ** 2 + t**2 * std2  # [B, K, 1, 1]
-        diff = x_t.astype(jnp.float32)[:, None] - t * mu
-        dim = x_t.shape[1] * x_t.shape[2]
+        var = a**2 * std2 + sigma**2  # [B, K, 1, 1]
+        diff = x.astype(jnp.float32)[:, None] - a * mu
+        dim = x.shape[1] * x.shape[2]
         log_w = jnp.log(jnp.asarray(self.mode_weights, jnp.float32))[None, :]
         log_p = log_w - 0.5 * jnp.sum(diff**2, axis=(2, 3)) / var[:, :, 0, 0] - 0.5 * dim * jnp.log(var[:, :, 0, 0])
-        post = jax.nn.softmax(log_p, axis=1)[:, :, None, None]
-        v_modes = mu + (t * std2 - (1.0 - t)) / var * diff
-        return jnp.sum(post * v_modes, axis=1).astype(x_t.dtype)
+        return mu, jax.nn.softmax(log_p, axis=1)[:, :, None, None], std2, var, diff
+
+    def __call__(self, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
+        t = t.astype(jnp.float32)
+        mu, post, std2, var, diff = self._modes(obs, x_t, t, 1.0 - t)
+        t = t[:, None, None, None]
+        return jnp.sum(post * (mu + (t * std2 - (1.0 - t)) / var * diff), axis=1).astype(x_t.dtype)
+
+    def posterior_mean(self, obs: Any, x: jax.Array, a: jax.Array, sigma: jax.Array) -> jax.Array:
+        """``E[x1 | a x1 + sigma eps = x]`` for any path (``a``, ``sigma``: ``[batch]``): per mode
+        ``x | k ~ N(a mu_k, (a^2 std_k^2 + sigma^2) I)`` and ``E[x1 | x, k] = mu_k + a std_k^2 /
+        (a^2 std_k^2 + sigma^2) (x - a mu_k)``. It makes exact diffusion predictors (``rtc.diffusion``)."""
+        mu, post, std2, var, diff = self._modes(obs, x, a, sigma)
+        a = jnp.asarray(a, jnp.float32)[:, None, None, None]
+        return jnp.sum(post * (mu + a * std2 / var * diff), axis=1)
 
     def mode_of(self, obs: Any, chunks: jax.Array, upto: int | None = None) -> jax.Array:
         """Index of the nearest mode mean for each chunk ``[batch, H, A]`` (over the first ``upto`` actions)."""
