@@ -156,3 +156,22 @@ def test_every_method_samples_a_diffusion_policy(scenario, timestep):
             weak_velocity_fn=field,
         )
         assert out.shape == (8, sc.horizon, 2) and bool(jnp.isfinite(out).all()), method.name
+
+
+def test_diffusers_schedulers_give_the_same_alphas_and_spec():
+    diffusers = pytest.importorskip("diffusers", reason="the diffusion extra: pip install -e '.[diffusion]'")
+    configs = [
+        {"beta_schedule": "linear"},
+        {"beta_schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012},
+        {"beta_schedule": "squaredcos_cap_v2", "num_train_timesteps": 100},
+    ]
+    for config in configs:
+        scheduler = diffusers.DDPMScheduler(**config)
+        ours = NoiseSchedule.from_diffusers_config(scheduler.config)
+        np.testing.assert_allclose(ours.alphas_cumprod, scheduler.alphas_cumprod.numpy(), rtol=1e-4)
+    ddpm = diffusers.DDPMScheduler(prediction_type="v_prediction").config
+    assert DiffusionSpec.from_diffusers_config(ddpm) == DiffusionSpec("v_prediction", clip_sample=1.0)
+    ddim = diffusers.DDIMScheduler(clip_sample=False).config
+    assert DiffusionSpec.from_diffusers_config(ddim, timestep="nearest") == DiffusionSpec(timestep="nearest")
+    with pytest.raises(ValueError, match="rescale_betas_zero_snr"):
+        NoiseSchedule.from_diffusers_config(diffusers.DDIMScheduler(rescale_betas_zero_snr=True).config)

@@ -116,8 +116,12 @@ class NoiseSchedule:
     @classmethod
     def from_diffusers_config(cls, config: Mapping[str, Any] | str | Path) -> NoiseSchedule:
         """From a ``diffusers`` scheduler config (a dict, or the path of its ``scheduler_config.json``)."""
-        if not isinstance(config, Mapping):
-            config = json.loads(Path(config).read_text())
+        config = _config(config)
+        if config.get("rescale_betas_zero_snr"):
+            raise ValueError(
+                "rescale_betas_zero_snr=True makes the last timestep pure noise (abar = 0), where an "
+                "eps-network's x1 cannot be read off; use a schedule without it"
+            )
         if config.get("trained_betas") is not None:
             return cls(np.cumprod(1.0 - np.asarray(config["trained_betas"], dtype=np.float64)))
         return cls.from_betas(
@@ -136,6 +140,10 @@ class NoiseSchedule:
         """The flow time of each training timestep, ``tau_k = a_k / (a_k + sigma_k)`` (decreasing in k)."""
         a, sigma = np.sqrt(self.alphas_cumprod), np.sqrt(1.0 - self.alphas_cumprod)
         return a / (a + sigma)
+
+
+def _config(config: Mapping[str, Any] | str | Path) -> Mapping[str, Any]:
+    return config if isinstance(config, Mapping) else json.loads(Path(config).read_text())
 
 
 def vp_coefficients(tau: Any) -> tuple[Any, Any, Any]:
@@ -188,6 +196,16 @@ class DiffusionSpec:
         _choice("timestep", self.timestep, TimestepMode)
         if self.clip_sample is not None and self.clip_sample <= 0:
             raise ValueError(f"clip_sample must be > 0 (or None: no clipping), got {self.clip_sample}")
+
+    @classmethod
+    def from_diffusers_config(
+        cls, config: Mapping[str, Any] | str | Path, timestep: TimestepMode = "continuous"
+    ) -> DiffusionSpec:
+        """The prediction type and clipping a ``diffusers`` scheduler config samples with
+        (``DDPMScheduler`` clips ``x1`` to +-1 by default)."""
+        config = _config(config)
+        clip = float(config.get("clip_sample_range", 1.0)) if config.get("clip_sample", False) else None
+        return cls(config.get("prediction_type", "epsilon"), timestep, clip)
 
 
 DEFAULT_SPEC = DiffusionSpec()  # eps-prediction, continuous timesteps, no clipping (diffusers' defaults)

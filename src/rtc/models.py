@@ -26,6 +26,8 @@ import flax.nnx as nnx
 import jax
 import jax.numpy as jnp
 
+from rtc.diffusion import DiffusionSpec, NoiseSchedule
+
 
 @dataclasses.dataclass(frozen=True)
 class MixerConfig:
@@ -129,12 +131,36 @@ class FlowMixer(nnx.Module):
         return dense(self.out_proj, _modulate(self.final_norm(x), scale, shift)).astype(x_t.dtype)
 
 
-def as_velocity_fn(model: FlowMixer) -> tuple[Callable[[Any, Any, Any, Any], jax.Array], Any]:
-    """Split a model into ``(apply(params, obs, x_t, t), params)``: a pure function and its weights,
-    so one jitted sweep serves any checkpoint."""
+def diffusion_time(k: jax.Array, schedule: NoiseSchedule) -> jax.Array:
+    """The Mixer's time input for diffusion timestep ``k`` (trained with ``objective="diffusion"``):
+    ``k / K``, on the same [0, 1] scale as a flow time (1 = noise here, not data)."""
+    return k.astype(jnp.float32) / schedule.num_train_timesteps
+
+
+# The tasks' actions lie in [-1, 1], so a diffusion policy's x1 estimate is clipped there, as DDPM's
+# ``clip_sample`` does; unclipped, an eps-network's estimate at the noisiest timestep divides by
+# sqrt(abar) ~ 5e-4 (squaredcos_cap_v2) and RTC's guidance through it diverges (README, "Diffusion").
+DIFFUSION_SPEC = DiffusionSpec(clip_sample=1.0)
+
+
+def policy_velocity(model: Callable[..., jax.Array], schedule: NoiseSchedule | None) -> Callable[..., jax.Array]:
+    """The velocity field of a trained Mixer: the model itself (flow matching), or its noise
+    prediction converted exactly (``rtc.diffusion``) when it was trained on ``schedule``."""
+    if schedule is None:
+        return model
+    from rtc.jax.diffusion import velocity_field
+
+    return velocity_field(lambda obs, x, k: model(obs, x, diffusion_time(k, schedule)), schedule, DIFFUSION_SPEC)
+
+
+def as_velocity_fn(
+    model: FlowMixer, schedule: NoiseSchedule | None = None
+) -> tuple[Callable[[Any, Any, Any, Any], jax.Array], Any]:
+    """Split a model into ``(apply(params, obs, x_t, t), params)``: a pure velocity function and its
+    weights, so one jitted sweep serves any checkpoint; ``schedule``: see ``policy_velocity``."""
     graphdef, params = nnx.split(model)
 
     def apply(p: Any, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
-        return nnx.merge(graphdef, p)(obs, x_t, t)
+        return policy_velocity(nnx.merge(graphdef, p), schedule)(obs, x_t, t)
 
     return apply, params

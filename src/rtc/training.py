@@ -42,8 +42,9 @@ import numpy as np
 import optax
 from flax import serialization
 
+from rtc.diffusion import NoiseSchedule
 from rtc.jax.training_time import training_time_loss
-from rtc.models import FlowMixer, MixerConfig
+from rtc.models import FlowMixer, MixerConfig, diffusion_time
 from rtc.tasks.base import Task
 
 
@@ -128,6 +129,11 @@ class TrainConfig:
     seed: int = 0
     training_time_max_delay: int = 0  # > 0: training-time RTC with d ~ {0 .. this}; 0: plain flow matching
     delay_weighting: str = "exp"  # training-time RTC's P(d): "exp" (decreasing) or "uniform"
+    # "flow": flow matching; "diffusion": a DDPM noise-prediction policy on this schedule (Diffusion
+    # Policy's: squared cosine, 100 steps), sampled through the exact conversion of rtc.diffusion
+    objective: str = "flow"
+    diffusion_schedule: str = "squaredcos_cap_v2"
+    diffusion_timesteps: int = 100
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
@@ -137,6 +143,17 @@ class TrainConfig:
                 raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        if self.objective not in ("flow", "diffusion"):
+            raise ValueError(f"objective must be 'flow' or 'diffusion', got {self.objective!r}")
+        if self.objective == "diffusion" and self.training_time_max_delay > 0:
+            raise ValueError("training-time RTC (training_time_max_delay > 0) needs objective='flow'")
+        self.noise_schedule()  # a bad schedule name or step count fails here, not after data collection
+
+    def noise_schedule(self) -> NoiseSchedule | None:
+        """The diffusion objective's schedule (None for flow matching)."""
+        if self.objective == "flow":
+            return None
+        return NoiseSchedule.from_betas(self.diffusion_schedule, self.diffusion_timesteps)  # type: ignore[arg-type]
 
     def schedule(self) -> optax.Schedule:
         warmup = max(1, int(self.warmup_fraction * self.steps))
@@ -154,13 +171,29 @@ def flow_matching_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key
     return jnp.mean((model(obs, x_t, t) - (actions - noise)) ** 2)
 
 
-def _loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, max_delay: int, weighting: str):
-    if max_delay > 0:
-        return training_time_loss(model, obs, actions, key, max_delay, weighting)  # type: ignore[arg-type]
+def diffusion_loss(
+    model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, schedule: NoiseSchedule
+) -> jax.Array:
+    """DDPM's noise-prediction objective: ``k`` uniform over the training timesteps,
+    ``x_k = sqrt(abar_k) x1 + sqrt(1 - abar_k) eps``, regress ``eps``."""
+    k_t, k_n = jax.random.split(key)
+    k = jax.random.randint(k_t, (obs.shape[0],), 0, schedule.num_train_timesteps)
+    abar = jnp.asarray(schedule.alphas_cumprod, jnp.float32)[k][:, None, None]
+    noise = jax.random.normal(k_n, actions.shape)
+    x_k = jnp.sqrt(abar) * actions + jnp.sqrt(1.0 - abar) * noise
+    return jnp.mean((model(obs, x_k, diffusion_time(k, schedule)) - noise) ** 2)
+
+
+def _loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, cfg: TrainConfig) -> jax.Array:
+    if cfg.training_time_max_delay > 0:
+        return training_time_loss(model, obs, actions, key, cfg.training_time_max_delay, cfg.delay_weighting)  # type: ignore[arg-type]
+    schedule = cfg.noise_schedule()
+    if schedule is not None:
+        return diffusion_loss(model, obs, actions, key, schedule)
     return flow_matching_loss(model, obs, actions, key)
 
 
-@nnx.jit(static_argnames=("max_delay", "weighting"))
+@nnx.jit(static_argnames=("cfg",))
 def _train_step(
     model: FlowMixer,
     opt: nnx.Optimizer,
@@ -169,22 +202,19 @@ def _train_step(
     obs: jax.Array,
     actions: jax.Array,
     key: jax.Array,
-    max_delay: int,
-    weighting: str,
+    cfg: TrainConfig,
 ) -> tuple[jax.Array, Any]:
     """One AdamW step; returns the loss and the updated EMA of the parameters."""
-    loss, grads = nnx.value_and_grad(lambda m: _loss(m, obs, actions, key, max_delay, weighting))(model)
+    loss, grads = nnx.value_and_grad(lambda m: _loss(m, obs, actions, key, cfg))(model)
     opt.update(model, grads)
     params = nnx.state(model, nnx.Param)
     ema = jax.tree.map(lambda e, p: ema_decay * e + (1 - ema_decay) * p, ema, params)
     return loss, ema
 
 
-@nnx.jit(static_argnames=("max_delay", "weighting"))
-def _eval_loss(
-    model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, max_delay: int, weighting: str
-) -> jax.Array:
-    return _loss(model, obs, actions, key, max_delay, weighting)
+@nnx.jit(static_argnames=("cfg",))
+def _eval_loss(model: FlowMixer, obs: jax.Array, actions: jax.Array, key: jax.Array, cfg: TrainConfig) -> jax.Array:
+    return _loss(model, obs, actions, key, cfg)
 
 
 @dataclasses.dataclass
@@ -249,9 +279,7 @@ def train(
         for batch in perm.reshape(steps_per_epoch, cfg.batch_size)[: cfg.steps - step]:
             key, sub = jax.random.split(key)
             decay = jnp.float32(min(cfg.ema_decay, (1 + step) / (10 + step)))
-            loss, ema = _train_step(
-                model, opt, ema, decay, obs[batch], chunks[batch], sub, cfg.training_time_max_delay, cfg.delay_weighting
-            )
+            loss, ema = _train_step(model, opt, ema, decay, obs[batch], chunks[batch], sub, cfg)
             epoch_loss.append(loss)
             step += 1
             if step == weak_step:
@@ -260,9 +288,7 @@ def train(
         losses.append(float(np.mean(jax.device_get(epoch_loss))))
         if len(val):
             evaluated = with_params(model, ema)
-            val_loss = _eval_loss(
-                evaluated, obs[val], chunks[val], val_key, cfg.training_time_max_delay, cfg.delay_weighting
-            )
+            val_loss = _eval_loss(evaluated, obs[val], chunks[val], val_key, cfg)
             val_losses.append(float(val_loss))
         bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}", val=f"{val_losses[-1]:.4f}" if val_losses else "-")
         if log is not None and (epoch % log_every == 0 or epoch == epochs):

@@ -151,7 +151,7 @@ def run_bench(
         strong, weak = policy_for(cfg, task, out_dir, progress, log)
         if cfg.measure_experts:
             expert_quality(cfg, task, out_dir, log)
-        apply, params = as_velocity_fn(strong)
+        apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
         _, weak_params = as_velocity_fn(weak)
         cells = cfg.cells(name)
         groups = [([c for c in cells if c.method != "training_time"], params)]

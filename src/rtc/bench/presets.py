@@ -35,6 +35,15 @@ class BenchConfig:
     seed: int = 0
     command: str = ""  # how to reproduce it, for the summary (default: rtc bench --preset NAME)
 
+    def __post_init__(self) -> None:
+        from rtc.methods import get_method
+
+        trained = [m for m in (*self.methods, *self.control_methods) if get_method(m).needs_training_time]
+        if trained and self.train.objective != "flow":
+            raise ValueError(
+                f"methods {trained} need a training-time flow policy; objective {self.train.objective!r} has none"
+            )
+
     def cells(self, task: str) -> list[Cell]:
         """Every cell of this configuration for one task, without duplicates, in a stable order."""
         if task in self.control_tasks:

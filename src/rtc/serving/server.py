@@ -323,8 +323,8 @@ def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5
         import json
         from pathlib import Path
 
-        from rtc.models import MixerConfig
-        from rtc.training import load_checkpoint
+        from rtc.models import MixerConfig, policy_velocity
+        from rtc.training import TrainConfig, load_checkpoint
 
         if checkpoint is None:
             raise ValueError("--checkpoint is required with --policy checkpoint")
@@ -334,7 +334,8 @@ def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5
         meta = json.loads(path.with_suffix(".json").read_text())
         cfg = MixerConfig(**meta["model"])
         model = load_checkpoint(path, meta["obs_dim"], meta["action_dim"], cfg)
-        field, horizon, action_dim, name = model, cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
+        field = policy_velocity(model, TrainConfig(**meta.get("train", {})).noise_schedule())  # flow or diffusion
+        horizon, action_dim, name = cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
         spec = ArraySpec((meta["obs_dim"],))
         trained_for_it = meta.get("train", {}).get("training_time_max_delay", 0) > 0
         methods = servable(training_time=trained_for_it)
