@@ -56,7 +56,8 @@ def test_rtc_identity_runs_in_the_runtime_the_server_and_realtime():
     from rtc.realtime import RealtimeConfig
     from rtc.runtime import VelocityPolicy, make_strategy
     from rtc.serving import RemotePolicy
-    from rtc.serving.server import ServerConfig, build_factory
+    from rtc.serving.policies import build_factory
+    from rtc.serving.server import ServerConfig
 
     assert make_strategy("rtc_identity").uses_prev_chunk
     policy = VelocityPolicy(obstacle_field(16), 16, 2, method="rtc_identity")

@@ -117,14 +117,15 @@ def _kinetix(args: argparse.Namespace) -> None:
 def _serve(args: argparse.Namespace) -> None:
     import logging
 
-    from rtc.serving.server import ServeOptions, ServerConfig, build_factory
+    from rtc.serving.policies import ServeOptions
+    from rtc.serving.server import ServerConfig
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     opts = config_from_args(ServeOptions(), args)
     cfg = config_from_args(ServerConfig(), args)
     if cfg.token is None and os.environ.get("RTC_SERVE_TOKEN"):
         cfg = dataclasses.replace(cfg, token=os.environ["RTC_SERVE_TOKEN"])
-    served = build_factory(opts.policy, opts.checkpoint, opts.num_steps)
+    served = opts.build()
     server = served.server(cfg)
     # Ctrl-C and SIGTERM (docker stop, systemd) raise KeyboardInterrupt, which serve_forever
     # suppresses, even when the starting shell ignored SIGINT (a background job inherits SIG_IGN)
@@ -165,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     from rtc.kinetix.pipeline import KinetixPreset
     from rtc.methods import METHODS
     from rtc.realtime import RealtimeConfig
-    from rtc.serving.server import ServeOptions, ServerConfig
+    from rtc.serving.policies import ServeOptions
+    from rtc.serving.server import ServerConfig
 
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)

@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 from websockets.sync.client import connect
 
 from rtc.serving import RemotePolicy, wire
-from rtc.serving.server import ServerConfig, build_factory
+from rtc.serving.policies import build_factory
+from rtc.serving.server import ServerConfig
 
 H, A = 16, 2
 

@@ -6,6 +6,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,14 +20,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start(port: int, env: dict[str, str], **popen) -> tuple[subprocess.Popen, RemotePolicy]:
-    """``rtc serve`` in a subprocess, and a client connected to it once it answers."""
-    cmd = [sys.executable, "-c", "from rtc.cli import main; main()", "serve", "--port", str(port)]
+def _start(
+    port: int, env: dict[str, str], *args: str, method: str = "rtc", **popen
+) -> tuple[subprocess.Popen, RemotePolicy]:
+    """``rtc serve ARGS`` in a subprocess, and a client connected to it once it answers."""
+    cmd = [sys.executable, "-c", "from rtc.cli import main; main()", "serve", "--port", str(port), *args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
     deadline = time.monotonic() + 60
     while True:
         try:
-            return proc, RemotePolicy(f"ws://127.0.0.1:{port}", token=env.get("RTC_SERVE_TOKEN"), reconnect_timeout_s=1)
+            token = env.get("RTC_SERVE_TOKEN")
+            return proc, RemotePolicy(f"ws://127.0.0.1:{port}", method=method, token=token, reconnect_timeout_s=1)
         except OSError:
             if time.monotonic() > deadline or proc.poll() is not None:
                 proc.kill()
@@ -46,6 +50,21 @@ def test_serve_reads_the_token_from_the_environment():
         proc.kill()
         proc.communicate(timeout=30)
     assert "from-env" not in " ".join(proc.args)  # the token never was on the command line
+
+
+def test_serve_a_users_factory_by_file_path_with_arguments():
+    pytest.importorskip("torch")
+    example = Path(__file__).resolve().parents[2] / "examples" / "serve_torch_policy.py"
+    args = ("--policy", f"{example}:factory", "--policy-arg", "hidden=16,seed=3")
+    proc, policy = _start(_free_port(), os.environ | {"JAX_PLATFORMS": "cpu"}, *args)
+    try:
+        chunk = policy.infer(np.zeros(3, np.float32), np.ones((8, 2), np.float32), 2, 3)
+        assert chunk.shape == (8, 2) and np.all(np.isfinite(chunk))
+        policy.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert "serving example-torch-mlp-16 (H=8, action_dim=2)" in out
 
 
 def _ignore_sigint() -> None:

@@ -10,7 +10,8 @@ from websockets.sync.client import connect
 
 from rtc.runtime import RealTimeController
 from rtc.serving import RemoteDropped, RemotePolicy, RemoteTimeout, timing_table, wire
-from rtc.serving.server import PolicyServer, ServerConfig, build_factory
+from rtc.serving.policies import build_factory
+from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.serving.spec import ArraySpec
 
 H, A = 16, 2

@@ -31,7 +31,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, Literal, NamedTuple
+from typing import Any
 
 import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
@@ -42,20 +42,11 @@ import rtc
 from rtc.methods import POLICY_METHODS, servable
 from rtc.runtime.policy import Policy
 from rtc.serving import wire
-from rtc.serving.spec import ArraySpec, ObservationSpec, RequestError, check_observation, spec_to_wire
+from rtc.serving.spec import ObservationSpec, RequestError, check_observation, spec_to_wire
 
 log = logging.getLogger("rtc.serve")
 
-PolicyFactory = Callable[[str], Policy]  # method -> policy
-
-
-@dataclasses.dataclass(frozen=True)
-class ServeOptions:
-    """What ``rtc serve`` serves (``build_factory``); how is ``ServerConfig``."""
-
-    policy: Literal["obstacle", "checkpoint"] = "obstacle"  # the analytic Figure-2 policy, or a trained one
-    checkpoint: str | None = None  # with policy=checkpoint: a policy.msgpack written by rtc bench
-    num_steps: int = 5  # flow steps
+PolicyFactory = Callable[[str], Policy]  # method -> policy (rtc.serving.policies builds them)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -286,63 +277,3 @@ def _check_finite(name: str, tree: Any, depth: int = 0) -> None:
             raise RequestError(f"{name} contains NaN or inf")
     elif isinstance(tree, float) and not math.isfinite(tree):
         raise RequestError(f"{name} is not finite")
-
-
-class Served(NamedTuple):
-    """What ``rtc serve`` serves: the policy factory and everything the metadata states."""
-
-    factory: PolicyFactory
-    horizon: int
-    action_dim: int
-    name: str
-    observation_spec: ObservationSpec
-    methods: tuple[str, ...]
-
-    def server(self, config: ServerConfig = ServerConfig()) -> PolicyServer:
-        return PolicyServer(
-            self.factory, self.horizon, self.action_dim, self.name, config, self.observation_spec, self.methods
-        )
-
-
-def build_factory(policy: str, checkpoint: str | None = None, num_steps: int = 5) -> Served:
-    """``rtc serve``'s model choices.
-
-    ``policy="obstacle"``: the analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = the
-    phase, a float32 scalar; no training-time RTC: it was never trained for it).
-    ``policy="checkpoint"``: a ``rtc bench`` checkpoint (``state`` = the task observation,
-    ``[obs_dim]`` float32; ``training_time`` only for a model trained for it).
-    """
-    from rtc.runtime.policy import VelocityPolicy
-
-    if policy == "obstacle":
-        from rtc.analytic import obstacle_field
-
-        field, horizon, action_dim, name = obstacle_field(16), 16, 2, "analytic-obstacle"
-        spec, methods = ArraySpec(()), servable()
-    elif policy == "checkpoint":
-        import json
-        from pathlib import Path
-
-        from rtc.models import MixerConfig, policy_velocity
-        from rtc.training import TrainConfig, load_checkpoint
-
-        if checkpoint is None:
-            raise ValueError("--checkpoint is required with --policy checkpoint")
-        path = Path(checkpoint)
-        if not path.exists():
-            raise ValueError(f"checkpoint {path} does not exist (rtc bench writes them under <out>/checkpoints/)")
-        meta = json.loads(path.with_suffix(".json").read_text())
-        cfg = MixerConfig(**meta["model"])
-        model = load_checkpoint(path, meta["obs_dim"], meta["action_dim"], cfg)
-        field = policy_velocity(model, TrainConfig(**meta.get("train", {})).noise_schedule())  # flow or diffusion
-        horizon, action_dim, name = cfg.horizon, meta["action_dim"], f"{meta['task']}:{path.name}"
-        spec = ArraySpec((meta["obs_dim"],))
-        trained_for_it = meta.get("train", {}).get("training_time_max_delay", 0) > 0
-        methods = servable(training_time=trained_for_it)
-    else:
-        raise ValueError(f"policy must be 'obstacle' or 'checkpoint', got {policy!r}")
-
-    def factory(method: str) -> Policy:
-        return VelocityPolicy(field, horizon, action_dim, method=method, num_steps=num_steps)
-
-    return Served(factory, horizon, action_dim, name, spec, tuple(methods))
