@@ -109,7 +109,10 @@ def _kinetix(args: argparse.Namespace) -> None:
             else:
                 pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
     elif (
-        pipeline.run(preset, cmd.levels_dir, out, preset.levels, run.progress, run.devices, cmd.retrain_experts) is None
+        pipeline.run(
+            preset, cmd.levels_dir, out, preset.levels, run.progress, devices=run.devices, retrain=cmd.retrain_experts
+        )
+        is None
     ):
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")
 
