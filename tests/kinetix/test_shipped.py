@@ -144,4 +144,5 @@ def test_the_shipped_experts_match_the_papers_level_files():
         params, meta = shipped.load_expert(level, LEVELS_DIR / f"{level}.json")
         assert meta["mean_action_solve_rate"]["float16"] >= 0.5
         assert meta["ppo"] == dataclasses.asdict(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
-        assert params["actor"][0]["w"].shape[1] == meta["ppo"]["width"]
+        n, _, width = params["actor"][0]["w"].shape  # [seeds, features, width]
+        assert n == len(meta["survivors"]) and width == meta["ppo"]["width"]
