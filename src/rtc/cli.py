@@ -255,10 +255,20 @@ def use_every_core() -> None:
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={os.cpu_count() or 1}".strip()
 
 
+_EXTRA_OF = {"jax": "bench", "flax": "bench", "optax": "bench", "matplotlib": "bench", "tqdm": "bench"}
+_EXTRA_OF |= {"torch": "torch", "kinetix": "kinetix", "diffusers": "diffusion"}
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     use_every_core()
-    args = build_parser().parse_args(argv)
-    args.func(args)
+    try:
+        args = build_parser().parse_args(argv)
+        args.func(args)
+    except ModuleNotFoundError as exc:  # a robot-side install (rtc[client]) has NumPy, msgpack, websockets only
+        extra = _EXTRA_OF.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        raise SystemExit(f"rtc: this needs {exc.name}, which is not installed: pip install 'rtc[{extra}]'") from exc
 
 
 if __name__ == "__main__":
