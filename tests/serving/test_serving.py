@@ -1,7 +1,9 @@
 """Server and client over loopback: RTC fields, openpi-client compatibility, errors, many clients."""
 
+import json
 import threading
 import time
+import urllib.error
 import urllib.request
 
 import numpy as np
@@ -234,6 +236,25 @@ def test_healthz_and_token():
         with pytest.raises(Exception, match="401"):
             RemotePolicy(_url(srv), token="wrong", reconnect_timeout_s=1)
         assert RemotePolicy(_url(srv), token="s3cret").infer(np.float32(1.0), None, 0, H).shape == (H, A)
+    finally:
+        srv.stop()
+
+
+def test_metadata_over_http_is_the_first_frame(server):
+    with connect(_url(server)) as ws:
+        first = wire.unpackb(ws.recv())
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/metadata", timeout=5) as r:
+        assert r.status == 200 and r.headers["Content-Type"] == "application/json"
+        assert json.loads(r.read()) == first
+    srv = _server(token="s3cret")
+    try:
+        with pytest.raises(urllib.error.HTTPError, match="401"):
+            urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/metadata", timeout=5)
+        request = urllib.request.Request(
+            f"http://127.0.0.1:{srv.port}/metadata", headers={"Authorization": "Api-Key s3cret"}
+        )
+        with urllib.request.urlopen(request, timeout=5) as r:
+            assert json.loads(r.read())["horizon"] == H
     finally:
         srv.stop()
 

@@ -25,6 +25,7 @@ import contextlib
 import dataclasses
 import hmac
 import http
+import json
 import logging
 import math
 import secrets
@@ -168,6 +169,11 @@ class PolicyServer:
             given = request.headers.get("Authorization", "").encode("utf-8", "surrogateescape")
             if not hmac.compare_digest(given, f"Api-Key {self.config.token}".encode()):
                 return conn.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
+        if request.path == "/metadata":  # the first frame's metadata, for tools that do not speak WebSocket
+            response = conn.respond(http.HTTPStatus.OK, json.dumps(self.metadata()) + "\n")
+            del response.headers["Content-Type"]  # respond() made it text/plain
+            response.headers["Content-Type"] = "application/json"
+            return response
         return None
 
     async def _handle(self, conn: ServerConnection) -> None:
