@@ -86,3 +86,18 @@ def test_runtime_imports_without_jax():
 
     code = "import sys, rtc.runtime, rtc.metrics; assert 'jax' not in sys.modules, 'jax imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("method", ["naive", "rtc", "bid"])
+def test_a_batch_equals_one_call_per_request_for_the_same_noise(method):
+    """``infer_batch`` draws each request's noise as that many ``infer`` calls would, and each
+    request keeps its own delay and execution horizon (5 requests: padded to 8)."""
+    field = obstacle_field(H)
+    one, many = (VelocityPolicy(field, H, 2, method=method, seed=3, bid_samples=4) for _ in range(2))
+    prev = VelocityPolicy(field, H, 2, method="naive").infer(np.float32(0.0), None, 0, H)
+    obs = [np.float32(i) for i in range(5)]
+    ds, ss = [1, 2, 3, 0, 4], [1, 3, 5, 2, 6]
+    sequential = np.stack([one.infer(o, prev, d, s) for o, d, s in zip(obs, ds, ss, strict=True)])
+    np.testing.assert_allclose(many.infer_batch(obs, [prev] * 5, ds, ss), sequential, atol=1e-5)
+    first = np.stack([one.infer(o, None, 0, H) for o in obs[:3]])
+    np.testing.assert_allclose(many.infer_batch(obs[:3], None, [0] * 3, [H] * 3), first, atol=1e-5)

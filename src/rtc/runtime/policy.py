@@ -11,7 +11,7 @@ JAX, torch and remote policies all plug in the same way.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -97,6 +97,14 @@ class VelocityPolicy:
         self._guided = jax.jit(sample)
         self._compiled = False
 
+        def one(obs: Any, key: Any, prev: Any, d: Any, s: Any) -> Any:  # one request of a batch
+            single = jax.tree.map(lambda x: x[None], obs)
+            return sample(single, key, None if prev is None else prev[None], d, s)[0]
+
+        # vmapped over requests, each with its own noise, delay and execution horizon
+        self._plain_many = jax.jit(jax.vmap(lambda obs, key: one(obs, key, None, 0, horizon)))
+        self._guided_many = jax.jit(jax.vmap(one))
+
     def warmup(self, batched_obs: Any) -> None:
         """Compile every path now, so no compilation spike lands in the delay buffer later
         (the plain path serves the first chunk, the guided one every chunk after it)."""
@@ -122,6 +130,53 @@ class VelocityPolicy:
             prev = jnp.asarray(prev_chunk, jnp.float32)[None]
             out = self._guided(batched, key, prev, jnp.int32(inference_delay), jnp.int32(execution_horizon))
         return np.asarray(out[0])
+
+    def infer_batch(
+        self,
+        obs: Sequence[Any],
+        prev_chunks: Sequence[np.ndarray] | None,
+        inference_delays: Sequence[int],
+        execution_horizons: Sequence[int],
+    ) -> np.ndarray:
+        """``[batch, horizon, action_dim]``: ``infer`` for several requests in one call, each with
+        its own noise (drawn in order, as that many ``infer`` calls would), delay and execution
+        horizon; ``prev_chunks`` is None when none has a previous chunk. The batch is padded to the
+        next power of two, so a server that batches compiles only a few sizes."""
+        jax, jnp = self._jax, self._jnp
+        n = len(obs)
+        keys = []
+        for _ in range(n):
+            self._key, key = jax.random.split(self._key)
+            keys.append(key)
+        size = 1 << (n - 1).bit_length()
+
+        def padded(items: Sequence[Any]) -> list[Any]:
+            return [*items, *[items[0]] * (size - n)]
+
+        stacked = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *padded(obs))
+        key_batch = jnp.stack(padded(keys))
+        if prev_chunks is None or not self._spec.uses_prev_chunk:
+            out = self._plain_many(stacked, key_batch)
+        else:
+            prev = jnp.asarray(np.stack(padded(prev_chunks)), jnp.float32)
+            d = jnp.asarray(padded(inference_delays), jnp.int32)
+            s = jnp.asarray(padded(execution_horizons), jnp.int32)
+            out = self._guided_many(stacked, key_batch, prev, d, s)
+        return np.asarray(out[:n])
+
+
+@runtime_checkable
+class BatchedPolicy(Protocol):
+    """A policy that answers several requests in one call (``VelocityPolicy``); the server's
+    dynamic batching uses it, and serves any other policy one request at a time."""
+
+    def infer_batch(
+        self,
+        obs: Sequence[Any],
+        prev_chunks: Sequence[np.ndarray] | None,
+        inference_delays: Sequence[int],
+        execution_horizons: Sequence[int],
+    ) -> np.ndarray: ...
 
 
 class LatencyInjected:

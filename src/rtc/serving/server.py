@@ -14,7 +14,12 @@ exception text of the model's stack reaches a client. Replies are checked finite
 
 Concurrency: one asyncio task per client; the model runs in one worker thread, so requests from
 all clients queue FIFO in front of the model and nothing else; each client's requests are answered
-in order. Guided inference (the VJP) runs here, next to the model.
+in order. Guided inference (the VJP) runs here, next to the model. Dynamic batching
+(``max_batch > 1``): the first request of a method (with or without a previous chunk) waits up to
+``batch_window_ms`` for others; the batch runs as one vmapped sampler call with each request's own
+noise, delay and execution horizon (``VelocityPolicy.infer_batch``: equal to one call per
+request), and the replies go back to their clients, each reply's timing saying the batch size and
+the wait.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from websockets.http11 import Request, Response
 
 import rtc
 from rtc.methods import POLICY_METHODS, servable
-from rtc.runtime.policy import Policy
+from rtc.runtime.policy import BatchedPolicy, Policy
 from rtc.serving import wire
 from rtc.serving.spec import ObservationSpec, RequestError, check_observation, spec_to_wire
 
@@ -58,6 +63,14 @@ class ServerConfig:
     max_message_bytes: int = 16 * 1024 * 1024
     inject_latency_ms: float = 0.0  # added before every reply, as the paper's +100/+200 ms
     default_method: str = "rtc"
+    max_batch: int = 1  # dynamic batching: up to this many concurrent requests per model call (1: off)
+    batch_window_ms: float = 2.0  # how long the first request of a batch waits for others
+
+    def __post_init__(self) -> None:
+        if self.max_batch < 1:
+            raise ValueError(f"max_batch must be >= 1 (1: no batching), got {self.max_batch}")
+        if not 0 <= self.batch_window_ms <= 1000:
+            raise ValueError(f"batch_window_ms must be in [0, 1000], got {self.batch_window_ms}")
 
 
 class PolicyServer:
@@ -92,6 +105,7 @@ class PolicyServer:
         if self.config.default_method not in self.methods:
             raise ValueError(f"default_method {self.config.default_method!r} is not among {self.methods}")
         self._policies: dict[str, Policy] = {}
+        self._pending: dict[tuple[str, bool], list[_Request]] = {}  # batches being gathered (event loop only)
         self._model = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="rtc-model")
         self._server: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -111,9 +125,10 @@ class PolicyServer:
             "model": self.model_name,
             "server": f"rtc {rtc.__version__}",
             "default_method": self.config.default_method,
+            "batching": {"max_batch": self.config.max_batch, "batch_window_ms": self.config.batch_window_ms},
         }
 
-    def _parse(self, msg: Any) -> tuple[Any, np.ndarray | None, int, int, str]:
+    def _parse(self, msg: Any, received: float) -> _Request:
         if not isinstance(msg, dict) or "state" not in msg:
             raise RequestError('request must be a map with the observation under "state"')
         opts = msg.get("rtc") or {}
@@ -141,24 +156,76 @@ class PolicyServer:
                 raise RequestError(str(exc)) from exc
             if not np.all(np.isfinite(prev[: self.horizon - s])):
                 raise RequestError("prev_chunk has NaN or inf inside the overlap")
-        return state, prev, d, s, method
+        return _Request(state, prev, d, s, method, received)
 
-    def _infer(self, msg: Any, received: float) -> dict[str, Any]:
+    def _run(self, batch: list[_Request], dispatched: float) -> list[dict[str, Any] | Exception]:
+        """Model thread: one call for the whole batch when the policy batches (``BatchedPolicy``),
+        else one per request; a reply per request, or the error that request gets."""
         start = time.perf_counter()
-        obs, prev, d, s, method = self._parse(msg)
+        method = batch[0].method
         if method not in self._policies:
             self._policies[method] = self.factory(method)
-        chunk = np.asarray(self._policies[method].infer(obs, prev, d, s), dtype=np.float32)
-        if chunk.shape != (self.horizon, self.action_dim):
-            raise RuntimeError(f"the policy answered shape {chunk.shape}, not {(self.horizon, self.action_dim)}")
-        if not np.all(np.isfinite(chunk)):
-            raise RequestError("the policy produced NaN or inf actions for this request (is the state in range?)")
+        policy = self._policies[method]
+        if len(batch) > 1 and isinstance(policy, BatchedPolicy):
+            prevs = None if batch[0].prev is None else [r.prev for r in batch]
+            chunks = list(policy.infer_batch([r.obs for r in batch], prevs, [r.d for r in batch], [r.s for r in batch]))
+        else:
+            chunks = [policy.infer(r.obs, r.prev, r.d, r.s) for r in batch]
         done = time.perf_counter()
-        return {
-            "actions": chunk,
-            "method": method,
-            "server_timing": {"queue_ms": (start - received) * 1e3, "infer_ms": (done - start) * 1e3},
-        }
+        replies: list[dict[str, Any] | Exception] = []
+        for request, chunk in zip(batch, chunks, strict=True):
+            chunk = np.asarray(chunk, dtype=np.float32)
+            if chunk.shape != (self.horizon, self.action_dim):
+                replies.append(
+                    RuntimeError(f"the policy answered shape {chunk.shape}, not {(self.horizon, self.action_dim)}")
+                )
+                continue
+            if not np.all(np.isfinite(chunk)):
+                replies.append(
+                    RequestError("the policy produced NaN or inf actions for this request (is the state in range?)")
+                )
+                continue
+            timing = {
+                "queue_ms": (start - request.received) * 1e3,  # includes the batch wait
+                "batch_wait_ms": (dispatched - request.received) * 1e3,
+                "batch_size": len(batch),
+                "infer_ms": (done - start) * 1e3,
+            }
+            replies.append({"actions": chunk, "method": method, "server_timing": timing})
+        return replies
+
+    # --- dynamic batching (event loop) ------------------------------------------------------
+    async def _submit(self, request: _Request) -> dict[str, Any]:
+        """Queue ``request`` for the model: alone, or with the concurrent requests of the same
+        method (and with or without a previous chunk) that arrive within the batch window."""
+        loop = asyncio.get_running_loop()
+        request.reply = loop.create_future()
+        key = (request.method, request.prev is not None)
+        batch = self._pending.setdefault(key, [])
+        batch.append(request)
+        if len(batch) >= self.config.max_batch:
+            self._dispatch(key, batch)
+        elif len(batch) == 1:
+            loop.call_later(self.config.batch_window_ms / 1e3, self._dispatch, key, batch)
+        return await request.reply
+
+    def _dispatch(self, key: tuple[str, bool], batch: list[_Request]) -> None:
+        if self._pending.get(key) is not batch:  # already sent when it filled up
+            return
+        del self._pending[key]
+        job = asyncio.get_running_loop().run_in_executor(self._model, self._run, batch, time.perf_counter())
+
+        def scatter(done: asyncio.Future) -> None:
+            failed = done.exception()
+            for request, reply in zip(batch, [failed] * len(batch) if failed else done.result(), strict=True):
+                if request.reply.done():  # the client went away
+                    continue
+                if isinstance(reply, Exception):
+                    request.reply.set_exception(reply)
+                else:
+                    request.reply.set_result(reply)
+
+        job.add_done_callback(scatter)
 
     # --- the network side (event loop) ------------------------------------------------------
     async def _health_and_auth(self, conn: ServerConnection, request: Request) -> Response | None:
@@ -177,7 +244,6 @@ class PolicyServer:
         return None
 
     async def _handle(self, conn: ServerConnection) -> None:
-        loop = asyncio.get_running_loop()
         await conn.send(wire.packb(self.metadata()))
         try:
             async for frame in conn:
@@ -187,7 +253,7 @@ class PolicyServer:
                         raise RequestError("requests must be binary msgpack frames")
                     msg = wire.unpackb(frame)
                     t1 = time.perf_counter()
-                    reply = await loop.run_in_executor(self._model, self._infer, msg, t1)
+                    reply = await self._submit(self._parse(msg, t1))
                 except (wire.WireError, RequestError) as exc:  # the client's mistake: say what it was
                     log.warning("bad request from %s: %s", conn.remote_address, exc)
                     await self._refuse(conn, str(exc))
@@ -255,6 +321,19 @@ class PolicyServer:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+@dataclasses.dataclass(eq=False)
+class _Request:
+    """One parsed request on its way to the model."""
+
+    obs: Any
+    prev: np.ndarray | None
+    d: int
+    s: int
+    method: str
+    received: float  # perf_counter after decoding
+    reply: asyncio.Future | None = None
 
 
 def _int_field(opts: dict[str, Any], name: str, default: int) -> int:
