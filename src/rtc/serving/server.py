@@ -194,6 +194,24 @@ class PolicyServer:
             replies.append({"actions": chunk, "method": method, "server_timing": timing})
         return replies
 
+    def warm_up(self, obs: Any, methods: Sequence[str] | None = None) -> None:
+        """Compile before robots connect: each method (default: ``default_method``) on ``obs`` (one
+        observation as the spec has it), plain and guided, and every padded batch size up to
+        ``max_batch``, so no request pays for a compilation."""
+        prev = np.zeros((self.horizon, self.action_dim), np.float32)
+        sizes = [1 << i for i in range(max(self.config.max_batch - 1, 0).bit_length() + 1)]
+
+        def compile_all() -> None:
+            for method in methods or [self.config.default_method]:
+                if method not in self.methods:
+                    raise ValueError(f"method {method!r} is not among {self.methods}")
+                batch = [_Request(obs, p, 1, max(1, self.horizon // 2), method, 0.0) for p in (None, prev)]
+                for size in sizes if self.config.max_batch > 1 else [1]:
+                    for one in batch:
+                        self._run([one] * size, 0.0)
+
+        self._model.submit(compile_all).result()
+
     # --- dynamic batching (event loop) ------------------------------------------------------
     async def _submit(self, request: _Request) -> dict[str, Any]:
         """Queue ``request`` for the model: alone, or with the concurrent requests of the same
