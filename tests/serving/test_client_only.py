@@ -3,6 +3,9 @@
 import subprocess
 import sys
 import textwrap
+import threading
+
+import pytest
 
 from rtc.serving.policies import build_factory
 from rtc.serving.server import ServerConfig
@@ -54,3 +57,34 @@ def test_the_cli_names_the_extra_a_robot_side_install_lacks():
     script = blocked + "from rtc.cli import main\nmain(['demo'])\n"
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and "is not installed: pip install 'rtc[bench]'" in done.stderr, done.stderr
+
+
+def test_remote_policy_talks_to_a_plain_openpi_server():
+    """openpi's protocol: the observation dict is the message, the reply a plain chunk."""
+    import numpy as np
+    from websockets.sync.server import serve
+
+    from rtc.runtime import RealTimeController
+    from rtc.serving import RemotePolicy, wire
+
+    seen = []
+
+    def openpi_like(ws):
+        ws.send(wire.packb({}))  # openpi's metadata is whatever the policy config says
+        for frame in ws:
+            obs = wire.unpackb(frame)
+            seen.append(sorted(obs))
+            ws.send(wire.packb({"actions": np.full((10, 7), obs["joints"][0]), "server_timing": {"infer_ms": 1.0}}))
+
+    with serve(openpi_like, "127.0.0.1", 0) as server:
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        url = f"ws://127.0.0.1:{server.socket.getsockname()[1]}"
+        with pytest.raises(ValueError, match="method='naive'"):
+            RemotePolicy(url, method="rtc", protocol="openpi", horizon=10, action_dim=7)
+        policy = RemotePolicy(url, method="naive", protocol="openpi", horizon=10, action_dim=7)
+        obs = {"joints": np.full(7, 0.5, np.float32), "prompt": "pick"}
+        with RealTimeController(policy, method="naive", dt=0.01) as ctrl:
+            assert np.allclose(ctrl.get_action(obs), 0.5)
+        assert seen[0] == ["joints", "prompt"]  # no "state" wrapper, no "rtc" map
+        policy.close()
+        server.shutdown()

@@ -39,12 +39,13 @@ class CallTiming:
 
     def components(self) -> dict[str, float]:
         """The paper's Table 2 for this call, in ms: model / queue / network / injected / other / total."""
+        server = self.server  # an openpi server reports infer_ms only
         return {
-            "model": self.server["infer_ms"],
-            "queue": self.server["queue_ms"],
+            "model": server.get("infer_ms", 0.0),
+            "queue": server.get("queue_ms", 0.0),
             "network": self.network_ms,
-            "injected": self.injected_client_ms + self.server.get("injected_ms", 0.0),
-            "other": self.server["decode_ms"] + self.server["encode_ms"],
+            "injected": self.injected_client_ms + server.get("injected_ms", 0.0),
+            "other": server.get("decode_ms", 0.0) + server.get("encode_ms", 0.0),
             "total": self.round_trip_ms,
         }
 
@@ -58,7 +59,12 @@ class RemoteDropped(ConnectionError):
 
 
 class RemotePolicy:
-    """``infer(obs, prev_chunk, d, s)`` over the network. ``method`` is sent with every RTC request."""
+    """``infer(obs, prev_chunk, d, s)`` over the network. ``method`` is sent with every RTC request.
+
+    ``protocol="openpi"`` talks to an existing openpi policy server instead: the observation dict
+    is the whole message (openpi's format), replies are plain chunks, so only ``method="naive"``
+    (no RTC fields exist there); ``horizon`` and ``action_dim`` must be given, as openpi's metadata
+    does not state them."""
 
     def __init__(
         self,
@@ -70,7 +76,18 @@ class RemotePolicy:
         max_message_bytes: int = 16 * 1024 * 1024,
         request_timeout_s: float = 10.0,
         max_retries: int = 3,
+        protocol: str = "rtc",
+        horizon: int | None = None,
+        action_dim: int | None = None,
     ) -> None:
+        if protocol not in ("rtc", "openpi"):
+            raise ValueError(f"protocol must be 'rtc' or 'openpi', got {protocol!r}")
+        if protocol == "openpi" and (method != "naive" or horizon is None or action_dim is None):
+            raise ValueError(
+                "protocol='openpi' needs method='naive' (an openpi server has no RTC fields) and the "
+                f"policy's horizon and action_dim; got method={method!r}, horizon={horizon}, action_dim={action_dim}"
+            )
+        self.protocol = protocol
         if request_timeout_s <= 0 or max_retries < 0:
             raise ValueError(
                 f"request_timeout_s must be > 0 and max_retries >= 0, got {request_timeout_s}, {max_retries}"
@@ -85,6 +102,9 @@ class RemotePolicy:
         self.timings: list[CallTiming] = []
         self.reconnects = 0
         self._conn, self.metadata = self._connect(deadline=time.monotonic() + reconnect_timeout_s)
+        if protocol == "openpi":
+            self.horizon, self.action_dim = int(horizon), int(action_dim)  # type: ignore[arg-type]
+            return
         self.horizon, self.action_dim = int(self.metadata["horizon"]), int(self.metadata["action_dim"])
         if method not in self.metadata["methods"]:
             raise ValueError(f"method must be one of the server's {self.metadata['methods']}, got {method!r}")
@@ -126,7 +146,11 @@ class RemotePolicy:
         self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
     ) -> np.ndarray:
         msg: dict[str, Any] = {"state": obs}
-        if prev_chunk is not None:
+        if self.protocol == "openpi":
+            if not isinstance(obs, dict):
+                raise ValueError(f"an openpi server takes an observation dict, got {type(obs).__name__}")
+            msg = obs
+        elif prev_chunk is not None:
             msg["rtc"] = {
                 "prev_chunk": np.asarray(prev_chunk, np.float32),
                 "inference_delay": int(inference_delay),
@@ -152,9 +176,14 @@ class RemotePolicy:
                 self._conn, self.metadata = self._connect(deadline)
                 self.reconnects += 1
         self.timings.append(
-            CallTiming((time.perf_counter() - t0) * 1e3, self.inject_latency_ms, dict(reply["server_timing"]))
+            CallTiming((time.perf_counter() - t0) * 1e3, self.inject_latency_ms, dict(reply.get("server_timing", {})))
         )
-        return np.asarray(reply["actions"])
+        actions = np.asarray(reply["actions"])
+        if actions.shape != (self.horizon, self.action_dim):
+            raise ValueError(
+                f"{self.url} answered actions of shape {actions.shape}, not {(self.horizon, self.action_dim)}"
+            )
+        return actions
 
     def close(self) -> None:
         self._conn.close()
