@@ -101,6 +101,11 @@ def _kinetix(args: argparse.Namespace) -> None:
     if preset != base:
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
     out = Path(run.out)
+    if args.stage == "survey":
+        from rtc.kinetix.survey import format_survey, survey_rows
+
+        print(format_survey(survey_rows(preset, out)))
+        return
     if args.stage in ("train-expert", "ship-expert"):
         folder = levels_dir(cmd.levels_dir)
         for level in preset.levels:
@@ -201,9 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     kin.add_argument(
         "stage",
-        choices=("run", "train-expert", "ship-expert"),
+        choices=("run", "train-expert", "ship-expert", "survey"),
         help="run: every stage (cached, resumable; a shipped expert replaces PPO); train-expert: PPO only; "
-        "ship-expert: copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
+        "ship-expert: copy the experts PPO trained in --out into the package (float16, with the level's sha256); "
+        "survey: where PPO stands on all 12 levels in --out (learning curves of unfinished runs too)",
     )
     add_config_flags(kin, KinetixCommand, help_of=_HELP)
     kin_skip = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")
