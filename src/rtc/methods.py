@@ -45,6 +45,7 @@ class Method:
     dense: bool = False  # infer as often as possible (te_dense), else every s steps
     weak_policy: bool = False  # BID's forward contrast needs a weaker checkpoint of the policy
     needs_training_time: bool = False  # only a model trained with training-time RTC can run it
+    guided_steps: int | None = None  # guide only the first k Euler steps (None: all); the rest are plain
 
     @property
     def uses_prev_chunk(self) -> bool:
@@ -81,6 +82,13 @@ REGISTRY: dict[str, Method] = {
             "guided",
             "exp",
             jacobian="identity",
+        ),
+        Method(
+            "rtc_first2",
+            "RTC guiding only the first 2 Euler steps (the mode is chosen early; later steps refine without a VJP)",
+            "guided",
+            "exp",
+            guided_steps=2,
         ),
         Method("inpaint", "Diffuser-style overwrite of the frozen prefix at every step", "inpaint", "hard"),
         Method("bid", "bidirectional decoding: best of N samples (backward coherence, forward contrast)", "bid"),

@@ -210,3 +210,29 @@ def test_shape_mismatches_are_named(nonlinear):
         sample_flow(lambda o, x, t: x[:, :-1], obs, noise, 5)
     with pytest.raises(ValueError, match="prev_chunk must have shape"):
         sample_inpaint(field, obs, noise, prev[:1], 2, 3, 5)
+
+
+def test_guiding_the_first_k_steps_then_plain_euler(nonlinear):
+    """guided_steps=k: k guided Euler steps, then plain ones, written out by hand; k >= n is RTC,
+    k = 0 plain flow; the same in torch."""
+    field, obs, noise, prev = nonlinear
+    n, k = 5, 2
+    weights = rtc.prefix_weights(2, 3, H, "exp", xp=jnp)
+    x, dt = noise, 1.0 / n
+    for i in range(n):
+        tau = i / n
+        if i < k:
+            x = x + dt * guided_velocity(field, obs, x, jnp.float32(tau), prev, weights, 5.0)
+        else:
+            x = x + dt * field(obs, x, jnp.full((B,), tau, jnp.float32))
+    np.testing.assert_allclose(sample_rtc(field, obs, noise, prev, 2, 3, n, guided_steps=k), x, atol=1e-5)
+    np.testing.assert_allclose(
+        sample_rtc(field, obs, noise, prev, 2, 3, n, guided_steps=9),
+        sample_rtc(field, obs, noise, prev, 2, 3, n),
+        atol=1e-6,
+    )
+    np.testing.assert_allclose(
+        sample_rtc(field, obs, noise, prev, 2, 3, n, guided_steps=0), sample_flow(field, obs, noise, n), atol=1e-6
+    )
+    with pytest.raises(ValueError, match="guided_steps must be >= 0"):
+        sample_rtc(field, obs, noise, prev, 2, 3, n, guided_steps=-1)

@@ -144,3 +144,9 @@ def test_torch_policy_in_the_runtime():
 
     run = simulate(policy, "rtc", np.float32(0.0), step, 20, 3, 4)
     assert run.actions.shape == (20, 2) and np.all(np.isfinite(run.actions))
+
+
+def test_rtc_first_k_steps(fields):
+    jf, _, tf, _, obs, noise, prev = fields
+    t_out = rt.sample_rtc(tf, torch.tensor(obs), torch.tensor(noise), torch.tensor(prev), 2, 3, 5, guided_steps=2)
+    _close(t_out, rj.sample_rtc(jf, obs, noise, prev, 2, 3, 5, guided_steps=2))

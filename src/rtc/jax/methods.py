@@ -41,7 +41,19 @@ def sample_chunk(
     noise = jax.random.normal(key, shape)
     if method.sampler == "guided":
         beta = max_guidance_weight
-        return sample_rtc(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule, beta, method.jacobian)
+        return sample_rtc(
+            velocity_fn,
+            obs,
+            noise,
+            prev_chunk,
+            d,
+            s,
+            num_steps,
+            method.schedule,
+            beta,
+            method.jacobian,
+            method.guided_steps,
+        )
     if method.sampler == "inpaint":
         return sample_inpaint(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule)
     if method.sampler == "training_time":

@@ -46,15 +46,16 @@ def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) ->
     return v.astype(x.dtype)
 
 
-def integrate(update: EulerUpdate, noise: jax.Array, num_steps: Any) -> jax.Array:
-    """Run ``num_steps`` Euler updates from tau = 0; ``update`` sees tau and dt as float32 scalars."""
+def integrate(update: EulerUpdate, noise: jax.Array, num_steps: Any, start: Any = 0, stop: Any = None) -> jax.Array:
+    """Run Euler updates ``start .. stop - 1`` (default: all ``num_steps``) of the grid tau = i / n,
+    from ``noise``; ``update`` sees tau and dt as float32 scalars."""
     n = jnp.asarray(num_steps, dtype=jnp.float32)
     dt = 1.0 / n
 
     def body(i: jax.Array, x: jax.Array) -> jax.Array:
         return update(x, i.astype(jnp.float32) * dt, dt).astype(x.dtype)
 
-    return jax.lax.fori_loop(0, num_steps, body, noise)
+    return jax.lax.fori_loop(start, num_steps if stop is None else stop, body, noise)
 
 
 def _check_common(noise: jax.Array, num_steps: Any) -> None:
@@ -128,6 +129,7 @@ def sample_rtc(
     schedule: Schedule = "exp",
     max_guidance_weight: Any = 5.0,
     jacobian: Jacobian = "vjp",
+    guided_steps: int | None = None,
 ) -> jax.Array:
     """Real-time chunking (paper Algorithm 1, GUIDEDINFERENCE): inpaint the new chunk so that it
     continues ``prev_chunk``, with the soft mask of eq. (5) and guidance clipped at beta.
@@ -143,8 +145,11 @@ def sample_rtc(
         schedule: ``"exp"`` (paper), ``"linear"``, ``"hard"`` or ``"ones"`` (see ``prefix_weights``).
         max_guidance_weight: beta, the clip of the guidance weight (paper: 5).
         jacobian: ``"vjp"`` (the paper) or ``"identity"`` (see ``guided_velocity``).
+        guided_steps: guide only the first k Euler steps, then sample plainly (None: every step).
     """
     _check_guided(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
+    if guided_steps is not None and guided_steps < 0:
+        raise ValueError(f"guided_steps must be >= 0 (or None: every step), got {guided_steps}")
     check_schedule(schedule)
     check_guidance_weight(max_guidance_weight)
     weights = prefix_weights(inference_delay, execution_horizon, noise.shape[1], schedule, xp=jnp)
@@ -154,7 +159,14 @@ def sample_rtc(
         v = guided_velocity(velocity_fn, obs, x, tau, target, weights, max_guidance_weight, jacobian)
         return x + dt * v
 
-    return integrate(update, noise, num_steps)
+    if guided_steps is None:
+        return integrate(update, noise, num_steps)
+
+    def plain(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        return x + dt * velocity(velocity_fn, obs, x, tau)
+
+    k = jnp.minimum(guided_steps, num_steps)
+    return integrate(plain, integrate(update, noise, num_steps, 0, k), num_steps, k)
 
 
 def sample_inpaint(

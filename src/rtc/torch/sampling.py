@@ -104,16 +104,22 @@ def sample_rtc(
     schedule: str = "exp",
     max_guidance_weight: float = 5.0,
     jacobian: Jacobian = "vjp",
+    guided_steps: int | None = None,
 ) -> torch.Tensor:
     """Real-time chunking; see ``rtc.jax.sample_rtc`` for the arguments."""
     _check(noise, prev_chunk, inference_delay, execution_horizon, num_steps)
+    if guided_steps is not None and guided_steps < 0:
+        raise ValueError(f"guided_steps must be >= 0 (or None: every step), got {guided_steps}")
     check_schedule(schedule)
     check_guidance_weight(max_guidance_weight)
     w = _weights(inference_delay, execution_horizon, noise.shape[1], schedule, noise)
     target = prev_chunk.to(noise.dtype)
     x, dt = noise, 1.0 / num_steps
-    for tau in _taus(num_steps):
-        x = x + dt * guided_velocity(velocity_fn, obs, x, tau, target, w, max_guidance_weight, jacobian)
+    for i, tau in enumerate(_taus(num_steps)):
+        if guided_steps is None or i < guided_steps:
+            x = x + dt * guided_velocity(velocity_fn, obs, x, tau, target, w, max_guidance_weight, jacobian)
+        else:
+            x = x + dt * _velocity(velocity_fn, obs, x, tau)
     return x
 
 
@@ -266,7 +272,17 @@ def sample_chunk(
     if method.sampler == "guided":
         beta = max_guidance_weight
         return sample_rtc(
-            velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule, beta, method.jacobian
+            velocity_fn,
+            obs,
+            noise(),
+            prev_chunk,
+            d,
+            s,
+            num_steps,
+            method.schedule,
+            beta,
+            method.jacobian,
+            method.guided_steps,
         )
     if method.sampler == "inpaint":
         return sample_inpaint(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
