@@ -84,7 +84,7 @@ def test_the_exact_noise_predictor_converts_to_the_exact_flow_field(prediction, 
     tau = jax.random.uniform(keys[0], (batch,), minval=max(times[-1], 0.02), maxval=min(times[0], 0.98))
     x1, _ = field.sample(keys[1], obs)
     x = tau[:, None, None] * x1 + (1 - tau[:, None, None]) * jax.random.normal(keys[2], x1.shape)
-    converted = velocity_field(mixture_network(field, schedule, prediction), schedule, DiffusionSpec(prediction))
+    converted = velocity_field(mixture_network(field, schedule, prediction), schedule, DiffusionSpec(prediction, "continuous"))
     exact = field(obs, x, tau)
     np.testing.assert_allclose(converted(obs, x, tau), exact, atol=2e-3 * float(jnp.abs(exact).max()))
 
@@ -95,11 +95,11 @@ def test_nearest_timesteps_are_integers_at_the_flow_time_the_network_knows():
     k, read = timestep_of(schedule, tau, DiffusionSpec(timestep="nearest"))
     assert k.dtype == jnp.int32 and int(k[0]) == 99 and int(k[-1]) == 0  # clamped at both ends
     np.testing.assert_allclose(read, schedule.flow_times[np.asarray(k)], rtol=1e-6)
-    k_cont, read_cont = timestep_of(schedule, tau, DiffusionSpec())
+    k_cont, read_cont = timestep_of(schedule, tau, DiffusionSpec(timestep="continuous"))
     assert np.all(np.abs(np.asarray(k_cont) - np.asarray(k)) <= 0.5 + 1e-4)
     np.testing.assert_allclose(read_cont[1:4], tau[1:4], rtol=1e-6)  # inside the range: read where it is
     on_table = jnp.asarray(schedule.flow_times[[10, 40, 70]], jnp.float32)
-    np.testing.assert_allclose(timestep_of(schedule, on_table, DiffusionSpec())[0], [10, 40, 70], atol=1e-2)
+    np.testing.assert_allclose(timestep_of(schedule, on_table, DiffusionSpec(timestep="continuous"))[0], [10, 40, 70], atol=1e-2)
 
 
 @pytest.mark.parametrize("prediction", PREDICTIONS)
@@ -107,7 +107,7 @@ def test_ddim_and_the_converted_euler_sampler_meet(prediction):
     """Both discretise the same probability-flow ODE: with many steps they reach the same samples
     from the same noise, and they differ more with few."""
     field, schedule, batch = _mixture(), NoiseSchedule.from_betas("linear", 1000), 256
-    spec = DiffusionSpec(prediction)
+    spec = DiffusionSpec(prediction, "continuous")
     net = mixture_network(field, schedule, prediction)
     obs, noise = jnp.zeros(batch), jax.random.normal(jax.random.key(4), (batch, H, A))
     flow = velocity_field(net, schedule, spec)

@@ -25,14 +25,16 @@ converted Euler sampler meet as the step count grows: tested).
 
 **Continuous tau to a discrete timestep.** ``abar(tau)`` rarely equals a table entry. Two choices:
 
-- ``"continuous"`` (default): the fractional timestep ``k*`` at which the table, linearly
-  interpolated in ``abar``, equals ``abar(tau)``; the network gets ``k*`` as a float. Exact for
-  networks whose timestep input is continuous (the sinusoidal embeddings of Diffusion Policy,
-  LeRobot's ``diffusion`` and ``diffusers``' UNets accept float timesteps), and it keeps the
-  network's noise level equal to the point's.
-- ``"nearest"``: the nearest integer timestep, for networks with an embedding *table*; tau itself is
-  snapped to that timestep's flow time, so the point is read at the noise level the network knows
-  (an error of at most half a training step in time).
+- ``"nearest"`` (default): the nearest integer timestep, and tau itself is snapped to that
+  timestep's flow time, so the point is read at a noise level the network was trained on (an
+  error of at most half a training step in time). Every DDPM network was trained on integer
+  timesteps only, so this is the safe reading.
+- ``"continuous"``: the fractional timestep ``k*`` at which the table, linearly interpolated in
+  ``abar``, equals ``abar(tau)``, given to the network as a float. Exact for the exact predictor
+  (the tests) and for networks trained with continuous time; for a network trained on integers
+  it is right only if its timestep embedding is smooth between them. Measured: the benchmark's
+  Mixer, whose sinusoidal time features reach periods of 0.4 of a training step, solves 0.500 of
+  the obstacle task read continuously and 0.844 read at the nearest timestep (README).
 
 Outside the schedule's range (tau below the flow time of ``k = K-1``, e.g. tau = 0, pure noise:
 ``abar_{K-1}`` is small but not 0; or above that of ``k = 0``) tau is clamped to the range: the
@@ -188,7 +190,7 @@ class DiffusionSpec:
     """How a diffusion network is read: its prediction type, timestep input, and x1 clipping."""
 
     prediction: Prediction = "epsilon"
-    timestep: TimestepMode = "continuous"
+    timestep: TimestepMode = "nearest"
     clip_sample: float | None = None
 
     def __post_init__(self) -> None:
@@ -199,7 +201,7 @@ class DiffusionSpec:
 
     @classmethod
     def from_diffusers_config(
-        cls, config: Mapping[str, Any] | str | Path, timestep: TimestepMode = "continuous"
+        cls, config: Mapping[str, Any] | str | Path, timestep: TimestepMode = "nearest"
     ) -> DiffusionSpec:
         """The prediction type and clipping a ``diffusers`` scheduler config samples with
         (``DDPMScheduler`` clips ``x1`` to +-1 by default)."""
@@ -208,4 +210,4 @@ class DiffusionSpec:
         return cls(config.get("prediction_type", "epsilon"), timestep, clip)
 
 
-DEFAULT_SPEC = DiffusionSpec()  # eps-prediction, continuous timesteps, no clipping (diffusers' defaults)
+DEFAULT_SPEC = DiffusionSpec()  # eps-prediction, nearest timestep, no clipping

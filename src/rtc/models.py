@@ -140,7 +140,9 @@ def diffusion_time(k: jax.Array, schedule: NoiseSchedule) -> jax.Array:
 # The tasks' actions lie in [-1, 1], so a diffusion policy's x1 estimate is clipped there, as DDPM's
 # ``clip_sample`` does; unclipped, an eps-network's estimate at the noisiest timestep divides by
 # sqrt(abar) ~ 5e-4 (squaredcos_cap_v2) and RTC's guidance through it diverges (README, "Diffusion").
-DIFFUSION_SPEC = DiffusionSpec(clip_sample=1.0)
+# Nearest timesteps: the Mixer was trained on integer ones and its time features are not smooth
+# between them (rtc.diffusion).
+DIFFUSION_SPEC = DiffusionSpec(clip_sample=1.0, timestep="nearest")
 
 
 def policy_velocity(model: Callable[..., jax.Array], schedule: NoiseSchedule | None) -> Callable[..., jax.Array]:
