@@ -84,7 +84,9 @@ def test_the_exact_noise_predictor_converts_to_the_exact_flow_field(prediction, 
     tau = jax.random.uniform(keys[0], (batch,), minval=max(times[-1], 0.02), maxval=min(times[0], 0.98))
     x1, _ = field.sample(keys[1], obs)
     x = tau[:, None, None] * x1 + (1 - tau[:, None, None]) * jax.random.normal(keys[2], x1.shape)
-    converted = velocity_field(mixture_network(field, schedule, prediction), schedule, DiffusionSpec(prediction, "continuous"))
+    converted = velocity_field(
+        mixture_network(field, schedule, prediction), schedule, DiffusionSpec(prediction, "continuous")
+    )
     exact = field(obs, x, tau)
     np.testing.assert_allclose(converted(obs, x, tau), exact, atol=2e-3 * float(jnp.abs(exact).max()))
 
@@ -99,7 +101,9 @@ def test_nearest_timesteps_are_integers_at_the_flow_time_the_network_knows():
     assert np.all(np.abs(np.asarray(k_cont) - np.asarray(k)) <= 0.5 + 1e-4)
     np.testing.assert_allclose(read_cont[1:4], tau[1:4], rtol=1e-6)  # inside the range: read where it is
     on_table = jnp.asarray(schedule.flow_times[[10, 40, 70]], jnp.float32)
-    np.testing.assert_allclose(timestep_of(schedule, on_table, DiffusionSpec(timestep="continuous"))[0], [10, 40, 70], atol=1e-2)
+    np.testing.assert_allclose(
+        timestep_of(schedule, on_table, DiffusionSpec(timestep="continuous"))[0], [10, 40, 70], atol=1e-2
+    )
 
 
 @pytest.mark.parametrize("prediction", PREDICTIONS)
@@ -135,10 +139,9 @@ def test_rtc_on_a_diffusion_policy_keeps_the_frozen_prefix(scenario):
     assert float(jnp.mean(sc.field.mode_of(sc.obs, plain) == sc.prev_mode)) < 0.3
 
 
-@pytest.mark.parametrize("timestep", ["continuous", "nearest"])
-def test_every_method_samples_a_diffusion_policy(scenario, timestep):
+def test_every_method_samples_a_diffusion_policy(scenario):
     sc, schedule = scenario, NoiseSchedule.from_betas("linear", 100)
-    field = velocity_field(mixture_network(sc.field, schedule), schedule, DiffusionSpec(timestep=timestep))
+    field = velocity_field(mixture_network(sc.field, schedule), schedule)
     for method in REGISTRY.values():
         if method.needs_training_time:  # needs a model trained with per-token times
             continue

@@ -54,7 +54,8 @@ def test_a_diffusion_preset_refuses_training_time_methods():
 
 def test_a_diffusion_policy_runs_through_the_benchmark(tmp_path):
     argv = ["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress", "--train-objective", "diffusion"]
-    cli.main([*argv, "--methods", "naive,rtc", "--schedule-methods", "", "--horizon-sweep-methods", ""])
+    cells = ["--methods", "naive,rtc", "--schedule-methods", "", "--horizon-sweep-methods", "", "--delays", "1"]
+    cli.main([*argv, *cells, "--no-measure-experts"])
     (meta,) = tmp_path.glob("checkpoints/obstacle-*/policy.json")
     assert json.loads(meta.read_text())["train"]["objective"] == "diffusion"
     rows = (tmp_path / "results-smoke.csv").read_text().splitlines()

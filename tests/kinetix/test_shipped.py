@@ -66,6 +66,15 @@ def test_a_damaged_or_oversized_expert_is_refused(tmp_path, monkeypatch):
         shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
 
 
+class FakeTask:
+    """Stands in for ``KinetixTask`` where only its sizes are read (no simulator compiles)."""
+
+    feature_dim, action_dim = 12, 3
+
+    def __init__(self, level, levels_dir, expert_params=None, fingerprint=""):
+        self.level, self.expert_params = level, expert_params
+
+
 def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo) -> None:
     meta = {
         "ppo": dataclasses.asdict(ppo),
@@ -89,7 +98,9 @@ def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch
     )
     assert fingerprint.startswith("shipped-") and "using the shipped expert" in logs[0]
     assert params["actor"][0]["w"].shape[0] == 2  # both seeds
-    pytest.importorskip("kinetix", reason="the PPO path builds the Kinetix task")
+    import rtc.kinetix.env
+
+    monkeypatch.setattr(rtc.kinetix.env, "KinetixTask", FakeTask)
     other = dataclasses.replace(SMOKE, ppo=dataclasses.replace(SMOKE.ppo, total_steps=512))
     for preset, retrain in ((SMOKE, True), (other, False)):  # --retrain-experts, or another PPO config
         with pytest.raises(AssertionError, match="PPO ran"):
@@ -112,17 +123,15 @@ def test_run_refuses_a_shipped_expert_on_an_edited_level(tmp_path):
 
 @needs_levels
 def test_ship_refuses_when_float16_changes_the_solve_rate(tmp_path, monkeypatch):
-    pytest.importorskip("kinetix", reason="shipping builds the Kinetix task")
+    import rtc.kinetix.env
     import rtc.tasks.base
 
+    monkeypatch.setattr(rtc.kinetix.env, "KinetixTask", FakeTask)
     folder, _ = pipeline.cache_folder("cartpole_thrust", SMOKE, tmp_path)
     folder.mkdir(parents=True)
     meta = {k: 0 for k in ("best_solve_rate", "updates", "env_steps", "stopped_early", "seconds", "versions")}
     (folder / "experts.json").write_text(json.dumps({**meta, "ppo": dataclasses.asdict(SMOKE.ppo), "survivors": [0]}))
-    from rtc.kinetix.env import KinetixTask
-
-    task = KinetixTask("cartpole_thrust", LEVELS_DIR)
-    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, SMOKE.ppo.width)
+    one = init_params(jax.random.key(0), FakeTask.feature_dim, FakeTask.action_dim, SMOKE.ppo.width)
     (folder / "experts.msgpack").write_bytes(serialization.to_bytes(jax.tree.map(lambda p: p[None], one)))
 
     rates = iter([0.5, 0.5, 0.5, 0.4])  # float32 then float16, twice
