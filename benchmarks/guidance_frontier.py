@@ -6,7 +6,8 @@ For every method that reads the previous chunk (exact RTC, its mask and Jacobian
 the first 2 steps only, inpainting, BID, training-time RTC), in one run:
 
 1. **cost**: median ms per chunk of ``rtc.jax.sample_chunk`` for the paper-size Mixer, as a ratio
-   to plain ``sample_flow`` of the same model measured in the same run, at batch 1 and at
+   to plain ``sample_flow`` of the same model timed alternately with it (so load changes on a
+   shared machine hit both), at batch 1 and at
    ``--batch``, for the paper's shape (H = 8 x 2) and a VLA-like one (H = 50 x 14); untrained
    weights (timing only);
 2. **quality**: its solve rate minus naive's on the benchmark's headline tasks at d = 1..4, paired
@@ -36,16 +37,20 @@ def guided_methods() -> list[str]:
     return [m for m in POLICY_METHODS if get_method(m).uses_prev_chunk and not get_method(m).weak_policy]
 
 
-def _timed(fn, *args, repeats: int) -> float:
+def _interleaved(base, base_args, fn, fn_args, repeats: int) -> tuple[float, float]:
+    """Median ms of ``base`` and of ``fn``, timed alternately (A, B, A, B, ...), so that a load
+    change on a shared machine hits both alike and their ratio stays meaningful."""
     import jax
 
-    jax.block_until_ready(fn(*args))  # compile
-    samples = []
+    jax.block_until_ready(base(*base_args))  # compile
+    jax.block_until_ready(fn(*fn_args))
+    samples: tuple[list[float], list[float]] = ([], [])
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        samples.append(time.perf_counter() - t0)
-    return float(np.median(samples)) * 1e3
+        for out, (f, args) in zip(samples, ((base, base_args), (fn, fn_args)), strict=True):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            out.append(time.perf_counter() - t0)
+    return float(np.median(samples[0])) * 1e3, float(np.median(samples[1])) * 1e3
 
 
 def _time_shape(
@@ -68,8 +73,8 @@ def _time_shape(
     prev = jax.random.normal(jax.random.key(1), shape)
     key = jax.random.key(0)
     flow = jax.jit(lambda p, o, k: sample_flow(field(p), o, jax.random.normal(k, shape), 5))
-    base = _timed(flow, params, obs, key, repeats=repeats)
-    out = {"flow": base}
+    bases = []
+    out = {}
     for name in methods:
         method = get_method(name)
         if method.sampler == "bid" and b > 1:
@@ -78,7 +83,10 @@ def _time_shape(
         def chunk(p, o, k, y, method=method):
             return sample_chunk(method, field(p), o, k, y, d, s, 5, shape, bid_samples=32)
 
-        out[name] = _timed(jax.jit(chunk), params, obs, key, prev, repeats=repeats) / base
+        base, ms = _interleaved(flow, (params, obs, key), jax.jit(chunk), (params, obs, key, prev), repeats)
+        out[name] = ms / base
+        bases.append(base)
+    out["flow"] = float(np.median(bases))
     return out
 
 
