@@ -62,17 +62,15 @@ def _time_shape(
 
     from rtc.jax import sample_chunk, sample_flow
     from rtc.methods import get_method
+    from rtc.models import bind
 
     b, h = shape[:2]
     d, s = max(1, h // 8), max(1, h // 4)
 
-    def field(p):
-        return lambda o, x, t: apply(p, o, x, t)
-
     obs = jnp.ones((b, obs_dim))
     prev = jax.random.normal(jax.random.key(1), shape)
     key = jax.random.key(0)
-    flow = jax.jit(lambda p, o, k: sample_flow(field(p), o, jax.random.normal(k, shape), 5))
+    flow = jax.jit(lambda p, o, k: sample_flow(bind(apply, p), o, jax.random.normal(k, shape), 5))
     bases = []
     out = {}
     for name in methods:
@@ -81,7 +79,7 @@ def _time_shape(
             continue  # BID at a large batch is bid_samples x the batch: not a deployment shape
 
         def chunk(p, o, k, y, method=method):
-            return sample_chunk(method, field(p), o, k, y, d, s, 5, shape, bid_samples=32)
+            return sample_chunk(method, bind(apply, p), o, k, y, d, s, 5, shape, bid_samples=32)
 
         base, ms = _interleaved(flow, (params, obs, key), jax.jit(chunk), (params, obs, key, prev), repeats)
         out[name] = ms / base

@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
+from rtc.jax.times import TokenTimes
+from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind, dense
 from rtc.testing import perturb
 from rtc.training import (
     Dataset,
@@ -50,6 +51,47 @@ def test_per_token_time_equals_per_example_when_constant_and_matters_otherwise()
     per_token = jnp.broadcast_to(t[:, None], (4, 8)).at[:, :3].set(1.0)
     c = model(obs, x, per_token)
     assert float(jnp.max(jnp.abs(c - a))) > 1e-3
+
+
+def test_factored_times_equal_dense_times_in_outputs_and_gradients():
+    """TokenTimes condition once per distinct time; the outputs and the training gradients must
+    be the per-token path's, for per-example values, values shared by the batch, and K = 1."""
+    model = _perturbed()
+    obs, x = jax.random.normal(jax.random.key(0), (4, 5)), jax.random.normal(jax.random.key(1), (4, 8, 3))
+    index = (jnp.arange(8)[None, :] < jnp.array([[0], [2], [5], [8]])).astype(jnp.int32)
+    cases = [
+        TokenTimes(jnp.array([[0.1, 1.0], [0.4, 1.0], [0.7, 1.0], [0.9, 1.0]]), index),  # per example
+        TokenTimes(jnp.array([[0.3, 1.0]]), index),  # shared by the batch
+        TokenTimes(jnp.array([[0.3]]), jnp.zeros((1, 8), jnp.int32)),  # one time for everything
+        TokenTimes(jnp.array([[0.2, 0.5, 0.8]]), jnp.tile(jnp.array([0, 1, 2, 2, 1, 0, 0, 2]), (4, 1))),  # K = 3
+    ]
+    graphdef, params = nnx.split(model)
+    for times in cases:
+        np.testing.assert_allclose(model(obs, x, times), model(obs, x, times.dense(4)), atol=1e-5)
+
+        def loss(p, t):
+            return jnp.sum(nnx.merge(graphdef, p)(obs, x, t) ** 2)
+
+        grads = jax.grad(loss)(params, times), jax.grad(loss)(params, times.dense(4))
+        for g_factored, g_dense in zip(jax.tree.leaves(grads[0]), jax.tree.leaves(grads[1]), strict=True):
+            np.testing.assert_allclose(g_factored, g_dense, atol=1e-4, rtol=1e-4)
+
+
+def test_split_input_projection_equals_projecting_the_concatenated_token():
+    model = _perturbed()
+    obs, x = jax.random.normal(jax.random.key(0), (4, 5)), jax.random.normal(jax.random.key(1), (4, 8, 3))
+    tokens = jnp.concatenate([x, jnp.broadcast_to(obs[:, None], (4, 8, 5))], -1)
+    np.testing.assert_allclose(model.embed(obs, x), dense(model.in_proj, tokens), atol=1e-5)
+
+
+def test_bound_fields_accept_factored_times_only_for_flow_models():
+    from rtc.diffusion import NoiseSchedule
+
+    model = _perturbed()
+    apply, params = as_velocity_fn(model)
+    assert model.accepts_token_times and bind(apply, params).accepts_token_times
+    apply_diffusion, _ = as_velocity_fn(model, NoiseSchedule.from_betas("squaredcos_cap_v2", 100))
+    assert not getattr(bind(apply_diffusion, params), "accepts_token_times", False)
 
 
 def test_fresh_model_blocks_start_as_identity():

@@ -6,9 +6,15 @@ zero-initialised gate from the time embedding, so each block starts as the ident
 paper:
 
 - the flow time may be per token (``t`` of shape ``[batch]`` or ``[batch, horizon]``), which is
-  what training-time RTC needs (clean prefix tokens at t = 1, the rest noisy);
+  what training-time RTC needs (clean prefix tokens at t = 1, the rest noisy), or a factored
+  ``TokenTimes`` (``rtc.jax.times``): the time MLP and every adaLN projection then run
+  once per distinct time, not once per token, and the result is gathered onto the tokens
+  (training-time RTC's two times per example cost what one does);
 - every dense layer runs on a 2-D ``[rows, features]`` view: XLA's CPU gradients of 3-D batched
   matmuls are about 2x slower;
+- the input projection of a token ``[action, obs]`` is split into its action and observation parts,
+  the latter computed once per example (the same weights, so old checkpoints load unchanged): with
+  the Kinetix levels' 679-D observations it was most of the first layer's cost, per token;
 - the observation is standardised inside the model by statistics of the training data
   (``ObsNorm`` variables, not trained, saved with the checkpoint), so every consumer (the sweep,
   the runtime, the server) feeds raw observations and none can forget the normalisation.
@@ -27,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from rtc.diffusion import DiffusionSpec, NoiseSchedule
+from rtc.jax.times import TokenTimes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +63,20 @@ def _modulate(x: jax.Array, scale: jax.Array, shift: jax.Array) -> jax.Array:
     return x * (1 + scale) + shift
 
 
+def _condition(layer: nnx.Linear, cond: jax.Array, index: jax.Array | None) -> jax.Array:
+    """``layer`` on the time features ``cond [batch or 1, K, channel]``, then onto the tokens:
+    gathered by ``index [batch, horizon]`` when given, else broadcast (K = 1) or per token (K = H)."""
+    out = dense(layer, cond)
+    if index is None:
+        return out
+    # a chain of selects, not a gather: XLA fuses it into the modulation that reads it, where a
+    # gather would write [batch, horizon, 6 channel] to memory per block (K is small: 2 for RTC)
+    picked = out[:, :1]
+    for k in range(1, out.shape[1]):
+        picked = jnp.where(index[..., None] == k, out[:, k : k + 1], picked)
+    return picked
+
+
 class MixerBlock(nnx.Module):
     def __init__(self, cfg: MixerConfig, *, rngs: nnx.Rngs) -> None:
         c, h = cfg.channel_dim, cfg.horizon
@@ -68,9 +89,9 @@ class MixerBlock(nnx.Module):
         zeros = nnx.initializers.zeros_init()
         self.ada = nnx.Linear(c, 6 * c, kernel_init=zeros, bias_init=zeros, rngs=rngs)
 
-    def __call__(self, x: jax.Array, cond: jax.Array) -> jax.Array:
-        """``x``: ``[batch, horizon, channel]``; ``cond``: ``[batch, horizon or 1, channel]``."""
-        s1, b1, g1, s2, b2, g2 = jnp.split(dense(self.ada, cond), 6, axis=-1)
+    def __call__(self, x: jax.Array, cond: jax.Array, index: jax.Array | None = None) -> jax.Array:
+        """``x``: ``[batch, horizon, channel]``; ``cond``: ``[batch, K, channel]``, see ``_condition``."""
+        s1, b1, g1, s2, b2, g2 = jnp.split(_condition(self.ada, cond, index), 6, axis=-1)
         y = _modulate(self.norm1(x), s1, b1).transpose(0, 2, 1)  # [B, C, H]: mix over tokens
         y = dense(self.token_out, nnx.gelu(dense(self.token_in, y))).transpose(0, 2, 1)
         x = x + g1 * y
@@ -84,7 +105,9 @@ class ObsNorm(nnx.Variable):
 
 
 class FlowMixer(nnx.Module):
-    """Velocity field ``v(obs [B, O], x_t [B, H, A], t [B] or [B, H]) -> [B, H, A]``."""
+    """Velocity field ``v(obs [B, O], x_t [B, H, A], t [B], [B, H] or TokenTimes) -> [B, H, A]``."""
+
+    accepts_token_times = True  # the samplers hand it factored times (rtc.jax.times)
 
     def __init__(self, obs_dim: int, action_dim: int, cfg: MixerConfig = MixerConfig(), *, rngs: nnx.Rngs) -> None:
         c = cfg.channel_dim
@@ -111,23 +134,35 @@ class FlowMixer(nnx.Module):
         self.obs_mean.set_value(mean)
         self.obs_std.set_value(std)
 
+    def embed(self, obs: jax.Array, x_t: jax.Array) -> jax.Array:
+        """``in_proj`` of every token ``[action, obs]`` (``obs [B, O]`` standardised, ``x_t [B, H, A]``)
+        -> ``[B, H, C]``, split: the observation's part once per example, not per token, and RTC's
+        VJP (with respect to the actions) never touches the observation's columns."""
+        b, h, a = x_t.shape
+        kernel, bias = self.in_proj.kernel[...], self.in_proj.bias[...]
+        from_obs = obs @ kernel[a:] + bias  # [B, C]
+        return (x_t.reshape(b * h, a) @ kernel[:a]).reshape(b, h, -1) + from_obs[:, None]
+
     def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
         b, h, a = x_t.shape
         if (h, a) != (self.cfg.horizon, self.action_dim):
             raise ValueError(f"x_t must be [batch, {self.cfg.horizon}, {self.action_dim}], got {x_t.shape}")
         if obs.shape != (b, self.obs_dim):
             raise ValueError(f"obs must be [batch={b}, obs_dim={self.obs_dim}], got {obs.shape}")
-        # Per-example time: condition once per example ([B, 1, C]) and broadcast over tokens, 8x
-        # cheaper than per token for the time MLP and every adaLN projection; same outputs.
-        t = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))).astype(jnp.float32)
-        cond = time_embedding(t, self.cfg.channel_dim)
+        # Condition once per distinct time ([B, K, C]) and put it on the tokens afterwards: per
+        # example (K = 1) is 8x cheaper than per token for the time MLP and every adaLN projection.
+        if isinstance(t, TokenTimes):  # values [B or 1, K]: a time shared by the batch is conditioned once
+            values = t.values
+            index = None if values.shape[1] == 1 else jnp.broadcast_to(t.index, (b, h))
+        else:
+            values, index = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))), None
+        cond = time_embedding(values.astype(jnp.float32), self.cfg.channel_dim)
         cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
         obs = (obs.astype(jnp.float32) - self.obs_mean[...]) / self.obs_std[...]
-        tokens = jnp.concatenate([x_t.astype(jnp.float32), jnp.broadcast_to(obs[:, None], (b, h, self.obs_dim))], -1)
-        x = dense(self.in_proj, tokens)
+        x = self.embed(obs, x_t.astype(jnp.float32))
         for block in self.blocks:
-            x = block(x, cond)
-        scale, shift = jnp.split(dense(self.final_ada, cond), 2, axis=-1)
+            x = block(x, cond, index)
+        scale, shift = jnp.split(_condition(self.final_ada, cond, index), 2, axis=-1)
         return dense(self.out_proj, _modulate(self.final_norm(x), scale, shift)).astype(x_t.dtype)
 
 
@@ -165,4 +200,17 @@ def as_velocity_fn(
     def apply(p: Any, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
         return policy_velocity(nnx.merge(graphdef, p), schedule)(obs, x_t, t)
 
+    apply.accepts_token_times = schedule is None  # type: ignore[attr-defined]  # see ``bind``
     return apply, params
+
+
+def bind(apply: Callable[..., jax.Array], params: Any) -> Callable[..., jax.Array]:
+    """The field ``v(obs, x_t, t)`` of ``apply`` (from ``as_velocity_fn``) at ``params``. It keeps
+    ``apply``'s ``accepts_token_times`` mark (a flow-matching Mixer's: training-time RTC then
+    conditions once per distinct time; a diffusion policy's conversion takes dense times only)."""
+    from rtc.jax.times import with_token_times
+
+    def field(obs: Any, x_t: jax.Array, t: Any) -> jax.Array:
+        return apply(params, obs, x_t, t)
+
+    return with_token_times(field) if getattr(apply, "accepts_token_times", False) else field

@@ -33,6 +33,7 @@ from jax.sharding import Mesh
 from rtc.jax import sample_chunk, sample_flow
 from rtc.methods import get_method
 from rtc.metrics import Smoothness
+from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task
 
@@ -169,7 +170,7 @@ def make_rollout_fn(
     ) -> jax.Array:
         return sample_chunk(
             spec,
-            lambda o, x, t: apply(params, o, x, t),
+            bind(apply, params),
             obs,
             key,
             prev,
@@ -180,7 +181,7 @@ def make_rollout_fn(
             max_guidance_weight=beta,
             bid_samples=bid_samples,
             bid_mode_size=bid_mode_size,
-            weak_velocity_fn=lambda o, x, t: apply(weak, o, x, t),
+            weak_velocity_fn=bind(apply, weak),
         )
 
     def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
@@ -191,7 +192,7 @@ def make_rollout_fn(
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
         first = sample_flow(
-            lambda o, x, t: apply(params, o, x, t),
+            bind(apply, params),
             obs,
             jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)),
             num_steps,

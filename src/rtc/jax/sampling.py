@@ -3,7 +3,9 @@
 Time convention everywhere: tau = 0 is noise, tau = 1 is data, Euler steps of 1/n at
 tau = 0, 1/n, ..., (n-1)/n. A velocity field is any callable ``velocity_fn(obs, x_t, t) -> v``:
 ``obs`` a pytree batched on axis 0, ``x_t`` and ``v`` ``[batch, horizon, action_dim]``, ``t``
-``[batch]`` (float32). Batch elements must be independent (no batch-norm across the batch): the
+``[batch]`` (float32), or a ``rtc.jax.times.TokenTimes`` for a field that declares
+``accepts_token_times`` (the Mixer: its time conditioning then runs once per step, not once per
+example). Batch elements must be independent (no batch-norm across the batch): the
 guidance VJP is taken over the whole batch at once, which equals the per-example VJP exactly then.
 
 All samplers are pure and ``jax.jit``-able; ``inference_delay``, ``execution_horizon``,
@@ -19,6 +21,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from rtc.jax.times import accepts_token_times, shared_time
 from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
 from rtc.methods import Jacobian, check_jacobian
 from rtc.validation import (
@@ -35,8 +38,12 @@ EulerUpdate = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) -> jax.Array:
-    """Call the field at a scalar flow time, broadcast to ``t: [batch]``, and check its output."""
-    t = jnp.full((x.shape[0],), tau, dtype=jnp.float32)
+    """Call the field at a scalar flow time, broadcast to ``t: [batch]`` (or, for a field that
+    accepts them, one ``TokenTimes`` value shared by the batch: ``rtc.jax.times``), and check its output."""
+    if accepts_token_times(velocity_fn):
+        t = shared_time(tau, x.shape[1])
+    else:
+        t = jnp.full((x.shape[0],), tau, dtype=jnp.float32)
     v = velocity_fn(obs, x, t)
     if tuple(v.shape) != tuple(x.shape):
         raise ValueError(

@@ -6,6 +6,10 @@ ground truth at flow time 1 (clean), the rest follow the usual path; the loss co
 tokens only. Inference: at every Euler step the first d tokens are the committed actions at time 1.
 Only a hard prefix is conditioned; the later overlap is free. The model must accept a per-token flow
 time ``t: [batch, horizon]`` (``rtc.models.FlowMixer`` does).
+
+A per-token time here takes two values per example (1 on the prefix, tau elsewhere): a field
+that accepts ``rtc.jax.times.TokenTimes`` gets them factored (the loss and the sampler alike), so
+it can condition once per distinct time, not once per token.
 """
 
 from __future__ import annotations
@@ -16,9 +20,19 @@ import jax
 import jax.numpy as jnp
 
 from rtc.jax.sampling import VelocityFn, integrate
+from rtc.jax.times import TokenTimes, times_for
 from rtc.validation import check_chunk_ndim, check_num_steps, check_shape, concrete_int
 
 DelayWeighting = Literal["uniform", "exp"]
+
+
+def prefix_times(prefix: jax.Array, tau: jax.Array) -> TokenTimes:
+    """Time 1 on the ``prefix`` tokens (``[batch, horizon]`` bool), ``tau`` on the rest:
+    ``values = [tau, 1]``, ``index = prefix``. A scalar ``tau`` (sampling: one flow time for the
+    whole batch) gives ``values [1, 2]``, shared by the batch; a ``[batch]`` one (training),
+    ``values [batch, 2]``."""
+    tau = jnp.asarray(tau, jnp.float32).reshape(-1)
+    return TokenTimes(jnp.stack([tau, jnp.ones_like(tau)], axis=1), prefix.astype(jnp.int32))
 
 
 def delay_probabilities(max_delay: int, weighting: DelayWeighting = "exp") -> jax.Array:
@@ -49,10 +63,11 @@ def training_time_loss(
     b, h, _ = actions.shape
     delays = jax.random.choice(k_d, max_delay + 1, (b,), p=delay_probabilities(max_delay, weighting))
     prefix = prefix_mask(delays, h)
-    t = jnp.where(prefix, 1.0, jax.random.uniform(k_t, (b,))[:, None])  # [B, H]
+    times = prefix_times(prefix, jax.random.uniform(k_t, (b,)))
+    t = times.dense(b)  # [B, H]
     noise = jax.random.normal(k_n, actions.shape)
     x_t = (1 - t[..., None]) * noise + t[..., None] * actions
-    err = (velocity_fn(obs, x_t, t) - (actions - noise)) ** 2
+    err = (velocity_fn(obs, x_t, times_for(velocity_fn, times, b)) - (actions - noise)) ** 2
     free = (~prefix)[..., None]
     return jnp.sum(err * free) / jnp.maximum(jnp.sum(free) * actions.shape[-1], 1.0)
 
@@ -84,8 +99,8 @@ def sample_training_time(
 
     def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
         x = clamp(x)
-        t = jnp.where(prefix, 1.0, tau) * jnp.ones((x.shape[0], 1))
-        v = velocity_fn(obs, x, t)
+        times = prefix_times(prefix, tau)  # values [1, 2], index [1 or B, H]
+        v = velocity_fn(obs, x, times_for(velocity_fn, times, x.shape[0]))
         if tuple(v.shape) != tuple(x.shape):
             raise ValueError(f"velocity_fn must return an array shaped like x_t {tuple(x.shape)}, got {tuple(v.shape)}")
         return x + dt * v.astype(x.dtype)
