@@ -156,6 +156,11 @@ class FlowMixer(nnx.Module):
             index = None if values.shape[1] == 1 else jnp.broadcast_to(t.index, (b, h))
         else:
             values, index = (t[:, None] if t.ndim == 1 else jnp.broadcast_to(t, (b, h))), None
+        if values.shape == (1, 1):
+            # One time in all: XLA's CPU compiler turns one-row matmuls into vector dots fused into
+            # their consumers, where they run as slow loops; two equal rows keep them matmuls
+            # (benchmarks/sampler_latency.py: plain sampling at batch 1 ~1.4x faster).
+            values, index = jnp.concatenate([values, values], axis=1), jnp.zeros((b, h), jnp.int32)
         cond = time_embedding(values.astype(jnp.float32), self.cfg.channel_dim)
         cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
         obs = (obs.astype(jnp.float32) - self.obs_mean[...]) / self.obs_std[...]
