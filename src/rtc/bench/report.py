@@ -20,6 +20,8 @@ from rtc.bench.sweep import read_rows
 from rtc.plotting import pyplot, save
 
 DEFAULT_BETA = 5.0
+# one colour per registered method (a test checks that none is missing or shared), so a figure
+# with many methods never gives two of them matplotlib's same default colour
 COLORS = {
     "rtc": "tab:red",
     "naive": "tab:orange",
@@ -33,6 +35,8 @@ COLORS = {
     "ones": "tab:green",
     "inpaint": "magenta",
     "training_time": "black",
+    "rtc_identity": "darkred",
+    "rtc_first2": "salmon",
 }
 
 
