@@ -8,7 +8,7 @@ paper:
 - the flow time may be per token (``t`` of shape ``[batch]`` or ``[batch, horizon]``), which is
   what training-time RTC needs (clean prefix tokens at t = 1, the rest noisy), or a factored
   ``TokenTimes`` (``rtc.jax.times``): the time MLP and every adaLN projection then run
-  once per distinct time, not once per token, and the result is gathered onto the tokens
+  once per distinct time, not once per token, and the result is selected onto the tokens
   (training-time RTC's two times per example cost what one does);
 - every dense layer runs on a 2-D ``[rows, features]`` view: XLA's CPU gradients of 3-D batched
   matmuls are about 2x slower;
@@ -65,7 +65,7 @@ def _modulate(x: jax.Array, scale: jax.Array, shift: jax.Array) -> jax.Array:
 
 def _condition(layer: nnx.Linear, cond: jax.Array, index: jax.Array | None) -> jax.Array:
     """``layer`` on the time features ``cond [batch or 1, K, channel]``, then onto the tokens:
-    gathered by ``index [batch, horizon]`` when given, else broadcast (K = 1) or per token (K = H)."""
+    selected by ``index [batch, horizon]`` when given, else broadcast (K = 1) or per token (K = H)."""
     out = dense(layer, cond)
     if index is None:
         return out
