@@ -44,7 +44,9 @@ SCRIPT = textwrap.dedent(
         assert len(split.success.sharding.device_set) == 2, split.success.sharding  # it did split
         np.testing.assert_array_equal(split.success, one.success)
         np.testing.assert_array_equal(split.elapsed, one.elapsed)
-        np.testing.assert_allclose(split.jump_mean, one.jump_mean, atol=1e-4)
+        # a float diagnostic summed over a rollout (values ~50): XLA picks other matmul kernels for 4
+        # rows per device than for 8, so it agrees to float32 rounding (relative), not bit for bit
+        np.testing.assert_allclose(split.jump_mean, one.jump_mean, rtol=1e-5, atol=1e-4)
     cfg = PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 6, minibatches=2, width=16)
     whole = train_experts(Reach(), cfg, progress=False)
     split = train_experts(Reach(), cfg, progress=False, mesh=batch_mesh("seeds", 2))
