@@ -37,7 +37,7 @@ def guided_methods() -> list[str]:
     return [m for m in POLICY_METHODS if get_method(m).uses_prev_chunk and not get_method(m).weak_policy]
 
 
-def _interleaved(base, base_args, fn, fn_args, repeats: int) -> tuple[float, float]:
+def interleaved_ms(base, base_args, fn, fn_args, repeats: int) -> tuple[float, float]:
     """Median ms of ``base`` and of ``fn``, timed alternately (A, B, A, B, ...), so that a load
     change on a shared machine hits both alike and their ratio stays meaningful."""
     import jax
@@ -81,7 +81,7 @@ def _time_shape(
         def chunk(p, o, k, y, method=method):
             return sample_chunk(method, bind(apply, p), o, k, y, d, s, 5, shape, bid_samples=32)
 
-        base, ms = _interleaved(flow, (params, obs, key), jax.jit(chunk), (params, obs, key, prev), repeats)
+        base, ms = interleaved_ms(flow, (params, obs, key), jax.jit(chunk), (params, obs, key, prev), repeats)
         out[name] = ms / base
         bases.append(base)
     out["flow"] = float(np.median(bases))

@@ -22,12 +22,12 @@ Targets (issue 18): ``rtc`` <= 1.6x at batch 1 and <= 2.1x at batch 2048; traini
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import flax.nnx as nnx
 import jax
 import numpy as np
+from guidance_frontier import interleaved_ms  # this folder: one timing helper for both scripts
 
 from rtc.jax import sample_flow, sample_rtc, sample_training_time
 from rtc.jax.reference import reference_sample_rtc
@@ -65,18 +65,7 @@ def cost(compiled) -> tuple[float, float]:
     return float(c.get("flops", 0.0)), float(c.get("bytes accessed", 0.0))
 
 
-def interleaved_ms(base, fn, args, repeats: int) -> tuple[float, float]:
-    """Median ms of ``base`` and ``fn``, timed alternately so a load change hits both alike."""
-    times: tuple[list[float], list[float]] = ([], [])
-    for _ in range(repeats):
-        for out, f in zip(times, (base, fn), strict=True):
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            out.append(time.perf_counter() - t0)
-    return float(np.median(times[0])) * 1e3, float(np.median(times[1])) * 1e3
-
-
-def bench(shape: str, batch: int, repeats: int) -> list[tuple[str, float, float, float]]:
+def bench(shape: str, batch: int, repeats: int) -> list[tuple[str, float, float, float, float]]:
     """``(name, ms, ratio to flow, flops ratio, bytes ratio)`` rows for one shape and batch."""
     h, a, obs_dim = SHAPES[shape]
     apply, params = as_velocity_fn(FlowMixer(obs_dim, a, MixerConfig(horizon=h), rngs=nnx.Rngs(0)))
@@ -89,13 +78,11 @@ def bench(shape: str, batch: int, repeats: int) -> list[tuple[str, float, float,
     )
     compiled = {k: jax.jit(f).lower(*args).compile() for k, f in samplers(apply, h).items()}
     base_cost = cost(compiled["flow"])
-    jax.block_until_ready(compiled["flow"](*args))
     rows, bases = [], []
     for name, fn in compiled.items():
         if name == "flow":
             continue
-        jax.block_until_ready(fn(*args))
-        base_ms, ms = interleaved_ms(compiled["flow"], fn, args, repeats)
+        base_ms, ms = interleaved_ms(compiled["flow"], args, fn, args, repeats)
         bases.append(base_ms)
         flops, nbytes = cost(fn)
         rows.append((name, ms, ms / base_ms, flops / base_cost[0], nbytes / base_cost[1]))
