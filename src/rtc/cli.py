@@ -40,6 +40,7 @@ class KinetixCommand:
     preset: str = "cpu"
     levels_dir: str | None = None
     retrain_experts: bool = False
+    outcomes: int = 0
 
 
 _HELP = {
@@ -52,6 +53,9 @@ _HELP = {
     "or object with the rtc.tasks.Task attributes)",
     "levels_dir": "folder with the paper's level files (or $RTC_KINETIX_LEVELS)",
     "retrain_experts": "run PPO even for levels whose expert ships with the package (rtc/kinetix/experts/)",
+    "outcomes": "survey: also run this many episodes per level of random actions and of PPO's policy, and say how "
+    "they end (solved / died / timed out, share of the way to the goal); 0 = skip (needs --levels-dir; the "
+    "engine compiles once, ~2 min, then ~10-30 s per level at 64)",
 }
 
 
@@ -102,9 +106,14 @@ def _kinetix(args: argparse.Namespace) -> None:
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
     out = Path(run.out)
     if args.stage == "survey":
-        from rtc.kinetix.survey import format_survey, survey_rows
+        from rtc.kinetix.survey import add_outcomes, format_survey, survey_rows
 
-        print(format_survey(survey_rows(preset, out)))
+        if cmd.outcomes < 0:
+            raise SystemExit(f"--outcomes must be >= 0 (episodes per level; 0 = skip), got {cmd.outcomes}")
+        rows = survey_rows(preset, out)
+        if cmd.outcomes:
+            add_outcomes(rows, preset, out, levels_dir(cmd.levels_dir), cmd.outcomes, progress=run.progress)
+        print(format_survey(rows))
         return
     if args.stage in ("train-expert", "ship-expert"):
         folder = levels_dir(cmd.levels_dir)

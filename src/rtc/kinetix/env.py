@@ -127,8 +127,13 @@ class KinetixTask:
         self.feature_dim = HISTORY * (self.obs_dim + self.action_dim)
 
     def reset(self, key: jax.Array) -> tuple[KinetixState, jax.Array]:
+        return self.reset_from(self.start, key)
+
+    def reset_from(self, start: Any, key: jax.Array) -> tuple[KinetixState, jax.Array]:
+        """``reset`` from another level's start state (every level shares the engine and shapes), so
+        one compiled function can serve all twelve with the start as an argument."""
         k_reset, k_expert = jax.random.split(key)
-        obs, env_state = self.env.reset_env(k_reset, self.params, override_reset_state=self.start)
+        obs, env_state = self.env.reset_env(k_reset, self.params, override_reset_state=start)
         expert = jax.random.randint(k_expert, (), 0, max(self.num_experts, 1))
         hist = jnp.tile(obs[None], (HISTORY, 1))
         state = KinetixState(env_state, hist, jnp.zeros((HISTORY, self.action_dim)), jnp.float32(-1.0), expert)

@@ -4,7 +4,8 @@ Stages and their caches (under ``out/``):
 1. experts: the shipped expert of the level (``rtc.kinetix.shipped``) when there is one for the
    preset's PPO config (``retrain`` skips it), else ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
    stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions); while
-   PPO runs, ``ppo-checkpoint.msgpack`` there (every 25 updates), from which a killed run resumes;
+   PPO runs, ``ppo-checkpoint.msgpack`` there (every 25 updates), from which a killed run resumes,
+   renamed ``ppo-final.msgpack`` when the run ends (its last parameters, for ``survey --outcomes``);
 2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
    hash includes the experts' hash;
 3. sweep: ``results-<preset>.csv``, appended cell by cell, then the same figures and summary as
@@ -111,6 +112,10 @@ def _hash(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
+CHECKPOINT = "ppo-checkpoint.msgpack"  # an unfinished run's state, every 25 updates
+FINAL = "ppo-final.msgpack"  # the same at the end of a run: its last (not best) parameters
+
+
 def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:
     """Where PPO's experts for ``level`` at ``preset`` are cached, and their fingerprint."""
     fingerprint = _hash({"level": level, "ppo": dataclasses.asdict(preset.ppo)})
@@ -151,7 +156,7 @@ def experts_for(
     else:
         t0 = time.perf_counter()
         folder.mkdir(parents=True, exist_ok=True)
-        checkpoint = folder / "ppo-checkpoint.msgpack"  # resumed if a run was killed; removed when done
+        checkpoint = folder / CHECKPOINT  # resumed if a run was killed; kept as FINAL when done
         if checkpoint.exists():
             log(f"[{level}] resuming PPO from {checkpoint}")
         mesh = batch_mesh("seeds", preset.ppo.seeds, devices, log)
@@ -173,7 +178,7 @@ def experts_for(
         if len(keep):
             params_path.write_bytes(serialization.to_bytes(params))
         meta_path.write_text(json.dumps(meta, indent=1))
-        checkpoint.unlink()
+        checkpoint.replace(folder / FINAL)  # the last parameters, which `survey --outcomes` runs
         rates = np.round(result.best_solve_rate, 3).tolist()
         log(
             f"[{level}] PPO: best training solve rate per seed {rates} after {meta['env_steps']:,} steps in "
