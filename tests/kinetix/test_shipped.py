@@ -122,7 +122,7 @@ def test_run_refuses_a_shipped_expert_on_an_edited_level(tmp_path):
 
 
 @needs_levels
-def test_ship_refuses_when_float16_changes_the_solve_rate(tmp_path, monkeypatch):
+def test_ship_refuses_when_float16_changes_the_solve_rate_or_the_expert_is_weak(tmp_path, monkeypatch):
     import rtc.kinetix.env
     import rtc.tasks.base
 
@@ -134,13 +134,15 @@ def test_ship_refuses_when_float16_changes_the_solve_rate(tmp_path, monkeypatch)
     one = init_params(jax.random.key(0), FakeTask.feature_dim, FakeTask.action_dim, SMOKE.ppo.width)
     (folder / "experts.msgpack").write_bytes(serialization.to_bytes(jax.tree.map(lambda p: p[None], one)))
 
-    rates = iter([0.5, 0.5, 0.5, 0.4])  # float32 then float16, twice
+    rates = iter([0.5, 0.5, 0.5, 0.4, 0.45, 0.45])  # float32 then float16, three times
     monkeypatch.setattr(rtc.tasks.base, "expert_solve_rate", lambda *a: next(rates))
     path = pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, log=print, folder=tmp_path / "x")
     written = json.loads(path.with_suffix(".json").read_text())
     assert written["mean_action_solve_rate"] == {"float32": 0.5, "float16": 0.5} and path.stat().st_size < 2_000_000
     with pytest.raises(ValueError, match="float16 changes"):
         pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, folder=tmp_path / "y")
+    with pytest.raises(ValueError, match=r"solves 0.450 of episodes, under the 0.5"):
+        pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, folder=tmp_path / "w")
     with pytest.raises(FileNotFoundError, match="train-expert"):
         pipeline.ship("catapult", SMOKE, LEVELS_DIR, tmp_path, folder=tmp_path / "z")
 

@@ -203,8 +203,9 @@ def ship(
     folder: Path = shipped.SHIPPED_DIR,
 ) -> Path:
     """Ship the experts PPO cached for ``level`` at ``preset``: measure the mean-action solve rate
-    in float32 and float16 on the same noise (``episodes`` each), refuse if float16 changes it by
-    more than ``shipped.FLOAT16_TOLERANCE``, and write the float16 expert into ``folder``."""
+    in float32 and float16 on the same noise (``episodes`` each), refuse if float32's is under
+    ``shipped.MIN_SOLVE_RATE`` or float16 changes it by more than ``shipped.FLOAT16_TOLERANCE``, and
+    write the float16 expert into ``folder``."""
     from rtc.kinetix.env import KinetixTask
     from rtc.tasks.base import expert_solve_rate
 
@@ -225,6 +226,11 @@ def ship(
     log(
         f"[{level}] mean-action solve rate over {episodes} episodes: float32 {rates['float32']:.3f}, float16 {rates['float16']:.3f}"
     )
+    if rates["float32"] < shipped.MIN_SOLVE_RATE:
+        raise ValueError(
+            f"{level}: the mean action solves {rates['float32']:.3f} of episodes, under the "
+            f"{shipped.MIN_SOLVE_RATE} an expert needs; not shipped (train longer or with more seeds)"
+        )
     if abs(rates["float16"] - rates["float32"]) > shipped.FLOAT16_TOLERANCE:
         raise ValueError(f"{level}: float16 changes the mean-action solve rate ({rates}); not shipped")
     kept = ("ppo", "best_solve_rate", "survivors", "updates", "env_steps", "stopped_early", "seconds", "versions")

@@ -28,6 +28,7 @@ from flax import serialization
 SHIPPED_DIR = Path(__file__).with_name("experts")
 MAX_BYTES = 2_000_000  # per level
 FLOAT16_TOLERANCE = 0.02  # largest change of the mean-action solve rate that float16 may cause
+MIN_SOLVE_RATE = 0.5  # an expert is shipped only if its mean action solves this often (float32)
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
