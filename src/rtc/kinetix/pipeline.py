@@ -188,9 +188,13 @@ def experts_for(
     n = len(meta["survivors"])
     if n == 0:
         return None, fingerprint, meta
+    return serialization.from_bytes(stacked_template(task, preset, n), params_path.read_bytes()), fingerprint, meta
+
+
+def stacked_template(task: Any, preset: KinetixPreset, n: int) -> Any:
+    """Zero PPO parameters for ``task``'s shapes stacked ``[n, ...]``: what saved experts restore into."""
     one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, preset.ppo.width)
-    template = jax.tree.map(lambda p: np.zeros((n, *p.shape), p.dtype), one)
-    return serialization.from_bytes(template, params_path.read_bytes()), fingerprint, meta
+    return jax.tree.map(lambda p: np.zeros((n, *p.shape), p.dtype), one)
 
 
 def ship(

@@ -27,7 +27,7 @@ from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.env import KinetixTask, load_level
 from rtc.kinetix.levels import LEVELS, level_path
 from rtc.kinetix.outcomes import EpisodeOutcomes
-from rtc.kinetix.pipeline import CHECKPOINT, FINAL, KinetixPreset, cache_folder
+from rtc.kinetix.pipeline import CHECKPOINT, FINAL, KinetixPreset, cache_folder, stacked_template
 from rtc.kinetix.ppo import ExpertResult, init_params
 
 
@@ -58,8 +58,8 @@ def survey_rows(preset: KinetixPreset, out_dir: Path, shipped_dir: Path = shippe
             result = ExpertResult(None, np.zeros(preset.ppo.seeds), history, returns)
             title = f"PPO on {level} ({preset.name} preset), in progress"
             row["curve"] = str(write_learning_curve(result, preset.ppo, folder, title)[1])
-        known = shipped.shipped_meta(level, shipped_dir)
-        if known is not None and known.get("trained_as") == fingerprint:
+        known = _shipped_for(level, fingerprint, shipped_dir)
+        if known is not None:
             row["mean_action"] = known["mean_action_solve_rate"]["float16"]
             row["state"] = "shipped"
             row |= {"updates": known["updates"], "best": max(known["best_solve_rate"])}
@@ -81,23 +81,27 @@ def policy_to_probe(
     best latest training solve rate; ``None`` if PPO never ran there. ``task``: any level's, for
     the parameter shapes."""
     folder, fingerprint = cache_folder(level, preset, out_dir)
-    known = shipped.shipped_meta(level, shipped_dir)
-    if known is not None and known.get("trained_as") == fingerprint:
+    if _shipped_for(level, fingerprint, shipped_dir) is not None:
         params = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)[0]
         return "shipped", _seed(params, 0)
-    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, preset.ppo.width)
     if (folder / "experts.msgpack").exists():
         survivors = json.loads((folder / "experts.json").read_text())["survivors"]
-        template = jax.tree.map(lambda p: np.zeros((len(survivors), *p.shape), p.dtype), one)
+        template = stacked_template(task, preset, len(survivors))
         return "best", _seed(serialization.from_bytes(template, (folder / "experts.msgpack").read_bytes()), 0)
     for name in (CHECKPOINT, FINAL):
         if (folder / name).exists():
             raw = serialization.msgpack_restore((folder / name).read_bytes())
-            template = jax.tree.map(lambda p: np.zeros((preset.ppo.seeds, *p.shape), p.dtype), one)
+            template = stacked_template(task, preset, preset.ppo.seeds)
             history = np.asarray(raw["history"], dtype=float).reshape(-1, preset.ppo.seeds)
             seed = int(np.argmax(np.nan_to_num(history[-1], nan=-1.0))) if len(history) else 0
             return "latest", _seed(serialization.from_state_dict(template, raw["params"]), seed)
     return None
+
+
+def _shipped_for(level: str, fingerprint: str, shipped_dir: Path) -> dict[str, Any] | None:
+    """The shipped expert's metadata if it was trained with this preset's PPO config (``fingerprint``)."""
+    known = shipped.shipped_meta(level, shipped_dir)
+    return known if known is not None and known.get("trained_as") == fingerprint else None
 
 
 def _seed(stacked: Any, seed: int) -> Any:
