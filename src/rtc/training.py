@@ -58,17 +58,27 @@ class Dataset:
 
 
 def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
-    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted."""
+    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted.
 
-    def episode(k: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-        k_reset, k_run = jax.random.split(k)
-        state, obs = task.reset(k_reset)
+    The episodes step together (``lax.scan`` over time, the task ``vmap``ped over episodes), so
+    once every one of them has ended the rest of the time limit is skipped behind a ``lax.cond``
+    (Kinetix episodes end after ~55 of 256 steps); a ``vmap`` over whole episodes would run every
+    step of every episode."""
 
-        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+    def run(keys: jax.Array) -> tuple[jax.Array, ...]:
+        split = jax.vmap(jax.random.split)(keys)  # [E, 2]
+        state, obs = jax.vmap(task.reset)(split[:, 0])
+        step_keys = jax.vmap(lambda k: jax.random.split(k, task.max_steps))(split[:, 1])  # [E, T]
+        n = keys.shape[0]
+
+        def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
             state, obs, done, success = carry
-            action = task.expert(kk, state)
-            new_state, new_obs, new_done, new_success = task.step(kk, state, action)
-            keep = lambda old, new: jnp.where(done, old, new)  # noqa: E731
+            action = jax.vmap(task.expert)(kk, state)
+            new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
+
+            def keep(old: jax.Array, new: jax.Array) -> jax.Array:
+                return jnp.where(done.reshape((n,) + (1,) * (new.ndim - 1)), old, new)
+
             carry = (
                 jax.tree.map(keep, state, new_state),
                 keep(obs, new_obs),
@@ -77,13 +87,19 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
             )
             return carry, (obs, action, ~done)
 
-        init = (state, obs, jnp.bool_(False), jnp.bool_(False))
-        (_, _, _, success), (obs_seq, act_seq, valid) = jax.lax.scan(
-            body, init, jax.random.split(k_run, task.max_steps)
-        )
+        def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+            _, obs, done, _ = carry
+            return carry, (obs, jnp.zeros((n, task.action_dim)), ~done)
+
+        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+            return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
+
+        init = (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool))
+        (_, _, _, success), trace = jax.lax.scan(body, init, jnp.swapaxes(step_keys, 0, 1))
+        obs_seq, act_seq, valid = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
         return obs_seq, act_seq, valid, success
 
-    return jax.jit(jax.vmap(episode))
+    return jax.jit(run)
 
 
 def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int | None = None) -> Dataset:

@@ -128,3 +128,44 @@ def test_accumulate_counts_only_running_rollouts():
     out = accumulate(stats, jnp.ones((2, 1)), jnp.int32(1), running, switched, jnp.array([0.5, 9.0]), jnp.float32(2))
     assert out.elapsed.tolist() == [3.0, 0.0] and out.pauses.tolist() == [2.0, 0.0]
     assert out.jump_max.tolist() == [0.5, 0.0] and out.jump_count.tolist() == [1.0, 0.0]
+
+
+class ShortEpisodes:
+    """Every episode ends by step 5 of 20 (on its own step 3, 4 or 5, drawn at reset); each call
+    of ``step`` is counted through a host callback, so a test can see whether the physics ran."""
+
+    name, obs_dim, action_dim, max_steps, action_noise = "short", TASK.obs_dim, TASK.action_dim, 20, 0.0
+
+    def __init__(self):
+        self.calls = 0
+
+    def _count(self, _):
+        self.calls += 1
+
+    def reset(self, key):
+        life = 3 + jax.random.randint(key, (), 0, 3)
+        return (jnp.int32(0), life), jnp.zeros(self.obs_dim)
+
+    def step(self, key, state, action):
+        jax.debug.callback(self._count, action)
+        t, life = state
+        t = t + 1
+        return (t, life), jnp.full(self.obs_dim, jnp.sum(action)), t >= life, action[0] > 0
+
+    def expert(self, key, state):
+        return jnp.zeros(self.action_dim)
+
+
+def test_engine_skips_the_steps_after_every_rollout_has_ended(policy):
+    apply, params = policy
+    results, calls = {}, {}
+    for skip in (True, False):
+        task = ShortEpisodes()
+        fn = make_rollout_fn(task, apply, "rtc", H, task.action_dim, 4, skip_finished=skip)
+        results[skip] = jax.block_until_ready(fn(params, params, jax.random.key(3), 1, 2, 5.0, 5))
+        calls[skip] = task.calls
+    for name, value in results[True]._asdict().items():
+        np.testing.assert_array_equal(value, getattr(results[False], name), err_msg=name)
+    per_step = calls[False] / ShortEpisodes.max_steps
+    assert per_step >= 1
+    assert calls[True] == per_step * int(np.max(results[True].elapsed)) < calls[False]

@@ -157,3 +157,12 @@ def test_the_shipped_experts_match_the_papers_level_files():
         assert meta["ppo"] == dataclasses.asdict(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
         n, _, width = params["actor"][0]["w"].shape  # [seeds, features, width]
         assert n == len(meta["survivors"]) and width == meta["ppo"]["width"]
+
+
+def test_the_cpu_presets_default_levels_are_the_shipped_ones():
+    """``rtc kinetix run --preset cpu`` with no --levels must not start hours of PPO on a fresh clone."""
+    cpu = pipeline.PRESETS["cpu"]
+    for level in cpu.levels:
+        meta = shipped.shipped_meta(level)
+        assert meta is not None, f"{level} has no shipped expert"
+        assert meta["ppo"] == dataclasses.asdict(cpu.ppo)

@@ -70,3 +70,45 @@ def test_collect_builds_chunks_from_the_next_actions():
 def test_unknown_task():
     with pytest.raises(ValueError, match="task must be one of"):
         get_task("pong")
+
+
+def _one_episode(task, key, replan_every=1):
+    """The reference: one episode stepped in Python, with the keys ``collect`` and
+    ``expert_solve_rate`` give it (``split(key)``: reset, then one key per step). Returns
+    ``(obs, actions, success)`` of its steps up to and including the one that ended it."""
+    k_reset, k_run = jax.random.split(key)
+    state, obs = task.reset(k_reset)
+    clean, observed, actions, plan = noise_free(task), [], [], None
+    for i, k in enumerate(jax.random.split(k_run, task.max_steps)):
+        if i % replan_every == 0:  # the expert plans on a noise-free copy of the world
+            s, plan = state, []
+            for kp in jax.random.split(jax.random.key(0), replan_every):
+                plan.append(task.expert(kp, s))
+                s = clean.step(kp, s, plan[-1])[0]
+        action = task.expert(k, state) if replan_every == 1 else plan[i % replan_every]
+        observed.append(obs)
+        actions.append(action)
+        state, obs, done, success = task.step(k, state, action)
+        if done:
+            return np.stack(observed), np.stack(actions), bool(success)
+    return np.stack(observed), np.stack(actions), False
+
+
+@pytest.mark.parametrize("name", ["catch", "obstacle"])
+def test_collect_and_expert_solve_rate_match_episodes_stepped_one_by_one(name):
+    """The batched rollouts (all episodes step together; the steps after the last one ended are
+    skipped) give every episode exactly what stepping it alone gives."""
+    task = dataclasses.replace(get_task(name), action_noise=0.3)  # some episodes fail, lengths differ
+    key = jax.random.key(5)
+    data = collect(task, key, horizon=4, transitions=1, round_episodes=6)
+    episodes = [_one_episode(task, k) for k in jax.random.split(jax.random.fold_in(key, 0), 6)]
+    lengths = [len(obs) for obs, _, _ in episodes]
+    assert len(set(lengths)) > 1 and max(lengths) < task.max_steps  # the skip is exercised
+    for e, (obs, actions, _) in enumerate(episodes):
+        rows = data.episode == e
+        np.testing.assert_allclose(data.obs[rows], obs, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(data.chunks[rows][:, 0], actions, rtol=1e-5, atol=1e-6)
+    assert data.expert_success == pytest.approx(np.mean([ok for *_, ok in episodes]))
+    for replan_every in (1, 3):
+        reference = [_one_episode(task, k, replan_every)[2] for k in jax.random.split(key, 6)]
+        assert expert_solve_rate(task, key, 6, replan_every) == pytest.approx(np.mean(reference))

@@ -4,8 +4,9 @@ One jitted function per (task, method) runs ``num_rollouts`` episodes at once: `
 control steps, the task ``vmap``ped over rollouts, the policy batched over rollouts. All timing
 (when an inference starts, when its chunk lands) is shared by the rollouts, so it is computed on
 unbatched scalars and the inference sits behind a real ``lax.cond``: it runs only at the steps
-where it starts. ``d``, ``s``, beta and the number of flow steps are traced: a sweep compiles once
-per method, not once per cell.
+where it starts; once every rollout has ended, a second one skips the rest of the episode. ``d``,
+``s``, beta and the number of flow steps are traced: a sweep compiles once per method, not once
+per cell.
 
 The protocol is the runtime's (``rtc.runtime.simulate`` gives the same executed actions on the same
 keys: tested on every method): the first chunk is computed at step 0 with no delay; then an
@@ -154,12 +155,15 @@ def make_rollout_fn(
     ensemble_decay: float = 0.01,
     record_actions: bool = False,
     mesh: Mesh | None = None,
+    skip_finished: bool = True,
 ) -> Callable[..., Any]:
     """``fn(params, weak_params, key, d, s, beta, num_steps) -> RolloutStats`` (jitted); with
     ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])`` instead.
 
     ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
-    scalars stay replicated."""
+    scalars stay replicated. ``skip_finished``: once every rollout has ended, skip the model and
+    the physics for the remaining steps (the same statistics; ``False`` only to measure it,
+    ``benchmarks/engine_skip_finished.py``)."""
     spec = get_method(method)
     check_divisible("num_rollouts", num_rollouts, mesh)
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
@@ -230,9 +234,8 @@ def make_rollout_fn(
             )
             return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new)))
 
-        def step(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+        def act(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
             inferring = (t >= second) & ((t - second) % every == 0)
-            # once every rollout has ended nothing can change a statistic: skip the model
             c = jax.lax.cond(inferring & ~jnp.all(c.world.done), infer, lambda c_, _t: c_, c, t)
             sched, world = c.schedule, c.world
             offset = t - sched.starts  # [K]
@@ -265,6 +268,15 @@ def make_rollout_fn(
             stats = accumulate(c.stats, action, t, running, switched, jump, pause)
             c = Carry(sched._replace(shown=shown), world, stats)
             return split(c), (action, running) if record_actions else None
+
+        def idle(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+            return c, (c.world.last, ~c.world.done) if record_actions else None
+
+        def step(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+            # Once every rollout has ended no step can change a statistic: skip the model and the
+            # physics. Episodes end long before the time limit on most tasks (Kinetix: ~55 of 256
+            # steps), so this is most of a sweep's time; the results are the same.
+            return jax.lax.cond(skip_finished & jnp.all(c.world.done), idle, act, c, t)
 
         c, trace = jax.lax.scan(step, split(carry), jnp.arange(task.max_steps))
         smooth, st = c.stats.smooth.result(xp=jnp), c.stats

@@ -72,7 +72,8 @@ PRESETS = {
         # held 0.9 for 20 updates), 128k expert transitions; two levels at once on 2 cores.
         KinetixPreset(
             "cpu",
-            ("catapult", "hard_lunar_lander"),  # both reach an expert at this scale (README)
+            # the levels with a shipped expert of this preset (README's survey): no PPO stage
+            ("hard_lunar_lander", "chain_lander", "h17_unicycle", "mjc_half_cheetah"),
             PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",

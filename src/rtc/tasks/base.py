@@ -73,21 +73,28 @@ def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: i
 
         return jax.lax.scan(body, state, jax.random.split(jax.random.key(0), replan_every))[1]
 
-    def episode(k: jax.Array) -> jax.Array:
-        k0, k1 = jax.random.split(k)
-        state, _ = task.reset(k0)
+    def run(keys: jax.Array) -> jax.Array:
+        # The episodes step together (scan over time, the task vmapped over episodes), so both
+        # conds are real: the plan runs only every ``replan_every`` steps, and once every
+        # episode has ended the rest of the time limit is skipped.
+        split = jax.vmap(jax.random.split)(keys)  # [E, 2]
+        state, _ = jax.vmap(task.reset)(split[:, 0])
+        step_keys = jax.vmap(lambda k: jax.random.split(k, task.max_steps))(split[:, 1])  # [E, T]
+        n = keys.shape[0]
 
-        def body(c: Any, inp: tuple[jax.Array, jax.Array]) -> tuple[Any, None]:
+        def act(c: Any, inp: tuple[jax.Array, jax.Array]) -> Any:
             s, done, succ, acts = c
             kk, i = inp
-            acts = jax.lax.cond(i % replan_every == 0, lambda: plan(s), lambda: acts)
-            s2, _, d2, ok = task.step(kk, s, acts[i % replan_every])
-            s = jax.tree.map(lambda x, y: jnp.where(done, x, y), s, s2)
-            return (s, done | d2, succ | (ok & ~done), acts), None
+            acts = jax.lax.cond(i % replan_every == 0, lambda: jax.vmap(plan)(s), lambda: acts)
+            s2, _, d2, ok = jax.vmap(task.step)(kk, s, acts[:, i % replan_every])
+            s = jax.tree.map(lambda x, y: jnp.where(done.reshape((n,) + (1,) * (y.ndim - 1)), x, y), s, s2)
+            return s, done | d2, succ | (ok & ~done), acts
 
-        init = (state, jnp.bool_(False), jnp.bool_(False), jnp.zeros((replan_every, task.action_dim)))
-        steps = (jax.random.split(k1, task.max_steps), jnp.arange(task.max_steps))
-        (_, _, succ, _), _ = jax.lax.scan(body, init, steps)
+        def body(c: Any, inp: tuple[jax.Array, jax.Array]) -> tuple[Any, None]:
+            return jax.lax.cond(jnp.all(c[1]), lambda c_, _i: c_, act, c, inp), None
+
+        init = (state, jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.zeros((n, replan_every, task.action_dim)))
+        (_, _, succ, _), _ = jax.lax.scan(body, init, (jnp.swapaxes(step_keys, 0, 1), jnp.arange(task.max_steps)))
         return succ
 
-    return float(jnp.mean(jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))))
+    return float(jnp.mean(jax.jit(run)(jax.random.split(key, episodes))))
