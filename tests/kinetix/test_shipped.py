@@ -163,6 +163,4 @@ def test_the_cpu_presets_default_levels_are_the_shipped_ones():
     """``rtc kinetix run --preset cpu`` with no --levels must not start hours of PPO on a fresh clone."""
     cpu = pipeline.PRESETS["cpu"]
     for level in cpu.levels:
-        meta = shipped.shipped_meta(level)
-        assert meta is not None, f"{level} has no shipped expert"
-        assert meta["ppo"] == dataclasses.asdict(cpu.ppo)
+        assert shipped.shipped_for(level, dataclasses.asdict(cpu.ppo)) is not None, f"{level}: no shipped expert"

@@ -27,11 +27,10 @@ def test_survey_of_finished_unfinished_and_shipped_runs(tmp_path):
     history = np.array([[0.0, np.nan], [0.25, 0.1], [0.125, 0.0]])
     raw = {"update": 3, "history": history, "returns": np.zeros((3, 2))}
     (running / "ppo-checkpoint.msgpack").write_bytes(serialization.msgpack_serialize(raw))
-    _, fingerprint = pipeline.cache_folder("car_launch", SMOKE, tmp_path)
     ships = tmp_path / "experts"
     ships.mkdir()
     known = {
-        "trained_as": fingerprint,
+        "ppo": dataclasses.asdict(SMOKE.ppo),
         "mean_action_solve_rate": {"float16": 0.75},
         "updates": 9,
         "best_solve_rate": [0.9],

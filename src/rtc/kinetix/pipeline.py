@@ -140,8 +140,8 @@ def experts_for(
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
-    known = None if retrain else shipped.shipped_meta(level, shipped_dir)
-    if known is not None and known["ppo"] == dataclasses.asdict(preset.ppo):
+    known = None if retrain else shipped.shipped_for(level, dataclasses.asdict(preset.ppo), shipped_dir)
+    if known is not None:
         params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
         log(
             f"[{level}] using the shipped expert ({len(meta['survivors'])} seed(s), {meta['env_steps']:,} PPO steps, "

@@ -86,6 +86,13 @@ def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | Non
     return json.loads(meta_path.read_text()) if meta_path.exists() else None
 
 
+def shipped_for(level: str, ppo: dict[str, Any], folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
+    """The shipped expert's metadata if one exists for ``level`` and was trained with this PPO
+    config (``dataclasses.asdict`` of it); ``None`` means: train (or read PPO's cache) instead."""
+    known = shipped_meta(level, folder)
+    return known if known is not None and known.get("ppo") == ppo else None
+
+
 def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tuple[dict[str, Any], dict[str, Any]]:
     """``(float32 params, meta)`` of the shipped expert; a level file other than the one it was
     trained on (by sha256) or a damaged parameter file is refused."""

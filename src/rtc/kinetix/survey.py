@@ -13,6 +13,7 @@ latest parameters), all in one compilation of the engine.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,7 @@ def survey_rows(preset: KinetixPreset, out_dir: Path, shipped_dir: Path = shippe
     per_update = preset.ppo.num_envs * preset.ppo.rollout_steps
     rows = []
     for level in LEVELS:
-        folder, fingerprint = cache_folder(level, preset, out_dir)
+        folder = cache_folder(level, preset, out_dir)[0]
         row: dict[str, Any] = {"level": level, "state": "not tried", "updates": 0, "best": None, "last": None}
         meta_path, checkpoint = folder / "experts.json", folder / CHECKPOINT
         if meta_path.exists():
@@ -58,7 +59,7 @@ def survey_rows(preset: KinetixPreset, out_dir: Path, shipped_dir: Path = shippe
             result = ExpertResult(None, np.zeros(preset.ppo.seeds), history, returns)
             title = f"PPO on {level} ({preset.name} preset), in progress"
             row["curve"] = str(write_learning_curve(result, preset.ppo, folder, title)[1])
-        known = _shipped_for(level, fingerprint, shipped_dir)
+        known = shipped.shipped_for(level, dataclasses.asdict(preset.ppo), shipped_dir)
         if known is not None:
             row["mean_action"] = known["mean_action_solve_rate"]["float16"]
             row["state"] = "shipped"
@@ -80,8 +81,8 @@ def policy_to_probe(
     surviving seed, else the latest parameters of the run (finished or not) of the seed with the
     best latest training solve rate; ``None`` if PPO never ran there. ``task``: any level's, for
     the parameter shapes."""
-    folder, fingerprint = cache_folder(level, preset, out_dir)
-    if _shipped_for(level, fingerprint, shipped_dir) is not None:
+    folder = cache_folder(level, preset, out_dir)[0]
+    if shipped.shipped_for(level, dataclasses.asdict(preset.ppo), shipped_dir) is not None:
         params = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)[0]
         return "shipped", _seed(params, 0)
     if (folder / "experts.msgpack").exists():
@@ -96,12 +97,6 @@ def policy_to_probe(
             seed = int(np.argmax(np.nan_to_num(history[-1], nan=-1.0))) if len(history) else 0
             return "latest", _seed(serialization.from_state_dict(template, raw["params"]), seed)
     return None
-
-
-def _shipped_for(level: str, fingerprint: str, shipped_dir: Path) -> dict[str, Any] | None:
-    """The shipped expert's metadata if it was trained with this preset's PPO config (``fingerprint``)."""
-    known = shipped.shipped_meta(level, shipped_dir)
-    return known if known is not None and known.get("trained_as") == fingerprint else None
 
 
 def _seed(stacked: Any, seed: int) -> Any:
