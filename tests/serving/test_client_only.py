@@ -26,7 +26,8 @@ ROBOT = textwrap.dedent(
 
     policy = RemotePolicy(sys.argv[1], method="rtc")
     with RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=4) as ctrl:
-        deadline = time.monotonic() + 60  # the server compiles each method on its first request
+        # the server compiles each method on its first request: a minute on a busy 2-core machine
+        deadline = time.monotonic() + 240
         step = 0
         while len(ctrl.inferences) < 4 and time.monotonic() < deadline:
             action = ctrl.get_action(np.float32(step))
@@ -45,7 +46,7 @@ def test_the_controller_and_remote_policy_run_without_jax_flax_or_torch():
             [sys.executable, "-c", ROBOT, f"ws://127.0.0.1:{server.port}"],
             capture_output=True,
             text=True,
-            timeout=120,
+            timeout=300,
         )
     assert done.returncode == 0, done.stderr
     count = int(done.stdout.split()[1])

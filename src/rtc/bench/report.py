@@ -109,10 +109,16 @@ def _per_task_figure(
     fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.4), squeeze=False)
     for ax, panel in zip(axes[0], panels, strict=True):
         _plot_lines(ax, _series(pooled_rows if panel == "average" else [r for r in rows if r["task"] == panel], x), x)
-        ax.set_title(panel if panel != "average" or not headline else f"average ({', '.join(headline)})")
+        ax.set_title(panel if panel != "average" or not headline else _average_title(headline))
         ax.set_ylim(-0.02, 1.02)
     fig.suptitle(title)
     save(fig, path, axes[0][-1])
+
+
+def _average_title(headline: tuple[str, ...]) -> str:
+    """Names the pooled tasks while they fit over one panel (~30 characters), else counts them."""
+    names = ", ".join(headline)
+    return f"average ({names})" if len(names) <= 30 else f"average of the {len(headline)} headline tasks"
 
 
 def figures(
