@@ -24,9 +24,10 @@ ROBOT = textwrap.dedent(
     from rtc.runtime import RealTimeController
     from rtc.serving import RemotePolicy
 
-    policy = RemotePolicy(sys.argv[1], method="rtc")
+    # the server compiles the method on its first request: over the default 10 s reply timeout,
+    # and near a minute, on a busy 2-core machine
+    policy = RemotePolicy(sys.argv[1], method="rtc", request_timeout_s=120)
     with RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=4) as ctrl:
-        # the server compiles each method on its first request: a minute on a busy 2-core machine
         deadline = time.monotonic() + 240
         step = 0
         while len(ctrl.inferences) < 4 and time.monotonic() < deadline:
