@@ -45,7 +45,7 @@ from flax import serialization
 from rtc.diffusion import NoiseSchedule
 from rtc.jax.training_time import training_time_loss
 from rtc.models import FlowMixer, MixerConfig, diffusion_time
-from rtc.tasks.base import Task
+from rtc.tasks.base import Task, episode_keys, hold
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,22 +66,17 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
     step of every episode."""
 
     def run(keys: jax.Array) -> tuple[jax.Array, ...]:
-        split = jax.vmap(jax.random.split)(keys)  # [E, 2]
-        state, obs = jax.vmap(task.reset)(split[:, 0])
-        step_keys = jax.vmap(lambda k: jax.random.split(k, task.max_steps))(split[:, 1])  # [E, T]
+        reset_keys, step_keys = episode_keys(keys, task.max_steps)
+        state, obs = jax.vmap(task.reset)(reset_keys)
         n = keys.shape[0]
 
         def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
             state, obs, done, success = carry
             action = jax.vmap(task.expert)(kk, state)
             new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
-
-            def keep(old: jax.Array, new: jax.Array) -> jax.Array:
-                return jnp.where(done.reshape((n,) + (1,) * (new.ndim - 1)), old, new)
-
             carry = (
-                jax.tree.map(keep, state, new_state),
-                keep(obs, new_obs),
+                hold(done, state, new_state),
+                hold(done, obs, new_obs),
                 done | new_done,
                 success | (new_success & ~done),
             )
@@ -95,7 +90,7 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
             return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
 
         init = (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool))
-        (_, _, _, success), trace = jax.lax.scan(body, init, jnp.swapaxes(step_keys, 0, 1))
+        (_, _, _, success), trace = jax.lax.scan(body, init, step_keys)
         obs_seq, act_seq, valid = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
         return obs_seq, act_seq, valid, success
 

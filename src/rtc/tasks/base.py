@@ -55,6 +55,20 @@ def noise_free(task: Task) -> Task:
     return clean
 
 
+def episode_keys(keys: jax.Array, max_steps: int) -> tuple[jax.Array, jax.Array]:
+    """One key per episode ``[E]`` -> its reset keys ``[E]`` and step keys ``[T, E]`` (time first,
+    for a scan over steps): the keys an episode stepped alone draws (``split(key)``, then the
+    second half split into one key per step)."""
+    split = jax.vmap(jax.random.split)(keys)  # [E, 2]
+    steps = jax.vmap(lambda k: jax.random.split(k, max_steps))(split[:, 1])  # [E, T]
+    return split[:, 0], jnp.swapaxes(steps, 0, 1)
+
+
+def hold(ended: jax.Array, old: Any, new: Any) -> Any:
+    """Per episode (leading axis): ``old`` where ``ended`` ``[E]``, else ``new``; any pytree."""
+    return jax.tree.map(lambda o, n: jnp.where(ended.reshape((-1,) + (1,) * (n.ndim - 1)), o, n), old, new)
+
+
 def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: int = 1) -> float:
     """The expert's solve rate when it re-plans only every ``replan_every`` steps.
 
@@ -77,9 +91,8 @@ def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: i
         # The episodes step together (scan over time, the task vmapped over episodes), so both
         # conds are real: the plan runs only every ``replan_every`` steps, and once every
         # episode has ended the rest of the time limit is skipped.
-        split = jax.vmap(jax.random.split)(keys)  # [E, 2]
-        state, _ = jax.vmap(task.reset)(split[:, 0])
-        step_keys = jax.vmap(lambda k: jax.random.split(k, task.max_steps))(split[:, 1])  # [E, T]
+        reset_keys, step_keys = episode_keys(keys, task.max_steps)
+        state, _ = jax.vmap(task.reset)(reset_keys)
         n = keys.shape[0]
 
         def act(c: Any, inp: tuple[jax.Array, jax.Array]) -> Any:
@@ -87,14 +100,13 @@ def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: i
             kk, i = inp
             acts = jax.lax.cond(i % replan_every == 0, lambda: jax.vmap(plan)(s), lambda: acts)
             s2, _, d2, ok = jax.vmap(task.step)(kk, s, acts[:, i % replan_every])
-            s = jax.tree.map(lambda x, y: jnp.where(done.reshape((n,) + (1,) * (y.ndim - 1)), x, y), s, s2)
-            return s, done | d2, succ | (ok & ~done), acts
+            return hold(done, s, s2), done | d2, succ | (ok & ~done), acts
 
         def body(c: Any, inp: tuple[jax.Array, jax.Array]) -> tuple[Any, None]:
             return jax.lax.cond(jnp.all(c[1]), lambda c_, _i: c_, act, c, inp), None
 
         init = (state, jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.zeros((n, replan_every, task.action_dim)))
-        (_, _, succ, _), _ = jax.lax.scan(body, init, (jnp.swapaxes(step_keys, 0, 1), jnp.arange(task.max_steps)))
+        (_, _, succ, _), _ = jax.lax.scan(body, init, (step_keys, jnp.arange(task.max_steps)))
         return succ
 
     return float(jnp.mean(jax.jit(run)(jax.random.split(key, episodes))))
