@@ -29,6 +29,7 @@ class Reach:
     ``-||a - goal||^2``, success ``||a - goal||^2 < 0.05`` at the end (``rtc.kinetix.ppo.PPOTask``)."""
 
     name, feature_dim, action_dim = "reach", 2, 2
+    action_bounds = ((-1.0, -1.0), (1.0, 1.0))
 
     def reset(self, key: jax.Array) -> tuple[ReachState, jax.Array]:
         return ReachState(jnp.int32(0), jax.random.uniform(key, (2,), minval=-0.5, maxval=0.5)), jnp.zeros(2)

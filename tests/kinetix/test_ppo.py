@@ -12,19 +12,29 @@ from rtc.kinetix.ppo import (
     PPOConfig,
     RunningStats,
     actor_mean,
+    config_record,
     held_above,
     init_params,
     make_update,
+    squash,
     survivors,
     train_experts,
 )
 from rtc.testing import Reach
 
 
-def test_ppo_learns_a_goal_conditioned_action():
+@pytest.mark.parametrize("squash", [False, True])
+def test_ppo_learns_a_goal_conditioned_action(squash):
     task = Reach()
     cfg = PPOConfig(
-        seeds=2, num_envs=16, rollout_steps=32, total_steps=16 * 32 * 60, minibatches=4, width=32, eval_window=3
+        seeds=2,
+        num_envs=16,
+        rollout_steps=32,
+        total_steps=16 * 32 * 60,
+        minibatches=4,
+        width=32,
+        eval_window=3,
+        squash=squash,
     )
     result = train_experts(task, cfg, progress=False)
     assert result.history.shape == (60, 2)
@@ -32,7 +42,9 @@ def test_ppo_learns_a_goal_conditioned_action():
     for seed in range(2):
         params = jax.tree.map(lambda p, seed=seed: p[seed], result.best_params)
         err = float(jnp.abs(jax.vmap(lambda g, params=params: actor_mean(params, g))(goals) - goals).max())
-        assert err < 0.15, (seed, err)
+        # squashed, the mean action overshoots the goal by design: the optimal pre-squash mean of
+        # E[(tanh(m + noise) - goal)^2] lies beyond atanh(goal) (an untrained actor's error: ~0.4)
+        assert err < (0.25 if squash else 0.15), (seed, err)
     assert float(result.best_params["log_std"].mean()) < -0.5  # it grew surer than at init
     assert np.nanmean(result.history[-5:]) > np.nanmean(result.history[:5])  # it learned
 
@@ -95,6 +107,59 @@ def test_the_actor_reads_its_own_normalisation():
     np.testing.assert_allclose(actor_mean(shifted, 100.0 + 2.0 * x), actor_mean(params, x), atol=1e-5)
     far = actor_mean(params, jnp.array([1e6, 0.0, 0.0]))  # clipped to 10, not 1e6
     np.testing.assert_allclose(far, actor_mean(params, jnp.array([10.0, 0.0, 0.0])), atol=1e-6)
+
+
+def test_a_squashed_actor_stays_in_its_bounds():
+    bounds = ((-1.0, 0.0), (1.0, 1.0))
+    params = init_params(jax.random.key(0), 3, 2, 8, bounds)
+    big = {**params, "actor": jax.tree.map(lambda p: 1e3 * p, params["actor"])}  # pre-squash outputs in the 100s
+    x = jax.random.normal(jax.random.key(1), (256, 3)) * 5.0
+    a = np.asarray(actor_mean(big, x))
+    assert (a[:, 0] >= -1).all() and (a[:, 0] <= 1).all() and (a[:, 1] >= 0).all() and (a[:, 1] <= 1).all()
+    assert a[:, 0].min() < -0.99 and a[:, 0].max() > 0.99  # it reaches both ends, not a shrunk range
+    zero = {**params, "actor": jax.tree.map(jnp.zeros_like, params["actor"])}
+    np.testing.assert_allclose(actor_mean(zero, x[:1]), [[0.0, 0.5]], atol=1e-6)  # the middle of each range
+    plain = init_params(jax.random.key(0), 3, 2, 8)
+    assert "squash" not in plain  # an unsquashed actor's output is its action
+    y = 3.0 * x[:, :2]
+    np.testing.assert_array_equal(squash(plain, y), y)
+
+
+def test_squash_bounds_are_checked():
+    with pytest.raises(ValueError, match="low < high"):
+        init_params(jax.random.key(0), 3, 2, 8, ((1.0, 0.0), (-1.0, 1.0)))
+    with pytest.raises(ValueError, match="2 values"):
+        init_params(jax.random.key(0), 3, 2, 8, ((0.0,), (1.0,)))
+
+    class Unbounded:
+        name, feature_dim, action_dim = "unbounded", 2, 2
+
+    cfg = PPOConfig(num_envs=8, rollout_steps=8, minibatches=2, width=16, squash=True)
+    with pytest.raises(ValueError, match="action_bounds"):
+        train_experts(Unbounded(), cfg, progress=False)  # type: ignore[arg-type]
+
+
+def test_a_squashed_update_never_trains_the_bounds():
+    task = Reach()
+    cfg = PPOConfig(num_envs=8, rollout_steps=8, total_steps=8 * 8 * 2, minibatches=2, width=16, squash=True)
+    update, tx = make_update(task, cfg)
+    params = init_params(jax.random.key(1), task.feature_dim, task.action_dim, cfg.width, task.action_bounds)
+    env, _ = jax.vmap(task.reset)(jax.random.split(jax.random.key(2), cfg.num_envs))
+    carry = Carry(env, jnp.zeros(8), RunningStats.init(()), jnp.zeros(8))
+    new, *_ = jax.jit(update)(params, tx.init(params), carry, jax.random.key(3))
+    np.testing.assert_array_equal(new["squash"]["low"], params["squash"]["low"])
+    np.testing.assert_array_equal(new["squash"]["high"], params["squash"]["high"])
+    assert not np.allclose(new["actor"][0]["w"], params["actor"][0]["w"])  # the actor did train
+
+
+def test_the_config_record_leaves_later_switches_out_at_their_old_value():
+    """So the experts cached and shipped before a switch existed keep their fingerprints."""
+    import dataclasses
+
+    record = config_record(PPOConfig())
+    assert "squash" not in record
+    assert record == {k: v for k, v in dataclasses.asdict(PPOConfig()).items() if k != "squash"}
+    assert config_record(PPOConfig(squash=True))["squash"] is True
 
 
 def test_an_update_tracks_the_features_and_leaves_them_untrained():

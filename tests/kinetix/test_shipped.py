@@ -11,7 +11,7 @@ import pytest
 from flax import serialization
 
 from rtc.kinetix import pipeline, shipped
-from rtc.kinetix.ppo import RunningStats, actor_mean, init_params
+from rtc.kinetix.ppo import RunningStats, actor_mean, config_record, init_params
 
 from .test_env import LEVELS_DIR
 
@@ -19,9 +19,9 @@ SMOKE = pipeline.PRESETS["smoke"]
 needs_levels = pytest.mark.skipif(not LEVELS_DIR.is_dir(), reason=f"level files not at {LEVELS_DIR}")
 
 
-def _trained_like(feature_dim: int = 12, action_dim: int = 3, seeds: int = 2) -> dict:
+def _trained_like(feature_dim: int = 12, action_dim: int = 3, seeds: int = 2, bounds=None) -> dict:
     """Stacked PPO params whose observation statistics are far from the identity."""
-    one = init_params(jax.random.key(0), feature_dim, action_dim, 16)
+    one = init_params(jax.random.key(0), feature_dim, action_dim, 16, bounds)
     stacked = jax.tree.map(lambda p: jnp.stack([p] * seeds), one)
     x = jax.random.normal(jax.random.key(1), (64, feature_dim)) * 3.0 + 5.0
     stats = RunningStats(**jax.tree.map(lambda p: p[0], stacked["obs_norm"])).update(x)
@@ -43,6 +43,20 @@ def test_normalisation_statistics_round_trip_through_save_and_load(tmp_path):
     seed0_loaded = jax.tree.map(lambda p: p[0], loaded)
     np.testing.assert_allclose(actor_mean(seed0_loaded, x), actor_mean(seed0, x), atol=2e-3)  # float16 weights
     assert meta["note"] == "x" and meta["level_sha256"] == shipped.file_sha256(level_file)
+
+
+def test_a_squashed_expert_keeps_its_bounds_through_save_and_load(tmp_path):
+    level_file = tmp_path / "level.json"
+    level_file.write_text('{"a world": 1}')
+    bounds = ((-1.0, -1.0, 0.0), (1.0, 1.0, 1.0))
+    params = _trained_like(bounds=bounds)
+    shipped.save_expert("catapult", shipped.acting_params(params), {}, level_file, tmp_path)
+    loaded, _ = shipped.load_expert("catapult", level_file, tmp_path)
+    assert set(loaded) == {"actor", "obs_norm", "squash"}
+    np.testing.assert_array_equal(loaded["squash"]["low"][0], bounds[0])
+    x = jax.random.normal(jax.random.key(2), (5, 12)) * 3.0 + 5.0
+    seed0, seed0_loaded = (jax.tree.map(lambda p: p[0], t) for t in (params, loaded))
+    np.testing.assert_allclose(actor_mean(seed0_loaded, x), actor_mean(seed0, x), atol=2e-3)
 
 
 def test_a_shipped_expert_is_refused_against_a_modified_level_file(tmp_path):
@@ -154,7 +168,7 @@ def test_the_shipped_experts_match_the_papers_level_files():
         level = meta_path.stem
         params, meta = shipped.load_expert(level, LEVELS_DIR / f"{level}.json")
         assert meta["mean_action_solve_rate"]["float16"] >= 0.5
-        assert meta["ppo"] == dataclasses.asdict(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
+        assert meta["ppo"] == config_record(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
         n, _, width = params["actor"][0]["w"].shape  # [seeds, features, width]
         assert n == len(meta["survivors"]) and width == meta["ppo"]["width"]
 

@@ -106,6 +106,11 @@ class KinetixTask:
 
     action_dim = 6
     max_steps = MAX_STEPS
+    # what the engine clips to: motors in [-1, 1], then thrusters in [0, 1] (PPO's ``squash`` reads it)
+    action_bounds = (
+        (-1.0,) * STATIC_PARAMS["num_motor_bindings"] + (0.0,) * STATIC_PARAMS["num_thruster_bindings"],
+        (1.0,) * (STATIC_PARAMS["num_motor_bindings"] + STATIC_PARAMS["num_thruster_bindings"]),
+    )
 
     def __init__(
         self,

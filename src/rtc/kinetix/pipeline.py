@@ -30,7 +30,7 @@ from rtc.bench.presets import BenchConfig
 from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, level_path
-from rtc.kinetix.ppo import PPOConfig, init_params, survivors, train_experts
+from rtc.kinetix.ppo import PPOConfig, config_record, init_params, squash_bounds, survivors, train_experts
 from rtc.models import MixerConfig
 from rtc.sharding import batch_mesh
 from rtc.training import TrainConfig
@@ -119,7 +119,7 @@ FINAL = "ppo-final.msgpack"  # the same at the end of a run: its last (not best)
 
 def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:
     """Where PPO's experts for ``level`` at ``preset`` are cached, and their fingerprint."""
-    fingerprint = _hash({"level": level, "ppo": dataclasses.asdict(preset.ppo)})
+    fingerprint = _hash({"level": level, "ppo": config_record(preset.ppo)})
     return out_dir / "kinetix-experts" / f"{level}-{fingerprint}", fingerprint
 
 
@@ -140,7 +140,7 @@ def experts_for(
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
-    known = None if retrain else shipped.shipped_for(level, dataclasses.asdict(preset.ppo), shipped_dir)
+    known = None if retrain else shipped.shipped_for(level, config_record(preset.ppo), shipped_dir)
     if known is not None:
         params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
         log(
@@ -166,7 +166,7 @@ def experts_for(
         params, keep = survivors(result, preset.ppo.success_threshold)
         meta = {
             "level": level,
-            "ppo": dataclasses.asdict(preset.ppo),
+            "ppo": config_record(preset.ppo),
             "best_solve_rate": result.best_solve_rate.tolist(),
             "survivors": keep.tolist(),
             "updates": len(result.history),
@@ -194,7 +194,8 @@ def experts_for(
 
 def stacked_template(task: Any, preset: KinetixPreset, n: int) -> Any:
     """Zero PPO parameters for ``task``'s shapes stacked ``[n, ...]``: what saved experts restore into."""
-    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, preset.ppo.width)
+    bounds = squash_bounds(task, preset.ppo)
+    one = init_params(jax.random.key(0), task.feature_dim, task.action_dim, preset.ppo.width, bounds)
     return jax.tree.map(lambda p: np.zeros((n, *p.shape), p.dtype), one)
 
 

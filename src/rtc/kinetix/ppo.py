@@ -27,6 +27,17 @@ scaling each *prevent* learning on hard_lunar_lander at this scale, so both are 
 - ``anneal_lr``: the learning rate decays linearly to 0 over all of ``total_steps``.
 - early stop: a run ends once every seed's training solve rate has stayed at or above
   ``stop_solve_rate`` for ``stop_window`` consecutive updates (0 disables it).
+
+And one switch from the paper's own expert code:
+
+- ``squash``: the Gaussian is over a pre-squash action, and the task executes
+  ``low + (high - low) * sigmoid(2 x)`` inside its ``action_bounds`` (= tanh on the motors' [-1, 1],
+  a sigmoid on the thrusters' [0, 1], as the paper's code does). Without it the task clips an
+  unbounded Gaussian, and where PPO finds no signal the clipped Gaussian widens (catapult's log-std
+  went from -0.5 to +0.2 in 350 updates: bang-bang noise). The bounds are stored in the parameters
+  (``params["squash"]``, no gradient reaches them), so ``actor_mean`` -- and so every consumer of an
+  expert -- squashes exactly when the expert was trained squashed. PPO's probability ratio is taken
+  on the pre-squash sample (the squash's Jacobian is the same in both densities and cancels).
 """
 
 from __future__ import annotations
@@ -49,11 +60,13 @@ from rtc.sharding import check_divisible, put_leading
 class PPOTask(Protocol):
     """What PPO trains on (``rtc.kinetix.KinetixTask``; ``rtc.testing.Reach`` in tests): pure,
     unbatched, jittable functions. ``features`` is what the expert sees (it may read history the
-    flow policy's observation lacks); ``transition`` also returns the (shaped) training reward."""
+    flow policy's observation lacks); ``transition`` also returns the (shaped) training reward.
+    ``action_bounds`` (``(low, high)``, each ``[action_dim]``) is read only with ``squash``."""
 
     name: str
     feature_dim: int
     action_dim: int
+    action_bounds: tuple[tuple[float, ...], tuple[float, ...]]
 
     def reset(self, key: jax.Array) -> tuple[Any, jax.Array]: ...
 
@@ -94,6 +107,7 @@ class PPOConfig:
     stop_solve_rate: float = 0.9  # early stop: every seed at or above this ...
     stop_window: int = 20  # ... for this many consecutive updates (0: never stop early)
     seed: int = 0
+    squash: bool = False  # bounded actions (module doc); a later switch, see LATER_SWITCHES
 
     @property
     def updates(self) -> int:
@@ -107,6 +121,22 @@ class PPOConfig:
             )
         if self.stop_window < 0:
             raise ValueError(f"stop_window must be >= 0 (0: no early stop), got {self.stop_window}")
+
+
+# Switches added after the first experts were shipped, with the value that is the behaviour from
+# before they existed: a config's record leaves a switch out at that value, so the caches and the
+# shipped experts of older configs keep their fingerprints.
+LATER_SWITCHES: dict[str, Any] = {"squash": False}
+
+
+def config_record(cfg: PPOConfig) -> dict[str, Any]:
+    """``dataclasses.asdict(cfg)`` without the ``LATER_SWITCHES`` at their old value: what the
+    expert cache is keyed by and what a shipped expert records as its training config."""
+    record = dataclasses.asdict(cfg)
+    for name, old in LATER_SWITCHES.items():
+        if record[name] == old:
+            del record[name]
+    return record
 
 
 class RunningStats(NamedTuple):
@@ -146,9 +176,16 @@ def _dense(key: jax.Array, n_in: int, n_out: int, scale: float) -> dict[str, jax
     return {"w": jax.nn.initializers.orthogonal(scale)(key, (n_in, n_out)), "b": jnp.zeros(n_out)}
 
 
-def init_params(key: jax.Array, feature_dim: int, action_dim: int, width: int) -> dict[str, Any]:
+def init_params(
+    key: jax.Array,
+    feature_dim: int,
+    action_dim: int,
+    width: int,
+    bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+) -> dict[str, Any]:
     """Separate actor and critic MLPs (two hidden layers of ``width``, tanh), orthogonal init, and
-    the observation statistics (mean 0, variance 1: the identity until ``obs_norm`` updates them)."""
+    the observation statistics (mean 0, variance 1: the identity until ``obs_norm`` updates them);
+    with ``bounds`` (``(low, high)``) the actor's actions are squashed into them (``squash``)."""
     ks = jax.random.split(key, 6)
     sizes = [(feature_dim, width, np.sqrt(2)), (width, width, np.sqrt(2))]
     actor = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[:2], sizes, strict=True)]
@@ -156,7 +193,13 @@ def init_params(key: jax.Array, feature_dim: int, action_dim: int, width: int) -
     critic = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[3:5], sizes, strict=True)]
     critic.append(_dense(ks[5], width, 1, 1.0))
     stats = RunningStats.init((feature_dim,))._asdict()
-    return {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5), "obs_norm": stats}
+    params = {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5), "obs_norm": stats}
+    if bounds is not None:
+        low, high = (np.asarray(b, np.float32) for b in bounds)
+        if low.shape != (action_dim,) or high.shape != (action_dim,) or not np.all(low < high):
+            raise ValueError(f"bounds must be (low, high) of {action_dim} values each with low < high, got {bounds}")
+        params["squash"] = {"low": jnp.asarray(low), "high": jnp.asarray(high)}
+    return params
 
 
 def _mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
@@ -165,9 +208,24 @@ def _mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
     return x @ layers[-1]["w"] + layers[-1]["b"]
 
 
-def actor_mean(params: dict[str, Any], features: jax.Array) -> jax.Array:
-    """The expert's action for raw ``features`` ``[..., F]`` (normalised here, see the module doc)."""
+def _actor_output(params: dict[str, Any], features: jax.Array) -> jax.Array:
+    """The Gaussian's mean: the action itself, or its pre-squash value with ``squash``."""
     return _mlp(params["actor"], normalize(params["obs_norm"], features))
+
+
+def squash(params: dict[str, Any], x: jax.Array) -> jax.Array:
+    """``x`` ``[..., A]`` into the bounds stored in ``params`` (``low + (high - low) * sigmoid(2x)``:
+    tanh for [-1, 1]); the identity for parameters trained without ``squash``."""
+    if "squash" not in params:
+        return x
+    low, high = (jax.lax.stop_gradient(params["squash"][k]) for k in ("low", "high"))
+    return low + (high - low) * jax.nn.sigmoid(2.0 * x)
+
+
+def actor_mean(params: dict[str, Any], features: jax.Array) -> jax.Array:
+    """The expert's action for raw ``features`` ``[..., F]`` (normalised and, for a squashed
+    expert, squashed here: see the module doc)."""
+    return squash(params, _actor_output(params, features))
 
 
 def _value(params: dict[str, Any], features: jax.Array) -> jax.Array:
@@ -181,7 +239,7 @@ def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Arr
 
 class Rollout(NamedTuple):
     features: jax.Array  # [T, E, F], raw
-    action: jax.Array
+    sample: jax.Array  # [T, E, A] the Gaussian's sample: the action, or its pre-squash value
     log_prob: jax.Array
     value: jax.Array
     reward: jax.Array
@@ -208,6 +266,16 @@ def _discounted_returns(cfg: PPOConfig, start: jax.Array, traj: Rollout) -> tupl
     return jax.lax.scan(step, start, traj)
 
 
+def squash_bounds(task: PPOTask, cfg: PPOConfig) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """The bounds ``init_params`` squashes into: the task's with ``cfg.squash``, else ``None``."""
+    if not cfg.squash:
+        return None
+    bounds = getattr(task, "action_bounds", None)
+    if bounds is None:
+        raise ValueError(f"squash=True needs the task's action_bounds (low, high); {task.name} has none")
+    return bounds
+
+
 def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
     """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed."""
     n_batch = cfg.num_envs * cfg.rollout_steps
@@ -220,18 +288,19 @@ def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], opta
         params, state = carry
         k_act, k_step, k_reset = jax.random.split(key, 3)
         feats = jax.vmap(task.features)(state)
-        mean, value = actor_mean(params, feats), _value(params, feats)
-        action = mean + jnp.exp(params["log_std"]) * jax.random.normal(k_act, mean.shape)
+        mean, value = _actor_output(params, feats), _value(params, feats)
+        sample = mean + jnp.exp(params["log_std"]) * jax.random.normal(k_act, mean.shape)
+        action = squash(params, sample)
         new, _, reward, done, success = jax.vmap(task.transition)(jax.random.split(k_step, cfg.num_envs), state, action)
         fresh, _ = jax.vmap(task.reset)(jax.random.split(k_reset, cfg.num_envs))
         new = _select(done, fresh, new)
-        log_prob = _log_prob(mean, params["log_std"], action)
-        return (params, new), Rollout(feats, action, log_prob, value, reward, done, success)
+        log_prob = _log_prob(mean, params["log_std"], sample)
+        return (params, new), Rollout(feats, sample, log_prob, value, reward, done, success)
 
     def loss_fn(params: Any, batch: Rollout, advantages: jax.Array, returns: jax.Array, key: jax.Array) -> jax.Array:
-        mean = actor_mean(params, batch.features)
+        mean = _actor_output(params, batch.features)
         mean = mean + jax.random.uniform(key, mean.shape, minval=-cfg.rpo_alpha, maxval=cfg.rpo_alpha)  # RPO
-        log_prob = _log_prob(mean, params["log_std"], batch.action)
+        log_prob = _log_prob(mean, params["log_std"], batch.sample)
         ratio = jnp.exp(log_prob - batch.log_prob)
         adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # per minibatch
         policy = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv).mean()
@@ -356,7 +425,7 @@ def train_experts(
     update, tx = make_update(task, cfg)
 
     def init(key: jax.Array) -> tuple[Any, Any, Carry]:
-        params = init_params(key, task.feature_dim, task.action_dim, cfg.width)
+        params = init_params(key, task.feature_dim, task.action_dim, cfg.width, squash_bounds(task, cfg))
         env, _ = jax.vmap(task.reset)(jax.random.split(key, cfg.num_envs))
         zeros = jnp.zeros(cfg.num_envs)
         return params, tx.init(params), Carry(env, zeros, RunningStats.init(()), zeros)

@@ -2,7 +2,7 @@
 
 A shipped expert is two files in ``rtc/kinetix/experts/``: ``<level>.msgpack`` (what acting needs:
 the surviving seeds' actor MLPs, stacked on axis 0, in float16, and their observation statistics
-in float32; the critic and the exploration ``log_std`` stay behind) and ``<level>.json`` (the PPO
+(and, for an expert trained with ``squash``, its action bounds) in float32; the critic and the exploration ``log_std`` stay behind) and ``<level>.json`` (the PPO
 config it was trained with, the sha256 of the level file, the training curve's summary and the
 mean-action solve rate in float32 and float16, paired on the same noise).
 
@@ -38,7 +38,10 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str, Any]:
     """The part of PPO's parameters that ``actor_mean`` reads, the MLP cast to ``dtype``."""
     actor = jax.tree.map(lambda p: np.asarray(p, dtype=dtype), params["actor"])
-    return {"actor": actor, "obs_norm": jax.tree.map(lambda p: np.asarray(p, np.float32), params["obs_norm"])}
+    kept = {"actor": actor, "obs_norm": jax.tree.map(lambda p: np.asarray(p, np.float32), params["obs_norm"])}
+    if "squash" in params:  # the action bounds of an expert trained with ``squash``
+        kept["squash"] = jax.tree.map(lambda p: np.asarray(p, np.float32), params["squash"])
+    return kept
 
 
 def as_float32(params: dict[str, Any]) -> dict[str, Any]:
