@@ -91,7 +91,7 @@ class FakeTask:
 
 def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo) -> None:
     meta = {
-        "ppo": dataclasses.asdict(ppo),
+        "ppo": config_record(ppo),
         "survivors": [0],
         "env_steps": 4096,
         "mean_action_solve_rate": {"float16": 0.7},
@@ -116,7 +116,9 @@ def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch
 
     monkeypatch.setattr(rtc.kinetix.env, "KinetixTask", FakeTask)
     other = dataclasses.replace(SMOKE, ppo=dataclasses.replace(SMOKE.ppo, total_steps=512))
-    for preset, retrain in ((SMOKE, True), (other, False)):  # --retrain-experts, or another PPO config
+    squashed = dataclasses.replace(SMOKE, ppo=dataclasses.replace(SMOKE.ppo, squash=True))  # a later switch, on
+    # --retrain-experts, or another PPO config
+    for preset, retrain in ((SMOKE, True), (other, False), (squashed, False)):
         with pytest.raises(AssertionError, match="PPO ran"):
             pipeline.experts_for(
                 "cartpole_thrust", preset, LEVELS_DIR, tmp_path, retrain=retrain, shipped_dir=tmp_path / "experts"
@@ -144,7 +146,7 @@ def test_ship_refuses_when_float16_changes_the_solve_rate_or_the_expert_is_weak(
     folder, _ = pipeline.cache_folder("cartpole_thrust", SMOKE, tmp_path)
     folder.mkdir(parents=True)
     meta = {k: 0 for k in ("best_solve_rate", "updates", "env_steps", "stopped_early", "seconds", "versions")}
-    (folder / "experts.json").write_text(json.dumps({**meta, "ppo": dataclasses.asdict(SMOKE.ppo), "survivors": [0]}))
+    (folder / "experts.json").write_text(json.dumps({**meta, "ppo": config_record(SMOKE.ppo), "survivors": [0]}))
     one = init_params(jax.random.key(0), FakeTask.feature_dim, FakeTask.action_dim, SMOKE.ppo.width)
     (folder / "experts.msgpack").write_bytes(serialization.to_bytes(jax.tree.map(lambda p: p[None], one)))
 
@@ -177,4 +179,4 @@ def test_the_cpu_presets_default_levels_are_the_shipped_ones():
     """``rtc kinetix run --preset cpu`` with no --levels must not start hours of PPO on a fresh clone."""
     cpu = pipeline.PRESETS["cpu"]
     for level in cpu.levels:
-        assert shipped.shipped_for(level, dataclasses.asdict(cpu.ppo)) is not None, f"{level}: no shipped expert"
+        assert shipped.shipped_for(level, cpu.ppo) is not None, f"{level}: no shipped expert"

@@ -10,6 +10,7 @@ from flax import serialization
 
 from rtc.kinetix import pipeline
 from rtc.kinetix.outcomes import EpisodeOutcomes
+from rtc.kinetix.ppo import config_record
 from rtc.kinetix.survey import format_survey, policy_to_probe, survey_rows
 
 from .test_env import LEVELS_DIR
@@ -30,7 +31,7 @@ def test_survey_of_finished_unfinished_and_shipped_runs(tmp_path):
     ships = tmp_path / "experts"
     ships.mkdir()
     known = {
-        "ppo": dataclasses.asdict(SMOKE.ppo),
+        "ppo": config_record(SMOKE.ppo),
         "mean_action_solve_rate": {"float16": 0.75},
         "updates": 9,
         "best_solve_rate": [0.9],

@@ -36,7 +36,7 @@ from rtc.methods import get_method
 from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
-from rtc.tasks.base import Task
+from rtc.tasks.base import Task, hold
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
 
@@ -253,13 +253,9 @@ def make_rollout_fn(
             new_state, new_obs, ended, succeeded = jax.vmap(task.step)(
                 jax.random.split(jax.random.fold_in(k_env, t), n), world.state, action
             )
-
-            def keep(old: jax.Array, new: jax.Array) -> jax.Array:
-                return jnp.where(running.reshape((n,) + (1,) * (new.ndim - 1)), new, old)
-
             world = world._replace(
-                state=jax.tree.map(keep, world.state, new_state),
-                obs=keep(world.obs, new_obs),
+                state=hold(world.done, world.state, new_state),
+                obs=hold(world.done, world.obs, new_obs),
                 last=action,
                 done=world.done | ended,
                 success=world.success | (succeeded & running),

@@ -140,7 +140,7 @@ def experts_for(
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
-    known = None if retrain else shipped.shipped_for(level, config_record(preset.ppo), shipped_dir)
+    known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir)
     if known is not None:
         params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
         log(

@@ -55,6 +55,7 @@ from flax import serialization
 from jax.sharding import Mesh
 
 from rtc.sharding import check_divisible, put_leading
+from rtc.tasks.base import hold
 
 
 class PPOTask(Protocol):
@@ -293,7 +294,7 @@ def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], opta
         action = squash(params, sample)
         new, _, reward, done, success = jax.vmap(task.transition)(jax.random.split(k_step, cfg.num_envs), state, action)
         fresh, _ = jax.vmap(task.reset)(jax.random.split(k_reset, cfg.num_envs))
-        new = _select(done, fresh, new)
+        new = hold(done, fresh, new)  # a fresh episode where one ended
         log_prob = _log_prob(mean, params["log_std"], sample)
         return (params, new), Rollout(feats, sample, log_prob, value, reward, done, success)
 
@@ -372,11 +373,6 @@ class ExpertResult(NamedTuple):
     best_solve_rate: np.ndarray  # [seeds]
     history: np.ndarray  # [updates, seeds] training solve rate per update (NaN: no episode ended)
     returns: np.ndarray  # [updates, seeds] mean unscaled return of the episodes ended in the update (NaN: none)
-
-
-def _select(mask: jax.Array, new: Any, old: Any) -> Any:
-    """Per leading index (seed or env): ``new`` where ``mask`` else ``old``."""
-    return jax.tree.map(lambda n, o: jnp.where(mask.reshape((-1,) + (1,) * (n.ndim - 1)), n, o), new, old)
 
 
 def _save(path: Path, tree: Any) -> None:
@@ -489,7 +485,7 @@ def train_experts(
         returns = np.concatenate([returns, mean_return[None]])
         improved = np.nan_to_num(rate, nan=0.0) > best_rate
         if improved.any():
-            best = _select(jnp.asarray(improved), params, best)
+            best = hold(jnp.asarray(improved), params, best)
             best_rate = np.where(improved, np.nan_to_num(rate, nan=0.0), best_rate)
         bar.set_postfix(solve=" ".join(f"{r:.2f}" for r in np.nan_to_num(rate)), best=f"{best_rate.max():.2f}")
         if (u + 1) % checkpoint_every == 0 and u + 1 < last:

@@ -25,6 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from rtc.kinetix.ppo import PPOConfig, config_record
+
 SHIPPED_DIR = Path(__file__).with_name("experts")
 MAX_BYTES = 2_000_000  # per level
 FLOAT16_TOLERANCE = 0.02  # largest change of the mean-action solve rate that float16 may cause
@@ -89,11 +91,11 @@ def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | Non
     return json.loads(meta_path.read_text()) if meta_path.exists() else None
 
 
-def shipped_for(level: str, ppo: dict[str, Any], folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
+def shipped_for(level: str, ppo: PPOConfig, folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
     """The shipped expert's metadata if one exists for ``level`` and was trained with this PPO
-    config (``dataclasses.asdict`` of it); ``None`` means: train (or read PPO's cache) instead."""
+    config (compared by ``config_record``); ``None`` means: train (or read PPO's cache) instead."""
     known = shipped_meta(level, folder)
-    return known if known is not None and known.get("ppo") == ppo else None
+    return known if known is not None and known.get("ppo") == config_record(ppo) else None
 
 
 def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tuple[dict[str, Any], dict[str, Any]]:
