@@ -24,8 +24,11 @@ import numpy as np
 def read_curve(path: Path) -> dict[str, np.ndarray]:
     """``learning_curve.csv`` (or the folder holding it) as arrays; seeds averaged."""
     csv_path = path / "learning_curve.csv" if path.is_dir() else path
-    if not csv_path.exists():
-        raise FileNotFoundError(f"no learning curve at {csv_path} (run `rtc kinetix survey` for an unfinished run)")
+    if csv_path.suffix != ".csv" or not csv_path.exists():
+        raise FileNotFoundError(
+            f"no learning curve at {csv_path}: give a PPO cache folder or its learning_curve.csv "
+            "(`rtc kinetix survey` writes it for an unfinished run)"
+        )
     rows = list(csv.DictReader(csv_path.open()))
     updates = sorted({int(r["update"]) for r in rows})
     by_update: dict[int, list[dict[str, str]]] = {u: [] for u in updates}
