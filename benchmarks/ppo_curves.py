@@ -6,8 +6,9 @@ A ``PPOConfig`` switch earns its place on a learning curve: run the same level w
     python benchmarks/ppo_curves.py --out curves.png \\
         plain=OUT/kinetix-experts/catapult-70d5e31e1f squash=OUT/kinetix-experts/catapult-96b7e0a3ad
 
-prints, per run, the training solve rate (averaged over the run's ``eval_window``) in blocks of
-``--block`` updates compared over the updates every run has reached, and draws all curves against
+prints, per run, the training solve rate (averaged over the run's ``eval_window``; or with
+``--metric mean_return`` the episode return) in blocks of ``--block`` updates, over the updates
+every run has reached, and draws all curves against
 environment steps. Folders of unfinished runs work too: ``rtc kinetix survey`` writes their CSV
 from the checkpoint.
 """
@@ -47,16 +48,17 @@ def read_curve(path: Path) -> dict[str, np.ndarray]:
     }
 
 
-def block_table(curves: dict[str, dict[str, np.ndarray]], block: int) -> str:
-    """Markdown: mean training solve rate per block of ``block`` updates, up to the shortest run."""
+def block_table(curves: dict[str, dict[str, np.ndarray]], block: int, metric: str = "solve_rate") -> str:
+    """Markdown: the mean of ``metric`` (``solve_rate`` or ``mean_return``) per block of ``block``
+    updates, up to the shortest run."""
     common = min(len(c["update"]) for c in curves.values())
     edges = list(range(0, common, block))
     head = "| run | updates | best | " + " | ".join(f"{e}-{min(e + block, common) - 1}" for e in edges) + " |"
     lines = [head, "| --- " * (len(edges) + 3) + "|"]
     for name, c in curves.items():
-        rate = c["solve_rate"]
-        cells = [f"{np.nanmean(rate[e : min(e + block, common)]):.3f}" for e in edges]
-        lines.append(f"| {name} | {len(rate)} | {np.nanmax(rate):.3f} | " + " | ".join(cells) + " |")
+        values = c[metric]
+        cells = [f"{np.nanmean(values[e : min(e + block, common)]):.3f}" for e in edges]
+        lines.append(f"| {name} | {len(values)} | {np.nanmax(values):.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -86,6 +88,9 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", help="label=folder (or label=learning_curve.csv)")
     parser.add_argument("--out", type=Path, default=Path("ppo_curves.png"))
     parser.add_argument("--block", type=int, default=50, help="updates per column of the table")
+    parser.add_argument(
+        "--metric", choices=("solve_rate", "mean_return"), default="solve_rate", help="what the table shows"
+    )
     parser.add_argument("--title", default="PPO learning curves")
     args = parser.parse_args()
     if args.block < 1:
@@ -96,7 +101,7 @@ def main() -> None:
         if not sep:
             parser.error(f"each run is label=folder, got {run!r}")
         curves[label] = read_curve(Path(path))
-    print(block_table(curves, args.block))
+    print(block_table(curves, args.block, args.metric))
     plot(curves, args.out, args.title)
     print(f"figure: {args.out}")
 
