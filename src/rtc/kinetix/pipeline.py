@@ -73,7 +73,7 @@ PRESETS = {
         KinetixPreset(
             "cpu",
             # the levels with a shipped expert of this preset (README's survey): no PPO stage
-            ("hard_lunar_lander", "chain_lander", "h17_unicycle", "mjc_half_cheetah"),
+            ("hard_lunar_lander", "chain_lander", "h17_unicycle", "mjc_half_cheetah", "catapult"),
             PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",
