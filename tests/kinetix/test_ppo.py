@@ -23,8 +23,8 @@ from rtc.kinetix.ppo import (
 from rtc.testing import Reach
 
 
-@pytest.mark.parametrize("squash", [False, True])
-def test_ppo_learns_a_goal_conditioned_action(squash):
+@pytest.mark.parametrize("squashed", [False, True])
+def test_ppo_learns_a_goal_conditioned_action(squashed):
     task = Reach()
     cfg = PPOConfig(
         seeds=2,
@@ -34,7 +34,7 @@ def test_ppo_learns_a_goal_conditioned_action(squash):
         minibatches=4,
         width=32,
         eval_window=3,
-        squash=squash,
+        squash=squashed,
     )
     result = train_experts(task, cfg, progress=False)
     assert result.history.shape == (60, 2)
@@ -44,7 +44,7 @@ def test_ppo_learns_a_goal_conditioned_action(squash):
         err = float(jnp.abs(jax.vmap(lambda g, params=params: actor_mean(params, g))(goals) - goals).max())
         # squashed, the mean action overshoots the goal by design: the optimal pre-squash mean of
         # E[(tanh(m + noise) - goal)^2] lies beyond atanh(goal) (an untrained actor's error: ~0.4)
-        assert err < (0.25 if squash else 0.15), (seed, err)
+        assert err < (0.25 if squashed else 0.15), (seed, err)
     assert float(result.best_params["log_std"].mean()) < -0.5  # it grew surer than at init
     assert np.nanmean(result.history[-5:]) > np.nanmean(result.history[:5])  # it learned
 
