@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset (~18 min on 2 cores)
 	$(VENV)/bin/rtc bench
 
-test: $(STAMP)  ## lint + the whole test suite
+test: $(STAMP)  ## lint + the whole test suite, one worker per core (up to 4; a test file stays on one worker, so its module fixtures are built once)
 	$(VENV)/bin/ruff check src tests
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q --durations=15 -n auto --maxprocesses 4 --dist loadfile
 
 clean:
 	rm -rf $(VENV) rtc-results
