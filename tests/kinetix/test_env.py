@@ -106,6 +106,42 @@ def test_task_interface_noise_and_success():
         task.expert(keys[0], state)
 
 
+def test_the_distance_penalty_by_hand():
+    """distance / 6 / 256 per step; an unsolved end before the limit is charged for the unlived steps."""
+    from rtc.kinetix.env import distance_penalty
+
+    dist, t = jnp.array([3.0, 3.0, 3.0, 3.0, jnp.nan]), jnp.array([10, 10, 10, 256, 10])
+    done = jnp.array([False, True, True, True, False])
+    solved = jnp.array([False, False, True, False, False])
+    per_step = 3.0 / 6.0 / 256.0  # 0.001953125
+    expected = [-per_step, -per_step * (1 + 246), -per_step, -per_step, 0.0]
+    np.testing.assert_allclose(distance_penalty(dist, t, done, solved), expected, rtol=1e-6)
+
+
+@needs_data
+def test_the_training_reward_is_the_chosen_shaping():
+    """From the start state, ``progress`` adds nothing on the first step (no distance closed yet) and
+    ``distance_penalty`` adds the step's penalty; the dynamics are the same. Bad names are refused."""
+    from rtc.kinetix import KinetixTask
+    from rtc.kinetix.env import distance_penalty
+
+    progress = KinetixTask("hard_lunar_lander", LEVELS_DIR)
+    penalised = progress.with_shaping("distance_penalty")
+    assert (progress.shaping, penalised.shaping) == ("progress", "distance_penalty")
+    key = jax.random.key(3)
+    state, _ = progress.reset(key)
+    action = jnp.array([0.0, 0.0, 0.0, 0.0, 0.5, 0.5])
+    s1, obs1, r1, done, _ = jax.jit(progress.transition)(key, state, action)
+    s2, obs2, r2, _, _ = jax.jit(penalised.transition)(key, state, action)
+    np.testing.assert_array_equal(obs1, obs2)
+    assert not bool(done) and float(s1.last_distance) > 0
+    penalty = distance_penalty(s1.last_distance, jnp.int32(1), done, jnp.bool_(False))
+    np.testing.assert_allclose(float(r2 - r1), float(penalty), rtol=1e-5)
+    assert float(penalty) < 0
+    with pytest.raises(ValueError, match="shaping must be one of"):
+        progress.with_shaping("curiosity")
+
+
 def test_level_folder_errors_say_where_the_files_are(tmp_path, monkeypatch):
     monkeypatch.delenv("RTC_KINETIX_LEVELS", raising=False)
     with pytest.raises(FileNotFoundError, match=r"--levels-dir.*real-time-chunking-kinetix"):

@@ -157,9 +157,21 @@ def test_the_config_record_leaves_later_switches_out_at_their_old_value():
     import dataclasses
 
     record = config_record(PPOConfig())
-    assert "squash" not in record
-    assert record == {k: v for k, v in dataclasses.asdict(PPOConfig()).items() if k != "squash"}
+    assert "squash" not in record and "shaping" not in record
+    later = {"squash", "shaping"}
+    assert record == {k: v for k, v in dataclasses.asdict(PPOConfig()).items() if k not in later}
     assert config_record(PPOConfig(squash=True))["squash"] is True
+    assert config_record(PPOConfig(shaping="distance_penalty"))["shaping"] == "distance_penalty"
+
+
+def test_a_shaping_the_task_does_not_offer_is_refused():
+    """Reach has one reward; asking PPO for another must fail loudly, not train on the default."""
+    from rtc.kinetix.ppo import shaped
+
+    task = Reach()
+    assert shaped(task, None) is task
+    with pytest.raises(ValueError, match="shaping='distance_penalty'.*one reward of its own"):
+        make_update(task, PPOConfig(num_envs=4, rollout_steps=8, minibatches=2, shaping="distance_penalty"))
 
 
 def test_an_update_tracks_the_features_and_leaves_them_untrained():

@@ -17,6 +17,7 @@ deterministic (each level has one start state), so the action noise is the only 
 
 from __future__ import annotations
 
+import copy
 import os
 from typing import Any, NamedTuple
 
@@ -38,6 +39,23 @@ STATIC_PARAMS = {
 ACTION_NOISE = 0.1
 MAX_STEPS = 256
 SHAPING_SCALE = 0.1  # dense reward per unit of distance closed, experts only (kinetix-env's own default scale)
+# The experts' training-only dense rewards (``KinetixTask(shaping=...)``, PPO's ``--ppo-reward``):
+# "progress" pays SHAPING_SCALE per unit of goal distance closed (this project's first choice);
+# "distance_penalty" is our reading of the paper's expert code (``distance_penalty``).
+SHAPINGS = ("progress", "distance_penalty")
+DISTANCE_SCALE = 6.0  # the paper code's divisor of the goal distance
+
+
+def distance_penalty(distance: jax.Array, timestep: jax.Array, done: jax.Array, solved: jax.Array) -> jax.Array:
+    """The paper expert code's dense reward, as we read it: every step costs
+    ``distance / DISTANCE_SCALE / MAX_STEPS``, and an episode that ends unsolved before the time
+    limit is charged that step's cost for each step it did not live (so dying early costs up to
+    ``distance / DISTANCE_SCALE``, the most of any outcome). ``timestep`` counts the steps taken,
+    this one included. ``progress`` pays for closing distance, which a level that kills the
+    agent on its way (catcher_v3, trampoline) rewards as much as a careful approach."""
+    per_step = jnp.nan_to_num(distance) / DISTANCE_SCALE / MAX_STEPS
+    unlived = jnp.where(done & ~solved, jnp.maximum(MAX_STEPS - timestep, 0), 0)
+    return -per_step * (1 + unlived)
 
 
 def make_env() -> tuple[Any, Any, Any]:
@@ -82,6 +100,12 @@ def load_level(level: str, levels_dir: str | os.PathLike[str] | None = None) -> 
     return state
 
 
+def _checked_shaping(shaping: str) -> str:
+    if shaping not in SHAPINGS:
+        raise ValueError(f"shaping must be one of {SHAPINGS}, got {shaping!r}")
+    return shaping
+
+
 HISTORY = 4  # the experts see the last 4 observations and actions (the paper's section 5.1)
 
 
@@ -119,9 +143,11 @@ class KinetixTask:
         action_noise: float = ACTION_NOISE,
         expert_params: Any = None,
         fingerprint: str = "",
+        shaping: str = "progress",
     ):
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.shaping = _checked_shaping(shaping)
         self.level, self.name, self.action_noise = level, f"kinetix-{level}", action_noise
         self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
         self.fingerprint = fingerprint
@@ -130,6 +156,12 @@ class KinetixTask:
         self.start = load_level(level, levels_dir)
         self.obs_dim = int(self.env.get_obs(self.start).shape[0])
         self.feature_dim = HISTORY * (self.obs_dim + self.action_dim)
+
+    def with_shaping(self, shaping: str) -> KinetixTask:
+        """This level with another training reward (PPO's ``shaping``); all else shared."""
+        other = copy.copy(self)
+        other.shaping = _checked_shaping(shaping)
+        return other
 
     def reset(self, key: jax.Array) -> tuple[KinetixState, jax.Array]:
         return self.reset_from(self.start, key)
@@ -148,12 +180,16 @@ class KinetixTask:
         self, key: jax.Array, state: KinetixState, action: jax.Array
     ) -> tuple[KinetixState, jax.Array, jax.Array, jax.Array, jax.Array]:
         """``(state, obs, shaped reward, done, success)``: the executed action is ``action`` plus
-        N(0, action_noise^2). The shaped reward (experts' training only) adds a dense term for
-        getting closer to the goal to the sparse +1 / -1 of the engine."""
+        N(0, action_noise^2). The shaped reward (experts' training only) adds the dense term named
+        by ``shaping`` (``SHAPINGS``) to the sparse +1 / -1 of the engine."""
         executed = action + self.action_noise * jax.random.normal(key, action.shape)
         env_state, obs, reward, done, info = paper_step(self.env, self.params, state.env, executed)
         dist = info["distance"]
-        shaping = jnp.where(state.last_distance < 0, 0.0, jnp.nan_to_num(state.last_distance - dist))
+        if self.shaping == "progress":
+            closed = jnp.where(state.last_distance < 0, 0.0, jnp.nan_to_num(state.last_distance - dist))
+            dense = SHAPING_SCALE * closed
+        else:
+            dense = distance_penalty(dist, env_state.timestep, done, info["GoalR"])
         new = KinetixState(
             env_state,
             jnp.concatenate([state.obs_hist[1:], obs[None]]),
@@ -161,7 +197,7 @@ class KinetixTask:
             jnp.where(done, -1.0, dist),
             state.expert,
         )
-        return new, obs, reward + SHAPING_SCALE * shaping, done, done & info["GoalR"]
+        return new, obs, reward + dense, done, done & info["GoalR"]
 
     def step(
         self, key: jax.Array, state: KinetixState, action: jax.Array

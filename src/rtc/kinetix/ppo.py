@@ -38,6 +38,9 @@ And one switch from the paper's own expert code:
   (``params["squash"]``, no gradient reaches them), so ``actor_mean`` -- and so every consumer of an
   expert -- squashes exactly when the expert was trained squashed. PPO's probability ratio is taken
   on the pre-squash sample (the squash's Jacobian is the same in both densities and cancels).
+- ``shaping``: which dense training reward the task adds (``KinetixTask``: ``SHAPINGS`` in
+  ``rtc.kinetix.env``; "distance_penalty" is the paper code's); ``None`` keeps the task's own.
+  Only PPO's rollouts see it: the benchmark, data collection and the solve rates never read a reward.
 """
 
 from __future__ import annotations
@@ -109,6 +112,7 @@ class PPOConfig:
     stop_window: int = 20  # ... for this many consecutive updates (0: never stop early)
     seed: int = 0
     squash: bool = False  # bounded actions (module doc); a later switch, see LATER_SWITCHES
+    shaping: str | None = None  # the task's training reward by name (module doc); None: its default
 
     @property
     def updates(self) -> int:
@@ -127,7 +131,7 @@ class PPOConfig:
 # Switches added after the first experts were shipped, with the value that is the behaviour from
 # before they existed: a config's record leaves a switch out at that value, so the caches and the
 # shipped experts of older configs keep their fingerprints.
-LATER_SWITCHES: dict[str, Any] = {"squash": False}
+LATER_SWITCHES: dict[str, Any] = {"squash": False, "shaping": None}
 
 
 def config_record(cfg: PPOConfig) -> dict[str, Any]:
@@ -277,8 +281,20 @@ def squash_bounds(task: PPOTask, cfg: PPOConfig) -> tuple[tuple[float, ...], tup
     return bounds
 
 
+def shaped(task: PPOTask, shaping: str | None) -> PPOTask:
+    """``task`` with the training reward ``shaping`` (``None``: as it is). A task offers a choice of
+    rewards through ``with_shaping(name)``; asking one without it is an error, not a no-op."""
+    if shaping is None:
+        return task
+    with_shaping = getattr(task, "with_shaping", None)
+    if with_shaping is None:
+        raise ValueError(f"shaping={shaping!r}: task {task.name} has one reward of its own (use shaping=None)")
+    return with_shaping(shaping)
+
+
 def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
     """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed."""
+    task = shaped(task, cfg.shaping)
     n_batch = cfg.num_envs * cfg.rollout_steps
     lr: float | optax.Schedule = cfg.learning_rate
     if cfg.anneal_lr:
