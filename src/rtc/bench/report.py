@@ -230,9 +230,7 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
 def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
     """Per task: the expert closed and open loop, the trained policy at d = 0 (naive, s = 1) and
     its ratio to the expert; a ratio under 0.9 is flagged, since every result is then read
-    through a weak policy. A headline task whose expert loses less than ``claims.MARGIN`` executing
-    a whole chunk open loop is flagged too: it needs no reactivity, so every method may tie there
-    and a tie says nothing about them (the instrument is blunt on it)."""
+    through a weak policy."""
     index = {(r["task"], r["method"], r["d"], r["s"], r["beta"]): r for r in rows}
     lines = [
         "| task | role | expert, closed loop | expert, open loop for a chunk (s = H) | policy at d = 0 | policy / expert |",
@@ -245,11 +243,8 @@ def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
         rate = policy["solve_rate"] if policy else None
         ratio = rate / closed if rate is not None and closed else None
         flag = "" if ratio is None or ratio >= 0.9 else " (under 0.9: weak policy)"
-        blunt = not q.get("control") and closed is not None and open_loop is not None
-        blunt = blunt and closed - open_loop < claims.MARGIN
-        open_cell = _fmt(open_loop) + (" (needs no reactivity: methods may tie)" if blunt else "")
         lines.append(
-            f"| {task} | {'control' if q.get('control') else 'headline'} | {_fmt(closed)} | {open_cell} | "
+            f"| {task} | {'control' if q.get('control') else 'headline'} | {_fmt(closed)} | {_fmt(open_loop)} | "
             f"{_fmt(rate)} | {_fmt(ratio)}{flag} |"
         )
     return "\n".join(lines)
