@@ -132,7 +132,7 @@ def test_the_training_reward_is_the_chosen_shaping():
     state, _ = progress.reset(key)
     action = jnp.array([0.0, 0.0, 0.0, 0.0, 0.5, 0.5])
     s1, obs1, r1, done, _ = jax.jit(progress.transition)(key, state, action)
-    s2, obs2, r2, _, _ = jax.jit(penalised.transition)(key, state, action)
+    _, obs2, r2, _, _ = jax.jit(penalised.transition)(key, state, action)
     np.testing.assert_array_equal(obs1, obs2)
     assert not bool(done) and float(s1.last_distance) > 0
     penalty = distance_penalty(s1.last_distance, jnp.int32(1), done, jnp.bool_(False))

@@ -170,7 +170,7 @@ def test_a_shaping_the_task_does_not_offer_is_refused():
 
     task = Reach()
     assert shaped(task, None) is task
-    with pytest.raises(ValueError, match="shaping='distance_penalty'.*one reward of its own"):
+    with pytest.raises(ValueError, match=r"shaping='distance_penalty'.*one reward of its own"):
         make_update(task, PPOConfig(num_envs=4, rollout_steps=8, minibatches=2, shaping="distance_penalty"))
 
 
