@@ -230,11 +230,21 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
 def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
     """Per task: the expert closed and open loop, the trained policy at d = 0 (naive, s = 1) and
     its ratio to the expert; a ratio under 0.9 is flagged, since every result is then read
-    through a weak policy."""
+    through a weak policy. The last column is the spread of the solve rate over every cell of
+    the task (all methods, delays, horizons at the default beta): a headline task where it is
+    under ``claims.MARGIN`` ranked no method, so its "does not hold" verdicts are ties, the
+    instrument's bluntness there and not a finding about the methods. (The expert open loop is
+    no such test: obstacle and catch lose nothing open loop yet separate the methods, because
+    what they punish is a multimodal policy switching modes between chunks.)"""
     index = {(r["task"], r["method"], r["d"], r["s"], r["beta"]): r for r in rows}
+    spread: dict[str, list[float]] = defaultdict(list)
+    for r in rows:
+        if r["beta"] == DEFAULT_BETA:
+            spread[r["task"]].append(r["solve_rate"])
     lines = [
-        "| task | role | expert, closed loop | expert, open loop for a chunk (s = H) | policy at d = 0 | policy / expert |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| task | role | expert, closed loop | expert, open loop for a chunk (s = H) | policy at d = 0 | policy / expert "
+        "| solve-rate spread over all cells |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for task in sorted({r["task"] for r in rows}):
         q = experts.get(task, {})
@@ -243,9 +253,12 @@ def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
         rate = policy["solve_rate"] if policy else None
         ratio = rate / closed if rate is not None and closed else None
         flag = "" if ratio is None or ratio >= 0.9 else " (under 0.9: weak policy)"
+        width = max(spread[task]) - min(spread[task]) if spread[task] else None
+        blunt = width is not None and width < claims.MARGIN and not q.get("control")
+        ranked = " (under the margin: ranks no method)" if blunt else ""
         lines.append(
             f"| {task} | {'control' if q.get('control') else 'headline'} | {_fmt(closed)} | {_fmt(open_loop)} | "
-            f"{_fmt(rate)} | {_fmt(ratio)}{flag} |"
+            f"{_fmt(rate)} | {_fmt(ratio)}{flag} | {_fmt(width)}{ranked} |"
         )
     return "\n".join(lines)
 
