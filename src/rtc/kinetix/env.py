@@ -39,7 +39,7 @@ STATIC_PARAMS = {
 ACTION_NOISE = 0.1
 MAX_STEPS = 256
 SHAPING_SCALE = 0.1  # dense reward per unit of distance closed, experts only (kinetix-env's own default scale)
-# The experts' training-only dense rewards (``KinetixTask(shaping=...)``, PPO's ``--ppo-reward``):
+# The experts' training-only dense rewards (``KinetixTask(shaping=...)``, PPO's ``--ppo-shaping``):
 # "progress" pays SHAPING_SCALE per unit of goal distance closed (this project's first choice);
 # "distance_penalty" is our reading of the paper's expert code (``distance_penalty``).
 SHAPINGS = ("progress", "distance_penalty")
