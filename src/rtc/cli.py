@@ -144,8 +144,9 @@ def _serve(args: argparse.Namespace) -> None:
         cfg = dataclasses.replace(cfg, token=os.environ["RTC_SERVE_TOKEN"])
     served = opts.build()
     server = served.server(cfg)
-    # Ctrl-C and SIGTERM (docker stop, systemd) raise KeyboardInterrupt, which serve_forever
-    # suppresses, even when the starting shell ignored SIGINT (a background job inherits SIG_IGN)
+    # until the server's loop takes the signals over (PolicyServer._serve), Ctrl-C and SIGTERM raise
+    # KeyboardInterrupt, which serve_forever suppresses, even when the starting shell ignored SIGINT
+    # (a background job inherits SIG_IGN)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     print(

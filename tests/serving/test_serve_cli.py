@@ -1,10 +1,12 @@
 """`rtc serve` as a user runs it: the token comes from the environment, Ctrl-C and SIGTERM stop it quietly."""
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -72,18 +74,47 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-def test_a_signal_stops_the_server_quietly_with_a_client_connected(sig):
-    env = os.environ | {"JAX_PLATFORMS": "cpu"}
-    proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
+def _stop_with(proc: subprocess.Popen, sig: int) -> tuple[str, str]:
     try:
-        policy.infer(np.float32(1.0), None, 0, 16)  # a client stays connected while the server stops
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
+        return proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def _assert_stopped_quietly(proc: subprocess.Popen, out: str, err: str) -> None:
     assert proc.returncode == 0, err
     assert "stopped" in out
     assert "Traceback" not in err and "CancelledError" not in err, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_signal_stops_the_server_quietly_with_a_client_connected(sig):
+    env = os.environ | {"JAX_PLATFORMS": "cpu"}
+    proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
+    policy.infer(np.float32(1.0), None, 0, 16)  # a client stays connected while the server stops
+    out, err = _stop_with(proc, sig)
+    _assert_stopped_quietly(proc, out, err)
+
+
+def test_sigterm_stops_the_server_quietly_in_the_middle_of_replies():
+    """The signal lands while replies are being sent (once a KeyboardInterrupt raised inside a
+    connection's task and left a traceback): the server must still close every connection itself."""
+    env = os.environ | {"JAX_PLATFORMS": "cpu"}
+    proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
+    answered = threading.Event()
+
+    def hammer() -> None:
+        with contextlib.suppress(Exception):  # the server going away ends the loop
+            while True:
+                policy.infer(np.float32(1.0), None, 0, 16)
+                answered.set()
+
+    client = threading.Thread(target=hammer, daemon=True)
+    client.start()
+    assert answered.wait(60)
+    out, err = _stop_with(proc, signal.SIGTERM)
+    client.join(30)
+    _assert_stopped_quietly(proc, out, err)

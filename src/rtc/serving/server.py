@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import secrets
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -311,11 +312,19 @@ class PolicyServer:
         ) as server:
             self._server = server
             self.port = server.sockets[0].getsockname()[1]
+            if threading.current_thread() is threading.main_thread():
+                # Ctrl-C and SIGTERM (docker stop, systemd) close the server from the loop: the
+                # clients get a close frame and every task ends. A KeyboardInterrupt from the default
+                # handler would land inside whichever task runs (a reply half sent) and leave it
+                # with an exception nobody retrieves. This also overrides an inherited SIG_IGN.
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    self._loop.add_signal_handler(sig, server.close)
             self._ready.set()
             await server.serve_forever()
 
     def serve_forever(self) -> None:
-        """Block and serve (``rtc serve``); Ctrl-C stops it quietly."""
+        """Block and serve (``rtc serve``); Ctrl-C or SIGTERM stops it quietly when this is the
+        main thread (a server on another thread stops with ``stop()``)."""
         with contextlib.suppress(asyncio.CancelledError, KeyboardInterrupt):
             asyncio.run(self._serve())
 
