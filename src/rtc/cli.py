@@ -119,7 +119,10 @@ def _kinetix(args: argparse.Namespace) -> None:
         folder = levels_dir(cmd.levels_dir)
         for level in preset.levels:
             if args.stage == "ship-expert":
-                pipeline.ship(level, preset, folder, out)
+                try:
+                    pipeline.ship(level, preset, folder, out)
+                except (ValueError, FileNotFoundError) as exc:  # a refusal (nothing trained, too weak): one line
+                    raise SystemExit(f"rtc kinetix ship-expert: {exc}") from exc
             else:
                 pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
     elif (

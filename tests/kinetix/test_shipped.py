@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from flax import serialization
 
+from rtc.cli import main
 from rtc.kinetix import pipeline, shipped
 from rtc.kinetix.ppo import RunningStats, actor_mean, config_record, init_params
 
@@ -161,6 +162,14 @@ def test_ship_refuses_when_float16_changes_the_solve_rate_or_the_expert_is_weak(
         pipeline.ship("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, episodes=4, folder=tmp_path / "w")
     with pytest.raises(FileNotFoundError, match="train-expert"):
         pipeline.ship("catapult", SMOKE, LEVELS_DIR, tmp_path, folder=tmp_path / "z")
+
+
+@needs_levels
+def test_the_cli_says_why_it_refuses_to_ship_in_one_line(tmp_path):
+    """Nothing trained: the message names the command to run, no traceback."""
+    args = ["kinetix", "ship-expert", "--preset", "smoke", "--levels", "catapult", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit, match=r"ship-expert: no trained experts .* run `rtc kinetix train-expert`"):
+        main([*args, "--levels-dir", str(LEVELS_DIR)])
 
 
 @pytest.mark.skipif(not shipped.SHIPPED_DIR.is_dir(), reason="no experts shipped yet")
