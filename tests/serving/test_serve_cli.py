@@ -94,8 +94,10 @@ def _assert_stopped_quietly(proc: subprocess.Popen, out: str, err: str) -> None:
 def test_a_signal_stops_the_server_quietly_with_a_client_connected(sig):
     env = os.environ | {"JAX_PLATFORMS": "cpu"}
     proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
-    policy.infer(np.float32(1.0), None, 0, 16)  # a client stays connected while the server stops
-    out, err = _stop_with(proc, sig)
+    try:
+        policy.infer(np.float32(1.0), None, 0, 16)  # a client stays connected while the server stops
+    finally:  # the server never outlives the test
+        out, err = _stop_with(proc, sig)
     _assert_stopped_quietly(proc, out, err)
 
 
@@ -114,7 +116,9 @@ def test_sigterm_stops_the_server_quietly_in_the_middle_of_replies():
 
     client = threading.Thread(target=hammer, daemon=True)
     client.start()
-    assert answered.wait(60)
-    out, err = _stop_with(proc, signal.SIGTERM)
+    try:
+        assert answered.wait(60)
+    finally:
+        out, err = _stop_with(proc, signal.SIGTERM)
     client.join(30)
     _assert_stopped_quietly(proc, out, err)
