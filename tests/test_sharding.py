@@ -1,4 +1,4 @@
-"""Splitting rollouts (sweep) and seeds (PPO) over devices changes no result.
+"""Splitting rollouts (sweep), seeds or one seed's environments (PPO) over devices changes no result.
 
 Two CPU devices need ``XLA_FLAGS`` before JAX starts, so the comparison runs in a subprocess.
 """
@@ -17,9 +17,9 @@ SCRIPT = textwrap.dedent(
     """
     import flax.nnx as nnx, jax, numpy as np
     from rtc.bench.engine import make_rollout_fn
-    from rtc.kinetix.ppo import PPOConfig, train_experts
+    from rtc.kinetix.ppo import Carry, PPOConfig, RunningStats, init_params, make_update, ppo_mesh, train_experts
     from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
-    from rtc.sharding import batch_mesh
+    from rtc.sharding import batch_mesh, put_leading
     from rtc.tasks import Obstacle
     from rtc.testing import Reach, perturb
 
@@ -53,6 +53,26 @@ SCRIPT = textwrap.dedent(
     np.testing.assert_array_equal(split.history, whole.history)
     for a, b in zip(jax.tree.leaves(split.best_params), jax.tree.leaves(whole.best_params), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5)
+    # one seed: its 8 environments are split instead, and the updates are the one-device updates
+    one_seed = PPOConfig(seeds=1, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 6, minibatches=2, width=16)
+    env_mesh = ppo_mesh(one_seed)
+    assert env_mesh.axis_names == ("envs",) and env_mesh.size == 2, env_mesh
+    assert ppo_mesh(cfg).axis_names == ("seeds",)
+    whole = train_experts(Reach(), one_seed, progress=False)
+    split = train_experts(Reach(), one_seed, progress=False, mesh=env_mesh)
+    assert np.nanmax(whole.history) > 0  # something was solved, so the comparison can tell
+    np.testing.assert_array_equal(split.history, whole.history)
+    for a, b in zip(jax.tree.leaves(split.best_params), jax.tree.leaves(whole.best_params), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    # and the rollout really ran split: the environments leave an update still on both devices
+    update, tx = make_update(Reach(), one_seed, env_mesh)
+    params = init_params(jax.random.key(0), Reach().feature_dim, Reach().action_dim, 16)
+    env, _ = jax.vmap(Reach().reset)(jax.random.split(jax.random.key(1), 8))
+    zeros = jax.numpy.zeros(8)
+    carry = Carry(put_leading(env, env_mesh), zeros, RunningStats.init(()), zeros)
+    _, _, carry, _ = jax.jit(update)(params, tx.init(params), carry, jax.random.key(2))
+    for leaf in jax.tree.leaves(carry.env):
+        assert len(leaf.sharding.device_set) == 2 and not leaf.sharding.is_fully_replicated, leaf.sharding
     print("SHARDED OK")
     """
 )

@@ -46,7 +46,7 @@ class KinetixCommand:
 _HELP = {
     "out": "output directory",
     "progress": "progress bars",
-    "devices": "local devices to split the sweep's rollouts (and PPO's seeds) over; 0 = all (on a CPU every core "
+    "devices": "local devices to split the sweep's rollouts (and PPO's seeds, or one seed's environments) over; 0 = all (on a CPU every core "
     "is a device unless XLA_FLAGS sets a count); results do not depend on it",
     "tasks": "a subset of the preset's tasks (control tasks stay control tasks)",
     "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "

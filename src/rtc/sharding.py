@@ -1,7 +1,9 @@
-"""Data parallelism over local devices: one mesh axis, a batch axis (rollouts, PPO seeds) split on it.
+"""Data parallelism over local devices: one mesh axis, a batch axis (rollouts, PPO seeds or one
+seed's environments) split on it.
 
 The sweep's rollouts and PPO's seeds are independent, so splitting them over devices changes no
-number (up to float reassociation) and needs no communication; XLA's partitioner carries the split
+number (up to float reassociation) and needs no communication (PPO's environments do need it: the
+gradient of a minibatch drawn from every device); XLA's partitioner carries the split
 through the jitted scan from a sharding constraint on its carry (or from sharded inputs). On a
 plain CPU there is one device; ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` makes two
 (about 2x the Kinetix env throughput on 2 cores), a GPU box has one per card.
@@ -42,16 +44,28 @@ def check_divisible(name: str, size: int, mesh: Mesh | None) -> None:
         raise ValueError(f"{name} ({size}) must be divisible by the mesh's {mesh.size} devices")
 
 
-def split_leading(tree: Any, mesh: Mesh | None) -> Any:
-    """Inside ``jit``: constrain every leaf's leading axis to be split over the mesh (no-op without one)."""
-    if mesh is None:
-        return tree
-    sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
-    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
+def _split(mesh: Mesh, dim: int) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec(*(None,) * dim, mesh.axis_names[0]))
 
 
-def put_leading(tree: Any, mesh: Mesh | None) -> Any:
-    """Outside ``jit``: place every leaf split on its leading axis over the mesh (no-op without one)."""
+def split_leading(tree: Any, mesh: Mesh | None, dim: int = 0) -> Any:
+    """Inside ``jit``: constrain every leaf's axis ``dim`` (the leading one by default) to be split
+    over the mesh (no-op without one)."""
     if mesh is None:
         return tree
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(mesh.axis_names[0])))
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, _split(mesh, dim)), tree)
+
+
+def put_leading(tree: Any, mesh: Mesh | None, dim: int = 0) -> Any:
+    """Outside ``jit``: place every leaf split on its axis ``dim`` (the leading one by default) over
+    the mesh (no-op without one)."""
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, _split(mesh, dim))
+
+
+def replicate(tree: Any, mesh: Mesh | None) -> Any:
+    """Outside ``jit``: a full copy of every leaf on each of the mesh's devices (no-op without one)."""
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))

@@ -30,9 +30,16 @@ from rtc.bench.presets import BenchConfig
 from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, level_path
-from rtc.kinetix.ppo import PPOConfig, config_record, init_params, squash_bounds, survivors, train_experts
+from rtc.kinetix.ppo import (
+    PPOConfig,
+    config_record,
+    init_params,
+    ppo_mesh,
+    squash_bounds,
+    survivors,
+    train_experts,
+)
 from rtc.models import MixerConfig
-from rtc.sharding import batch_mesh
 from rtc.training import TrainConfig
 
 
@@ -136,7 +143,7 @@ def experts_for(
 ) -> tuple[Any, str, dict[str, Any]]:
     """``(stacked survivor params or None, fingerprint, meta)``: the shipped expert (unless
     ``retrain``), else trained now or loaded from the cache; ``devices`` (0: all local ones) split
-    the PPO seeds."""
+    the PPO seeds, or one seed's environments (``ppo_mesh``)."""
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
@@ -160,7 +167,7 @@ def experts_for(
         checkpoint = folder / CHECKPOINT  # resumed if a run was killed; kept as FINAL when done
         if checkpoint.exists():
             log(f"[{level}] resuming PPO from {checkpoint}")
-        mesh = batch_mesh("seeds", preset.ppo.seeds, devices, log)
+        mesh = ppo_mesh(preset.ppo, devices, log)
         result = train_experts(task, preset.ppo, progress=progress, checkpoint=checkpoint, mesh=mesh)
         write_learning_curve(result, preset.ppo, folder, f"PPO on {level} ({preset.name} preset)")
         params, keep = survivors(result, preset.ppo.success_threshold)
@@ -258,7 +265,7 @@ def run(
     retrain: bool = False,
 ) -> Path | None:
     """Every stage for every level; returns the CSV (None when no level reached an expert).
-    ``devices`` (0: all local ones) split PPO's seeds and the sweep's rollouts; ``retrain``: PPO
+    ``devices`` (0: all local ones) split PPO's seeds (or environments) and the sweep's rollouts; ``retrain``: PPO
     even where an expert is shipped."""
     from rtc.bench.pipeline import run_bench
     from rtc.kinetix.env import KinetixTask

@@ -46,6 +46,7 @@ And one switch from the paper's own expert code:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
@@ -57,7 +58,7 @@ import optax
 from flax import serialization
 from jax.sharding import Mesh
 
-from rtc.sharding import check_divisible, put_leading
+from rtc.sharding import batch_mesh, check_divisible, put_leading, replicate, split_leading
 from rtc.tasks.base import hold
 
 
@@ -292,8 +293,11 @@ def shaped(task: PPOTask, shaping: str | None) -> PPOTask:
     return with_shaping(shaping)
 
 
-def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], optax.GradientTransformation]:
-    """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed."""
+def make_update(
+    task: PPOTask, cfg: PPOConfig, env_mesh: Mesh | None = None
+) -> tuple[Callable[..., Any], optax.GradientTransformation]:
+    """``update(params, opt_state, carry, key) -> (params, opt_state, carry, metrics)`` for one seed.
+    ``env_mesh``: keep the environments split over its devices through the rollout (``ppo_mesh``)."""
     task = shaped(task, cfg.shaping)
     n_batch = cfg.num_envs * cfg.rollout_steps
     lr: float | optax.Schedule = cfg.learning_rate
@@ -310,7 +314,7 @@ def make_update(task: PPOTask, cfg: PPOConfig) -> tuple[Callable[..., Any], opta
         action = squash(params, sample)
         new, _, reward, done, success = jax.vmap(task.transition)(jax.random.split(k_step, cfg.num_envs), state, action)
         fresh, _ = jax.vmap(task.reset)(jax.random.split(k_reset, cfg.num_envs))
-        new = hold(done, fresh, new)  # a fresh episode where one ended
+        new = split_leading(hold(done, fresh, new), env_mesh)  # a fresh episode where one ended
         log_prob = _log_prob(mean, params["log_std"], sample)
         return (params, new), Rollout(feats, sample, log_prob, value, reward, done, success)
 
@@ -406,6 +410,19 @@ def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
     return np.all(np.nan_to_num(history[-window:], nan=-1.0) >= rate, axis=0)
 
 
+def ppo_mesh(cfg: PPOConfig, devices: int = 0, log: Any = None) -> Mesh | None:
+    """The mesh ``train_experts`` splits over: the seeds (axis "seeds") when they fill the devices,
+    else each seed's environments (axis "envs"), so that one seed (the cpu preset) still uses every
+    core. Choice: seeds first, because independent seeds need no communication, while split
+    environments all-reduce every minibatch's gradient (a few small matrices; the environment steps,
+    which dominate, stay on their device)."""
+    available = jax.local_device_count()
+    wanted = devices or available
+    if wanted <= available and math.gcd(wanted, cfg.seeds) == wanted:
+        return batch_mesh("seeds", cfg.seeds, devices, log)
+    return batch_mesh("envs", cfg.num_envs, devices, log)
+
+
 def train_experts(
     task: PPOTask,
     cfg: PPOConfig,
@@ -420,8 +437,9 @@ def train_experts(
     ``checkpoint``: a file to resume from (when it exists) and to save to every ``checkpoint_every``
     updates and at the end; it must belong to the same task and ``cfg`` (the pipeline keys its folder
     by both). ``until``: stop after this many updates in all (default ``cfg.updates``), for
-    time-sliced runs that resume later. ``mesh``: split the seeds over its devices
-    (``rtc.sharding.batch_mesh``; seeds are independent, so nothing is communicated). The run ends
+    time-sliced runs that resume later. ``mesh`` (``ppo_mesh``): split the seeds (axis "seeds") or
+    every seed's environments (axis "envs") over its devices; the numbers are those of one device up
+    to float reassociation (a checkpoint resumes on any device count). The run ends
     early once every seed has held ``cfg.stop_solve_rate`` for ``cfg.stop_window`` updates; the
     result's ``history`` is then shorter than ``cfg.updates``.
     """
@@ -429,12 +447,13 @@ def train_experts(
 
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    check_divisible("seeds", cfg.seeds, mesh)
+    split_envs = mesh is not None and mesh.axis_names[0] == "envs"
+    check_divisible("num_envs" if split_envs else "seeds", cfg.num_envs if split_envs else cfg.seeds, mesh)
     last = cfg.updates if until is None else until
     if not 0 <= last <= cfg.updates:
         raise ValueError(f"until must be in [0, {cfg.updates}] (cfg.updates), got {until}")
     keys = jax.random.split(jax.random.key(cfg.seed), cfg.seeds)
-    update, tx = make_update(task, cfg)
+    update, tx = make_update(task, cfg, mesh if split_envs else None)
 
     def init(key: jax.Array) -> tuple[Any, Any, Carry]:
         params = init_params(key, task.feature_dim, task.action_dim, cfg.width, squash_bounds(task, cfg))
@@ -460,7 +479,12 @@ def train_experts(
         window = np.asarray(raw["window"]).reshape(-1, 2, cfg.seeds)
         history = np.asarray(raw["history"]).reshape(-1, cfg.seeds)
         returns = np.asarray(raw["returns"]).reshape(-1, cfg.seeds)
-    params, opt_state, carry, best = put_leading((params, opt_state, carry, best), mesh)
+    if split_envs:  # [seeds, envs, ...]: the environments' axis is 1
+        params, opt_state, best = replicate((params, opt_state, best), mesh)
+        env, discounted, episode_return = put_leading((carry.env, carry.discounted, carry.episode_return), mesh, dim=1)
+        carry = Carry(env, discounted, replicate(carry.reward_stats, mesh), episode_return)
+    else:
+        params, opt_state, carry, best = put_leading((params, opt_state, carry, best), mesh)
 
     def save(u: int) -> None:
         if checkpoint is not None:
