@@ -96,14 +96,27 @@ def _bench(args: argparse.Namespace) -> None:
     run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices)
 
 
+def _levels_folder(path: str | None) -> Path:
+    """The Kinetix level folder, or a one-line refusal saying where the files come from."""
+    from rtc.kinetix import levels_dir
+
+    try:
+        return levels_dir(path)
+    except FileNotFoundError as exc:
+        raise SystemExit(f"rtc kinetix: {exc}") from exc
+
+
 def _kinetix(args: argparse.Namespace) -> None:
-    from rtc.kinetix import levels_dir, pipeline
+    from rtc.kinetix import LEVELS, pipeline
 
     cmd, run = config_from_args(KinetixCommand(), args), config_from_args(RunOptions(), args)
     base = _preset(pipeline.PRESETS, cmd.preset)
     preset = config_from_args(base, args)
     if preset != base:
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
+    unknown = [level for level in preset.levels if level not in LEVELS]
+    if unknown:
+        raise SystemExit(f"--levels must be among the paper's {', '.join(LEVELS)}; got {', '.join(unknown)}")
     out = Path(run.out)
     if args.stage == "survey":
         from rtc.kinetix.survey import add_outcomes, format_survey, survey_rows
@@ -112,11 +125,11 @@ def _kinetix(args: argparse.Namespace) -> None:
             raise SystemExit(f"--outcomes must be >= 0 (episodes per level; 0 = skip), got {cmd.outcomes}")
         rows = survey_rows(preset, out)
         if cmd.outcomes:
-            add_outcomes(rows, preset, out, levels_dir(cmd.levels_dir), cmd.outcomes, progress=run.progress)
+            add_outcomes(rows, preset, out, _levels_folder(cmd.levels_dir), cmd.outcomes, progress=run.progress)
         print(format_survey(rows))
         return
+    folder = _levels_folder(cmd.levels_dir)
     if args.stage in ("train-expert", "ship-expert"):
-        folder = levels_dir(cmd.levels_dir)
         for level in preset.levels:
             if args.stage == "ship-expert":
                 try:
@@ -126,9 +139,7 @@ def _kinetix(args: argparse.Namespace) -> None:
             else:
                 pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
     elif (
-        pipeline.run(
-            preset, cmd.levels_dir, out, preset.levels, run.progress, devices=run.devices, retrain=cmd.retrain_experts
-        )
+        pipeline.run(preset, folder, out, preset.levels, run.progress, devices=run.devices, retrain=cmd.retrain_experts)
         is None
     ):
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")

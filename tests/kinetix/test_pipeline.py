@@ -41,10 +41,12 @@ def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
 
 def test_unknown_level_and_missing_folder_are_refused(tmp_path, monkeypatch):
     monkeypatch.delenv("RTC_KINETIX_LEVELS", raising=False)
-    with pytest.raises(FileNotFoundError, match="levels-dir"):
+    with pytest.raises(SystemExit, match="levels-dir"):  # one line, not a traceback
         cli.main(["kinetix", "run", "--preset", "smoke", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="does not exist"):
+        cli.main(["kinetix", "train-expert", "--levels-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path)])
     if LEVELS_DIR.is_dir():
-        with pytest.raises(ValueError, match="one of the paper's"):
+        with pytest.raises(SystemExit, match=r"among the paper's.*got moon"):
             cli.main(
                 [
                     "kinetix",
