@@ -80,7 +80,15 @@ PRESETS = {
         KinetixPreset(
             "cpu",
             # the levels with a shipped expert of this preset (README's survey): no PPO stage
-            ("hard_lunar_lander", "chain_lander", "h17_unicycle", "mjc_half_cheetah", "catapult"),
+            (
+                "hard_lunar_lander",
+                "chain_lander",
+                "h17_unicycle",
+                "mjc_half_cheetah",
+                "catapult",
+                "mjc_swimmer",
+                "grasp_easy",
+            ),
             PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
             BenchConfig(
                 name="kinetix-cpu",
