@@ -128,6 +128,12 @@ def _kinetix(args: argparse.Namespace) -> None:
             add_outcomes(rows, preset, out, _levels_folder(cmd.levels_dir), cmd.outcomes, progress=run.progress)
         print(format_survey(rows))
         return
+    if args.stage == "report":
+        try:
+            pipeline.report(preset, out)
+        except ValueError as exc:
+            raise SystemExit(f"rtc kinetix report: {exc}") from exc
+        return
     folder = _levels_folder(cmd.levels_dir)
     if args.stage in ("train-expert", "ship-expert"):
         for level in preset.levels:
@@ -230,10 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     kin.add_argument(
         "stage",
-        choices=("run", "train-expert", "ship-expert", "survey"),
+        choices=("run", "train-expert", "ship-expert", "survey", "report"),
         help="run: every stage (cached, resumable; a shipped expert replaces PPO); train-expert: PPO only; "
         "ship-expert: copy the experts PPO trained in --out into the package (float16, with the level's sha256); "
-        "survey: where PPO stands on all 12 levels in --out (learning curves of unfinished runs too)",
+        "survey: where PPO stands on all 12 levels in --out (learning curves of unfinished runs too); "
+        "report: the summary and figures of --levels from the results CSV in --out alone (merged or committed rows)",
     )
     add_config_flags(kin, KinetixCommand, help_of=_HELP)
     kin_skip = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")

@@ -37,6 +37,16 @@ def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
     cli.main(argv)
     again = capsys.readouterr().out
     assert "reusing experts" in again and "reusing policy checkpoints" in again and "swept 0 new cells" in again
+    # the report alone, from the CSV in a folder holding nothing else (as committed results are)
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "results-kinetix-smoke.csv").write_bytes((tmp_path / "results-kinetix-smoke.csv").read_bytes())
+    cli.main(["kinetix", "report", "--preset", "smoke", "--out", str(alone)])
+    summary = (alone / "summary-kinetix-smoke.md").read_text()
+    assert "kinetix-cartpole_thrust" in summary and "Policies against their experts" in summary
+    assert not (alone / "checkpoints").exists() and not (alone / "kinetix-experts").exists()  # nothing trained
+    with pytest.raises(SystemExit, match="no rows for kinetix-catapult"):
+        cli.main(["kinetix", "report", "--preset", "smoke", "--levels", "catapult", "--out", str(alone)])
 
 
 def test_unknown_level_and_missing_folder_are_refused(tmp_path, monkeypatch):

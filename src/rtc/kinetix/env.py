@@ -24,7 +24,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rtc.kinetix.levels import level_path
+from rtc.kinetix.levels import level_path, task_name
 
 # The paper's static parameters (``Kinetix-Symbolic-Continuous-v1``).
 STATIC_PARAMS = {
@@ -148,7 +148,7 @@ class KinetixTask:
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         self.shaping = _checked_shaping(shaping)
-        self.level, self.name, self.action_noise = level, f"kinetix-{level}", action_noise
+        self.level, self.name, self.action_noise = level, task_name(level), action_noise
         self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
         self.fingerprint = fingerprint
         self.num_experts = 0 if expert_params is None else int(jax.tree.leaves(expert_params)[0].shape[0])

@@ -27,6 +27,13 @@ LEVELS = (
     "trampoline",
 )
 ENV_VAR = "RTC_KINETIX_LEVELS"
+
+
+def task_name(level: str) -> str:
+    """The benchmark's name of a level's task (CSV rows, figures, claims)."""
+    return f"kinetix-{level}"
+
+
 SOURCE = "https://github.com/Physical-Intelligence/real-time-chunking-kinetix (folder worlds/l/)"
 
 

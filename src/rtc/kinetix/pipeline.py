@@ -9,7 +9,8 @@ Stages and their caches (under ``out/``):
 2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
    hash includes the experts' hash;
 3. sweep: ``results-<preset>.csv``, appended cell by cell, then the same figures and summary as
-   ``rtc bench``.
+   ``rtc bench``; ``report`` rewrites them from the CSV alone (a folder of merged CSVs, the
+   committed ``docs/results/``), running nothing.
 A level whose experts all stay under the preset's success threshold is reported and skipped.
 """
 
@@ -29,7 +30,7 @@ from flax import serialization
 from rtc.bench.presets import BenchConfig
 from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
-from rtc.kinetix.levels import LEVELS, level_path
+from rtc.kinetix.levels import LEVELS, level_path, task_name
 from rtc.kinetix.ppo import (
     PPOConfig,
     config_record,
@@ -260,6 +261,25 @@ def ship(
     path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder)
     log(f"[{level}] shipped {path} ({path.stat().st_size:,} bytes)")
     return path
+
+
+def report(preset: KinetixPreset, out_dir: Path, levels: tuple[str, ...] | None = None, log: Any = print) -> Path:
+    """The summary and figures of ``levels`` (default: the preset's) from the rows already in
+    ``out_dir``'s CSV and its ``experts-<preset>.json``; nothing is trained or swept. Returns the
+    summary. A level without rows is refused (a pooled table silently missing a level misleads)."""
+    from rtc.bench import report as bench_report
+    from rtc.bench.sweep import read_rows
+
+    cfg = preset.bench
+    csv_path = out_dir / f"results-{cfg.name}.csv"
+    names = tuple(task_name(level) for level in levels or preset.levels)
+    present = {r["task"] for r in read_rows(csv_path)}
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise ValueError(
+            f"{csv_path} has no rows for {', '.join(missing)}: run them, or choose --levels among the rest"
+        )
+    return bench_report.write_all(csv_path, out_dir, dataclasses.replace(cfg, tasks=names, control_tasks=()), log)
 
 
 def run(
