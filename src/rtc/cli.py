@@ -71,9 +71,14 @@ def _demo(args: argparse.Namespace) -> None:
     demo.main(config_from_args(demo.DemoConfig(), args), Path(config_from_args(OutDir(), args).out))
 
 
-def _command_line() -> str:
-    """How this run was started, for the summary's reproduce line."""
-    return shlex.join(["rtc", *sys.argv[1:]])
+def _command_line(args: argparse.Namespace, replace: dict[str, str] | None = None) -> str:
+    """How this run was started, for the summary's reproduce line; ``replace`` swaps the first
+    occurrence of each given word (``rtc kinetix report`` names the sweep that made its rows)."""
+    argv = list(args.argv)
+    for old, new in (replace or {}).items():
+        if old in argv:
+            argv[argv.index(old)] = new
+    return shlex.join(["rtc", *argv])
 
 
 def _bench(args: argparse.Namespace) -> None:
@@ -87,7 +92,7 @@ def _bench(args: argparse.Namespace) -> None:
         control = tuple(t for t in cfg.control_tasks if t in cmd.tasks)
         cfg = dataclasses.replace(cfg, tasks=tuple(t for t in cmd.tasks if t not in control), control_tasks=control)
     if cfg != preset:
-        cfg = dataclasses.replace(cfg, command=_command_line())
+        cfg = dataclasses.replace(cfg, command=_command_line(args))
     tasks = None
     if cmd.task:
         from rtc.tasks.user import load_task
@@ -107,16 +112,19 @@ def _levels_folder(path: str | None) -> Path:
 
 
 def _kinetix(args: argparse.Namespace) -> None:
-    from rtc.kinetix import LEVELS, pipeline
+    from rtc.kinetix import pipeline
+    from rtc.kinetix.levels import check_levels
 
     cmd, run = config_from_args(KinetixCommand(), args), config_from_args(RunOptions(), args)
     base = _preset(pipeline.PRESETS, cmd.preset)
     preset = config_from_args(base, args)
     if preset != base:
-        preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=_command_line()))
-    unknown = [level for level in preset.levels if level not in LEVELS]
-    if unknown:
-        raise SystemExit(f"--levels must be among the paper's {', '.join(LEVELS)}; got {', '.join(unknown)}")
+        line = _command_line(args, {"report": "run"})  # a report's rows came from the sweep with the same flags
+        preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=line))
+    try:
+        check_levels(preset.levels)
+    except ValueError as exc:
+        raise SystemExit(f"rtc kinetix: --{exc}") from exc
     out = Path(run.out)
     if args.stage == "survey":
         from rtc.kinetix.survey import add_outcomes, format_survey, survey_rows
@@ -300,6 +308,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     use_every_core()
     try:
         args = build_parser().parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)
         args.func(args)
     except ModuleNotFoundError as exc:  # a robot-side install (rtc[client]) has NumPy, msgpack, websockets only
         extra = _EXTRA_OF.get((exc.name or "").split(".")[0])

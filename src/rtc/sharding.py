@@ -48,12 +48,12 @@ def _split(mesh: Mesh, dim: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(*(None,) * dim, mesh.axis_names[0]))
 
 
-def split_leading(tree: Any, mesh: Mesh | None, dim: int = 0) -> Any:
-    """Inside ``jit``: constrain every leaf's axis ``dim`` (the leading one by default) to be split
-    over the mesh (no-op without one)."""
+def split_leading(tree: Any, mesh: Mesh | None) -> Any:
+    """Inside ``jit``: constrain every leaf's leading axis to be split over the mesh (no-op without
+    one)."""
     if mesh is None:
         return tree
-    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, _split(mesh, dim)), tree)
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, _split(mesh, 0)), tree)
 
 
 def put_leading(tree: Any, mesh: Mesh | None, dim: int = 0) -> Any:

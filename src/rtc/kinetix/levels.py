@@ -29,6 +29,13 @@ LEVELS = (
 ENV_VAR = "RTC_KINETIX_LEVELS"
 
 
+def check_levels(levels: tuple[str, ...] | list[str]) -> None:
+    """Refuse any name that is not one of the paper's 12 levels, naming them all."""
+    unknown = [level for level in levels if level not in LEVELS]
+    if unknown:
+        raise ValueError(f"levels must be among the paper's {', '.join(LEVELS)}; got {', '.join(unknown)}")
+
+
 def task_name(level: str) -> str:
     """The benchmark's name of a level's task (CSV rows, figures, claims)."""
     return f"kinetix-{level}"
@@ -61,6 +68,5 @@ def levels_dir(path: str | os.PathLike[str] | None = None) -> Path:
 
 def level_path(level: str, path: str | os.PathLike[str] | None = None) -> Path:
     """Absolute path of one level file (kinetix looks relative paths up inside its own package)."""
-    if level not in LEVELS:
-        raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
+    check_levels([level])
     return levels_dir(path) / f"{level}.json"

@@ -30,7 +30,7 @@ from flax import serialization
 from rtc.bench.presets import BenchConfig
 from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
-from rtc.kinetix.levels import LEVELS, level_path, task_name
+from rtc.kinetix.levels import LEVELS, check_levels, level_path, task_name
 from rtc.kinetix.ppo import (
     PPOConfig,
     config_record,
@@ -299,11 +299,10 @@ def run(
     from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir as resolve
 
+    check_levels(levels or preset.levels)
     folder = resolve(levels_dir)
     tasks = []
     for level in levels or preset.levels:
-        if level not in LEVELS:
-            raise ValueError(f"level must be one of the paper's {LEVELS}, got {level!r}")
         params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices, retrain)
         if params is None:
             log(
