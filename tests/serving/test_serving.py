@@ -30,6 +30,11 @@ def server():
     srv.stop()
 
 
+# The first reply includes the server's JIT compile of the policy (seconds on an idle core, more
+# on a loaded CI machine): these tests check what comes back, not how soon.
+FIRST_REPLY_TIMEOUT_S = 120.0
+
+
 def _url(srv):
     return f"ws://127.0.0.1:{srv.port}"
 
@@ -46,7 +51,7 @@ def test_wire_round_trip_and_refusals():
 
 
 def test_remote_rtc_continues_the_previous_chunk(server):
-    policy = RemotePolicy(_url(server))
+    policy = RemotePolicy(_url(server), request_timeout_s=FIRST_REPLY_TIMEOUT_S)
     assert (policy.horizon, policy.action_dim) == (H, A)
     first = policy.infer(np.float32(4.0), None, 0, H)
     assert first.shape == (H, A)
@@ -65,7 +70,7 @@ def test_round_trip_equals_in_process_for_the_same_noise():
     from rtc.runtime.policy import VelocityPolicy
 
     with _server() as srv:
-        remote = RemotePolicy(_url(srv), method="rtc")
+        remote = RemotePolicy(_url(srv), method="rtc", request_timeout_s=FIRST_REPLY_TIMEOUT_S)
         got_plain = remote.infer(np.float32(4.0), None, 0, H)
         prev = np.concatenate([got_plain[5:], np.repeat(got_plain[-1:], 5, axis=0)])
         got_rtc = remote.infer(np.float32(9.0), prev, 3, 5)
