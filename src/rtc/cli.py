@@ -290,14 +290,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its affinity mask where the OS has one (``taskset -c 0``
+    gives 1 on a 2-core machine, where ``os.cpu_count()`` says 2), else the machine's count."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
 def use_every_core() -> None:
-    """Make each CPU core a JAX device (before JAX starts), so ``--devices 0`` splits rollouts and
-    PPO seeds over all of them. A no-op once JAX is imported or when ``XLA_FLAGS`` already sets
-    a device count; it does not affect GPUs."""
+    """Make each usable CPU core a JAX device (before JAX starts), so ``--devices 0`` splits
+    rollouts and PPO seeds over all of them. A no-op once JAX is imported or when ``XLA_FLAGS``
+    already sets a device count; it does not affect GPUs."""
     flag = "--xla_force_host_platform_device_count"
     if "jax" in sys.modules or flag in os.environ.get("XLA_FLAGS", ""):
         return
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={os.cpu_count() or 1}".strip()
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={usable_cores()}".strip()
 
 
 _EXTRA_OF = {"jax": "bench", "flax": "bench", "optax": "bench", "matplotlib": "bench", "tqdm": "bench"}
