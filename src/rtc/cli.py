@@ -122,9 +122,9 @@ def _kinetix(args: argparse.Namespace) -> None:
         line = _command_line(args, {"report": "run"})  # a report's rows came from the sweep with the same flags
         preset = dataclasses.replace(preset, bench=dataclasses.replace(preset.bench, command=line))
     try:
-        check_levels(preset.levels)
+        check_levels(preset.levels, param="--levels")
     except ValueError as exc:
-        raise SystemExit(f"rtc kinetix: --{exc}") from exc
+        raise SystemExit(f"rtc kinetix: {exc}") from exc
     out = Path(run.out)
     if args.stage == "survey":
         from rtc.kinetix.survey import add_outcomes, format_survey, survey_rows

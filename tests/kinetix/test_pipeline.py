@@ -57,7 +57,7 @@ def test_unknown_level_and_missing_folder_are_refused(tmp_path, monkeypatch):
     with pytest.raises(SystemExit, match="does not exist"):
         cli.main(["kinetix", "train-expert", "--levels-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path)])
     if LEVELS_DIR.is_dir():
-        with pytest.raises(SystemExit, match=r"among the paper's.*got moon"):
+        with pytest.raises(SystemExit, match=r"^rtc kinetix: --levels must be among the paper.s.*got moon"):
             cli.main(
                 [
                     "kinetix",

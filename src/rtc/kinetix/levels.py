@@ -29,11 +29,12 @@ LEVELS = (
 ENV_VAR = "RTC_KINETIX_LEVELS"
 
 
-def check_levels(levels: tuple[str, ...] | list[str]) -> None:
-    """Refuse any name that is not one of the paper's 12 levels, naming them all."""
+def check_levels(levels: tuple[str, ...] | list[str], param: str = "levels") -> None:
+    """Refuse any name that is not one of the paper's 12 levels, naming ``param`` (the caller's
+    parameter or flag) and all 12."""
     unknown = [level for level in levels if level not in LEVELS]
     if unknown:
-        raise ValueError(f"levels must be among the paper's {', '.join(LEVELS)}; got {', '.join(unknown)}")
+        raise ValueError(f"{param} must be among the paper's {', '.join(LEVELS)}; got {', '.join(unknown)}")
 
 
 def task_name(level: str) -> str:
@@ -68,5 +69,5 @@ def levels_dir(path: str | os.PathLike[str] | None = None) -> Path:
 
 def level_path(level: str, path: str | os.PathLike[str] | None = None) -> Path:
     """Absolute path of one level file (kinetix looks relative paths up inside its own package)."""
-    check_levels([level])
+    check_levels([level], param="level")
     return levels_dir(path) / f"{level}.json"
