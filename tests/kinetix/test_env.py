@@ -160,7 +160,6 @@ def test_level_folder_errors_say_where_the_files_are(tmp_path, monkeypatch):
         level_path("moon_lander", tmp_path)
     from rtc.kinetix import pipeline
 
-    with pytest.raises(
-        ValueError, match=r"^levels must be among.*; got moon_lander, sun"
-    ):  # the API refuses before any stage
+    # the API refuses before any stage
+    with pytest.raises(ValueError, match=r"^levels must be among.*; got moon_lander, sun"):
         pipeline.run(pipeline.PRESETS["smoke"], tmp_path, tmp_path, ("catapult", "moon_lander", "sun"))
