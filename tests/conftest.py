@@ -3,7 +3,7 @@
 Also one JAX compilation cache per test run, shared by every xdist worker and every subprocess a
 test starts: the tests build many closures (a rollout function per method, a sampler per
 schedule) whose programs are identical, and without a persistent cache each is compiled again.
-It halved the CPU time of ``tests/bench/test_engine.py -k simulated_clock`` (214 s -> 117 s).
+It halved the CPU time of ``tests/bench/test_engine.py -k "simulated_clock and rtc"`` (214 s -> 117 s).
 The cache is keyed by the program, the JAX version and the devices, so a hit is the executable
 a fresh compile would give; it lives in a temporary folder removed when the run ends, and a run
 that sets ``JAX_COMPILATION_CACHE_DIR`` itself keeps its own.
