@@ -36,8 +36,8 @@ def pytest_configure(config: pytest.Config) -> None:
         _OWNED_CACHE.append(os.environ[_CACHE_ENV])
     jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
     for name, value in _CACHE_SETTINGS.items():
-        os.environ.setdefault(name.upper(), str(value))  # JAX reads each option's upper-case name
-        jax.config.update(name, value)
+        # JAX reads each option's upper-case name: a value set there wins, here and in subprocesses alike
+        jax.config.update(name, type(value)(os.environ.setdefault(name.upper(), str(value))))
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
