@@ -19,7 +19,7 @@ run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU pres
 
 test: $(STAMP)  ## lint + the whole test suite, one worker per core (up to 4; a test file stays on one worker, so its module fixtures are built once)
 	$(VENV)/bin/ruff check src tests
-	$(PY) -m pytest -q --durations=15 -n auto --maxprocesses 4 --dist loadfile
+	$(PY) -m pytest -q --durations=15 -n auto --maxprocesses 4 --dist loadfile --no-loadscope-reorder
 
 clean:
 	rm -rf $(VENV) rtc-results

@@ -7,6 +7,12 @@ It halved the CPU time of ``tests/bench/test_engine.py -k "simulated_clock and r
 The cache is keyed by the program, the JAX version and the devices, so a hit is the executable
 a fresh compile would give; it lives in a temporary folder removed when the run ends, and a run
 that sets ``JAX_COMPILATION_CACHE_DIR`` itself keeps its own.
+
+And the files marked ``heavy`` (minutes each) are collected first. ``make test`` runs
+``--dist loadfile --no-loadscope-reorder``: xdist hands the files to its workers in collection
+order as they free up, so the long files start at once and the short ones fill in at the end.
+xdist's default order (most tests first) put the Kinetix files, which hold few but long tests,
+last, and one worker ran them alone for the final ~10 minutes.
 """
 
 import dataclasses
@@ -38,6 +44,11 @@ def pytest_configure(config: pytest.Config) -> None:
     for name, value in _CACHE_SETTINGS.items():
         # JAX reads each option's upper-case name: a value set there wins, here and in subprocesses alike
         jax.config.update(name, type(value)(os.environ.setdefault(name.upper(), str(value))))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Heavy files first; a stable sort, so each file's tests stay together and in order."""
+    items.sort(key=lambda item: item.get_closest_marker("heavy") is None)
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

@@ -21,6 +21,8 @@ from rtc.training import (
     train,
 )
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 CFG = MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2, horizon=8)
 
 

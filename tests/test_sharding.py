@@ -13,6 +13,8 @@ import pytest
 
 from rtc.sharding import batch_mesh, put_leading, split_leading
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 SCRIPT = textwrap.dedent(
     """
     import flax.nnx as nnx, jax, numpy as np

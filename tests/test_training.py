@@ -13,6 +13,8 @@ from rtc.bench.presets import PRESETS
 from rtc.models import diffusion_time
 from rtc.training import TrainConfig, diffusion_loss
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 
 def test_the_diffusion_loss_is_zero_for_the_true_noise():
     """A 'model' that reads the timestep back from its time input and inverts the VP path has

@@ -14,6 +14,8 @@ from rtc.runtime import simulate
 from rtc.tasks import Obstacle
 from rtc.testing import perturb
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 H = 8
 TASK = Obstacle(max_steps=30)
 

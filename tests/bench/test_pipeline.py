@@ -4,8 +4,12 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
+
 from rtc import cli
 from rtc.bench.presets import CPU, PAPER, SMOKE
+
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
 
 def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):

@@ -4,6 +4,7 @@ import flax.nnx as nnx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rtc.jax import sample_flow, sample_rtc, sample_training_time, training_time_loss
 from rtc.jax.sampling import velocity
@@ -11,6 +12,8 @@ from rtc.jax.times import TokenTimes, shared_time, times_for, with_token_times
 from rtc.jax.training_time import prefix_mask, prefix_times
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind
 from rtc.testing import perturb
+
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
 H, A, OBS, B = 8, 2, 3, 6
 

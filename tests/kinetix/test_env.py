@@ -10,6 +10,8 @@ import pytest
 
 from rtc.kinetix import LEVELS, levels_dir
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 pytest.importorskip("kinetix", reason="needs the kinetix extra: pip install -e '.[kinetix]'")
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared"

@@ -9,6 +9,8 @@ from rtc.kinetix.outcomes import EpisodeOutcomes, classify
 
 from .test_env import LEVELS_DIR
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 
 def test_classify_counts_solved_died_and_timed_out_by_hand():
     end_step = np.array([MAX_STEPS, 40, 100, 1])

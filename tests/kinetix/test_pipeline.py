@@ -8,6 +8,8 @@ from rtc import cli
 
 from .test_env import LEVELS_DIR, needs_data
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 pytest.importorskip("kinetix", reason="needs the kinetix extra: pip install -e '.[kinetix]'")
 
 

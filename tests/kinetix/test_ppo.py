@@ -22,6 +22,8 @@ from rtc.kinetix.ppo import (
 )
 from rtc.testing import Reach
 
+pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
+
 
 @pytest.mark.parametrize("squashed", [False, True])
 def test_ppo_learns_a_goal_conditioned_action(squashed):
