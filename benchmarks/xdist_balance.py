@@ -41,11 +41,9 @@ def replay(order: list[str], files: dict[str, list[float]], workers: int) -> lis
         if queue and len(pending[w]) <= 2:
             pending[w].extend(files[queue.pop(0)])
 
-    for w in range(workers):  # one file each, then the top-up xdist does right after
-        if queue:
-            pending[w].extend(files[queue.pop(0)])
-    for w in range(workers):
-        maybe_take(w)
+    for _ in range(2):  # one file each, then the top-up xdist does right after
+        for w in range(workers):
+            maybe_take(w)
     while any(pending):
         w = min((i for i in range(workers) if pending[i]), key=lambda i: clock[i] + pending[i][0])
         clock[w] += pending[w].pop(0)
