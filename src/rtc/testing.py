@@ -7,6 +7,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def perturb(params: Any, seed: int = 0, scale: float = 0.2) -> Any:
@@ -17,6 +18,23 @@ def perturb(params: Any, seed: int = 0, scale: float = 0.2) -> Any:
     return jax.tree.unflatten(
         tree, [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
     )
+
+
+def chunk_atol(desired: Any, steps: int, per_step: float = 2e-6) -> float:
+    """The absolute tolerance for two implementations' chunks (JAX vs torch, batched vs per-example)
+    after ``steps`` Euler steps: ``per_step * steps * max(1, max|desired|)``.
+
+    Why not an element-wise ``rtol``: float32 rounding differs between backends and CPUs (the
+    order of a reduction, fused multiply-adds, vector widths), each step's velocity and
+    vector-Jacobian product mixes every element of the chunk, and the guidance weight (up to beta)
+    amplifies what it mixes. So an element near 0 inherits the rounding of the chunk's largest
+    values, and the error grows with the number of steps: the bound scales with both, not with
+    each element's own size. ``per_step`` is the relative error allowed per step; fields whose
+    conversion divides by a small number (a diffusion network's ``1 / sigma``) need a larger one.
+    """
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    return per_step * steps * max(1.0, float(np.max(np.abs(np.asarray(desired)))))
 
 
 class ReachState(NamedTuple):

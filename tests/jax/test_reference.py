@@ -9,7 +9,7 @@ from rtc.analytic import NonlinearField
 from rtc.jax import sample_rtc
 from rtc.jax.reference import reference_sample_rtc
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind
-from rtc.testing import perturb
+from rtc.testing import chunk_atol, perturb
 
 H, A, OBS, B = 8, 3, 4, 5
 
@@ -24,5 +24,5 @@ def test_batched_vjp_equals_per_example_vjp(d, s):
     for field in (NonlinearField.random(0, H, A, OBS), bind(apply, perturb(params))):
         ours = sample_rtc(field, obs, noise, prev, d, s, 5)
         reference = reference_sample_rtc(field, obs, noise, prev, d, s, 5)
-        np.testing.assert_allclose(ours, reference, atol=1e-4)
+        np.testing.assert_allclose(ours, reference, rtol=0, atol=chunk_atol(reference, steps=5, per_step=2e-5))
         assert float(np.abs(ours - noise).max()) > 0.1  # it did sample something

@@ -65,15 +65,24 @@ def test_bad_minibatch_split_is_refused():
 def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     task = Reach()
     cfg = PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 12, minibatches=2, width=16)
-    whole = train_experts(task, cfg, progress=False)
+    whole = train_experts(task, cfg, progress=False, snapshot_every=3)
     ckpt = tmp_path / "ppo.msgpack"
-    part = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, until=5)
+    part = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, until=5, snapshot_every=3)
     assert part.history.shape == (5, 2) and ckpt.exists()
-    resumed = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2)
+    assert part.snapshots.update.tolist() == [3]
+    resumed = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, snapshot_every=3)
     np.testing.assert_array_equal(resumed.history, whole.history)
     np.testing.assert_array_equal(resumed.best_solve_rate, whole.best_solve_rate)
     for a, b in zip(jax.tree.leaves(resumed.best_params), jax.tree.leaves(whole.best_params), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+    # the snapshots (every 3 updates: 3, 6, 9, 12) survive the interruption too
+    assert resumed.snapshots.update.tolist() == whole.snapshots.update.tolist() == [3, 6, 9, 12]
+    np.testing.assert_array_equal(resumed.snapshots.solve_rate, whole.snapshots.solve_rate)
+    np.testing.assert_array_equal(whole.snapshots.solve_rate, whole.history[[2, 5, 8, 11]])
+    assert whole.snapshots.params["actor"][0]["w"].shape == (4, 2, Reach.feature_dim, 16)  # [snapshots, seeds, ...]
+    assert whole.snapshots.params["actor"][0]["w"].dtype == np.float16 and "critic" not in whole.snapshots.params
+    for a, b in zip(jax.tree.leaves(resumed.snapshots.params), jax.tree.leaves(whole.snapshots.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a, np.float32), np.asarray(b, np.float32), rtol=0, atol=1e-3)
     # ... and it did read the checkpoint (a fresh run would give the same numbers): a planted best
     # solve rate no real update can beat survives the resumed run.
     raw = serialization.msgpack_restore(ckpt.read_bytes())

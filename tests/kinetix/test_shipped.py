@@ -12,7 +12,7 @@ from flax import serialization
 
 from rtc.cli import main
 from rtc.kinetix import pipeline, shipped
-from rtc.kinetix.ppo import RunningStats, actor_mean, config_record, init_params
+from rtc.kinetix.ppo import RunningStats, acting_params, actor_mean, config_record, init_params
 
 from .test_env import LEVELS_DIR
 
@@ -33,7 +33,7 @@ def test_normalisation_statistics_round_trip_through_save_and_load(tmp_path):
     level_file = tmp_path / "level.json"
     level_file.write_text('{"a world": 1}')
     params = _trained_like()
-    shipped.save_expert("catapult", shipped.acting_params(params), {"note": "x"}, level_file, tmp_path / "experts")
+    shipped.save_expert("catapult", acting_params(params), {"note": "x"}, level_file, tmp_path / "experts")
     loaded, meta = shipped.load_expert("catapult", level_file, tmp_path / "experts")
     for key in ("mean", "var", "count"):  # float32 in, float32 out: exact
         np.testing.assert_array_equal(loaded["obs_norm"][key], np.asarray(params["obs_norm"][key]))
@@ -51,7 +51,7 @@ def test_a_squashed_expert_keeps_its_bounds_through_save_and_load(tmp_path):
     level_file.write_text('{"a world": 1}')
     bounds = ((-1.0, -1.0, 0.0), (1.0, 1.0, 1.0))
     params = _trained_like(bounds=bounds)
-    shipped.save_expert("catapult", shipped.acting_params(params), {}, level_file, tmp_path)
+    shipped.save_expert("catapult", acting_params(params), {}, level_file, tmp_path)
     loaded, _ = shipped.load_expert("catapult", level_file, tmp_path)
     assert set(loaded) == {"actor", "obs_norm", "squash"}
     np.testing.assert_array_equal(loaded["squash"]["low"][0], bounds[0])
@@ -63,7 +63,7 @@ def test_a_squashed_expert_keeps_its_bounds_through_save_and_load(tmp_path):
 def test_a_shipped_expert_is_refused_against_a_modified_level_file(tmp_path):
     level_file = tmp_path / "level.json"
     level_file.write_text('{"a world": 1}')
-    shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+    shipped.save_expert("catapult", acting_params(_trained_like()), {}, level_file, tmp_path)
     level_file.write_text('{"a world": 2}')
     with pytest.raises(ValueError, match=r"sha256.*--retrain-experts"):
         shipped.load_expert("catapult", level_file, tmp_path)
@@ -72,13 +72,13 @@ def test_a_shipped_expert_is_refused_against_a_modified_level_file(tmp_path):
 def test_a_damaged_or_oversized_expert_is_refused(tmp_path, monkeypatch):
     level_file = tmp_path / "level.json"
     level_file.write_text("{}")
-    path = shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+    path = shipped.save_expert("catapult", acting_params(_trained_like()), {}, level_file, tmp_path)
     path.write_bytes(path.read_bytes()[:-1] + b"\x00")
     with pytest.raises(ValueError, match="does not match"):
         shipped.load_expert("catapult", level_file, tmp_path)
     monkeypatch.setattr(shipped, "MAX_BYTES", 1000)
     with pytest.raises(ValueError, match="over the 1,000"):
-        shipped.save_expert("catapult", shipped.acting_params(_trained_like()), {}, level_file, tmp_path)
+        shipped.save_expert("catapult", acting_params(_trained_like()), {}, level_file, tmp_path)
 
 
 class FakeTask:
@@ -97,7 +97,7 @@ def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo) -> None:
         "env_steps": 4096,
         "mean_action_solve_rate": {"float16": 0.7},
     }
-    shipped.save_expert(level, shipped.acting_params(_trained_like()), meta, levels_dir / f"{level}.json", folder)
+    shipped.save_expert(level, acting_params(_trained_like()), meta, levels_dir / f"{level}.json", folder)
 
 
 @needs_levels

@@ -9,6 +9,7 @@ from rtc import torch as rt
 from rtc.analytic import NonlinearField
 from rtc.diffusion import DiffusionSpec, NoiseSchedule
 from rtc.jax.diffusion import velocity_field as jax_velocity_field
+from rtc.testing import chunk_atol
 from rtc.torch.analytic import TorchNonlinearField
 from rtc.torch.diffusion import velocity_field as torch_velocity_field
 
@@ -35,7 +36,11 @@ def test_torch_conversion_equals_jax(prediction, timestep, clip_sample):
     noise, prev = rng.standard_normal((2, B, H, A)).astype(np.float32)
     t_chunk = rt.sample_rtc(tv, torch.tensor(obs), torch.tensor(noise), torch.tensor(prev), 2, 3, 5)
     j_chunk = rj.sample_rtc(jv, obs, noise, prev, 2, 3, 5)
-    np.testing.assert_allclose(t_chunk.detach().numpy(), np.asarray(j_chunk), rtol=1e-3, atol=1e-3)
+    # The conversion divides by sigma and 1 - tau, which amplifies the backends' float32 rounding
+    # along the guided chain (sample prediction reaches |x| ~ 50): a bound on the chunk's scale.
+    j_chunk = np.asarray(j_chunk)
+    atol = chunk_atol(j_chunk, steps=5, per_step=5e-5)
+    np.testing.assert_allclose(t_chunk.detach().numpy(), j_chunk, rtol=0, atol=atol)
 
 
 def test_the_torch_diffusion_example_keeps_the_committed_prefix():

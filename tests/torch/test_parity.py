@@ -10,6 +10,7 @@ import rtc
 from rtc import jax as rj
 from rtc import torch as rt
 from rtc.analytic import NonlinearField, obstacle_field
+from rtc.testing import chunk_atol
 from rtc.torch.analytic import TorchGaussianMixtureField, TorchNonlinearField
 
 H, A, OBS, B = 8, 3, 4, 5
@@ -26,8 +27,12 @@ def fields():
     return jf, weak, TorchNonlinearField(jf), TorchNonlinearField(weak), obs, noise, prev
 
 
-def _close(t_out, j_out, atol=1e-5):
-    np.testing.assert_allclose(t_out.detach().numpy(), np.asarray(j_out), atol=atol, rtol=1e-5)
+def _close(t_out, j_out, per_step=2e-6):
+    """Equal to ``per_step`` x 5 steps of the chunk's scale (``rtc.testing.chunk_atol``): 1e-5 at unit scale."""
+    j_out = np.asarray(j_out)
+    np.testing.assert_allclose(
+        t_out.detach().numpy(), j_out, rtol=0, atol=chunk_atol(j_out, steps=5, per_step=per_step)
+    )
 
 
 def test_flow(fields):
@@ -74,7 +79,7 @@ def test_analytic_mixture_field_parity(scenario):
     noise = np.asarray(jax.random.normal(jax.random.key(3), sc.prev_chunk.shape))[:16]
     obs, prev = np.asarray(sc.obs)[:16], np.asarray(sc.prev_chunk)[:16]
     t_out = rt.sample_rtc(tf, obs, torch.tensor(noise), torch.tensor(prev), sc.d, sc.s, 5)
-    _close(t_out, rj.sample_rtc(sc.field, jnp.asarray(obs), noise, prev, sc.d, sc.s, 5), atol=1e-4)
+    _close(t_out, rj.sample_rtc(sc.field, jnp.asarray(obs), noise, prev, sc.d, sc.s, 5), per_step=2e-5)
 
 
 def test_one_guided_step_against_torch_jacobian(fields):

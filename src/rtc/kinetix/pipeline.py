@@ -33,6 +33,8 @@ from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, check_levels, level_path, task_name
 from rtc.kinetix.ppo import (
     PPOConfig,
+    Snapshots,
+    acting_params,
     config_record,
     init_params,
     ppo_mesh,
@@ -131,6 +133,22 @@ def _hash(obj: Any) -> str:
 
 CHECKPOINT = "ppo-checkpoint.msgpack"  # an unfinished run's state, every 25 updates
 FINAL = "ppo-final.msgpack"  # the same at the end of a run: its last (not best) parameters
+SNAPSHOTS = "snapshots.msgpack"  # every seed's acting parameters every 25 updates, with solve rates
+
+
+def save_snapshots(path: Path, snapshots: Snapshots) -> None:
+    """``snapshots`` as one msgpack file (read back by ``load_snapshots``)."""
+    tree: dict[str, Any] = {"solve_rate": snapshots.solve_rate, "update": snapshots.update}
+    if snapshots.params is not None:
+        tree["params"] = snapshots.params
+    path.write_bytes(serialization.to_bytes(tree))
+
+
+def load_snapshots(path: Path, seeds: int) -> Snapshots:
+    raw = serialization.msgpack_restore(path.read_bytes())
+    params = shipped.restore_tree(raw["params"]) if "params" in raw else None
+    rates = np.asarray(raw["solve_rate"], dtype=np.float64).reshape(-1, seeds)
+    return Snapshots(params, rates, np.asarray(raw["update"], dtype=np.int64).reshape(-1))
 
 
 def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:
@@ -194,6 +212,7 @@ def experts_for(
         }
         if len(keep):
             params_path.write_bytes(serialization.to_bytes(params))
+        save_snapshots(folder / SNAPSHOTS, result.snapshots)
         meta_path.write_text(json.dumps(meta, indent=1))
         checkpoint.replace(folder / FINAL)  # the last parameters, which `survey --outcomes` runs
         rates = np.round(result.best_solve_rate, 3).tolist()
@@ -240,9 +259,9 @@ def ship(
     params, fingerprint, meta = experts_for(level, preset, levels_dir, out_dir, progress=False, log=log, retrain=True)
     if params is None:
         raise ValueError(f"{level}: no PPO seed reached {preset.ppo.success_threshold}; nothing to ship")
-    half = shipped.acting_params(params)
+    half = acting_params(params)
     rates = {}
-    for name, acting in (("float32", shipped.acting_params(params, np.float32)), ("float16", shipped.as_float32(half))):
+    for name, acting in (("float32", acting_params(params, np.float32)), ("float16", shipped.as_float32(half))):
         task = KinetixTask(level, levels_dir, expert_params=acting)
         rates[name] = expert_solve_rate(task, jax.random.key(0), episodes)
     log(

@@ -7,7 +7,10 @@ log-probabilities, which keeps exploration alive. The observation is the task's 
 (the last 4 observations and actions). Rewards are the engine's sparse +1 / -1 plus the task's
 shaping term (``KinetixTask.transition``); success is ``GoalR`` at the episode end. Per seed the
 parameters with the best training solve rate (over ``eval_window`` updates) are kept; seeds whose
-best is under ``success_threshold`` are discarded by ``survivors``.
+best is under ``success_threshold`` are discarded by ``survivors``. Every ``snapshot_every``
+updates the acting part of every seed's parameters is also kept with its training solve rate
+(``ExpertResult.snapshots``): the paper's data protocol draws its demonstrators among those
+(``rtc.kinetix.protocol``).
 
 What cleanrl's and purejaxrl's continuous PPO do, each behind a ``PPOConfig`` switch so that a
 learning curve can show what it is worth (measured so far: observation normalisation and reward
@@ -388,11 +391,43 @@ def make_update(
     return update, tx
 
 
+class Snapshots(NamedTuple):
+    """Checkpoints kept during training, for the paper's choice of demonstrators."""
+
+    params: Any  # acting_params stacked [snapshots, seeds, ...] (None: none kept)
+    solve_rate: np.ndarray  # [snapshots, seeds] training solve rate at the snapshot (NaN: no episode ended)
+    update: np.ndarray  # [snapshots] updates done when it was taken
+
+    @staticmethod
+    def empty(seeds: int) -> Snapshots:
+        return Snapshots(None, np.zeros((0, seeds)), np.zeros(0, dtype=np.int64))
+
+    def add(self, params: Any, solve_rate: np.ndarray, update: int) -> Snapshots:
+        """One more snapshot: ``params`` stacked over seeds (already ``acting_params``)."""
+        grown = jax.tree.map(lambda p: np.asarray(p)[None], params)
+        if self.params is not None:
+            grown = jax.tree.map(lambda old, new: np.concatenate([old, new]), self.params, grown)
+        return Snapshots(grown, np.concatenate([self.solve_rate, solve_rate[None]]), np.append(self.update, update))
+
+
 class ExpertResult(NamedTuple):
     best_params: Any  # stacked over seeds
     best_solve_rate: np.ndarray  # [seeds]
     history: np.ndarray  # [updates, seeds] training solve rate per update (NaN: no episode ended)
     returns: np.ndarray  # [updates, seeds] mean unscaled return of the episodes ended in the update (NaN: none)
+    snapshots: Snapshots | None = None  # every ``snapshot_every`` updates (``train_experts``)
+
+
+def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str, Any]:
+    """What acting needs of PPO's parameters, the MLP cast to ``dtype``: the actor, its
+    observation statistics, its action bounds (``squash``) and its exploration ``log_std`` (which
+    sampled demonstrations draw with); the critic stays behind. Works on stacked parameters too."""
+    actor = jax.tree.map(lambda p: np.asarray(p, dtype=dtype), params["actor"])
+    kept = {"actor": actor, "obs_norm": jax.tree.map(lambda p: np.asarray(p, np.float32), params["obs_norm"])}
+    for extra in ("squash", "log_std"):
+        if extra in params:
+            kept[extra] = jax.tree.map(lambda p: np.asarray(p, np.float32), params[extra])
+    return kept
 
 
 def _save(path: Path, tree: Any) -> None:
@@ -431,6 +466,7 @@ def train_experts(
     checkpoint_every: int = 25,
     until: int | None = None,
     mesh: Mesh | None = None,
+    snapshot_every: int = 25,
 ) -> ExpertResult:
     """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters.
 
@@ -441,12 +477,16 @@ def train_experts(
     every seed's environments (axis "envs") over its devices; the numbers are those of one device up
     to float reassociation (a checkpoint resumes on any device count). The run ends
     early once every seed has held ``cfg.stop_solve_rate`` for ``cfg.stop_window`` updates; the
-    result's ``history`` is then shorter than ``cfg.updates``.
+    result's ``history`` is then shorter than ``cfg.updates``. ``snapshot_every``: keep every
+    seed's ``acting_params`` (float16 MLP) and training solve rate after each such number of
+    updates (the paper's code keeps one every 20 of its updates); it does not change training.
     """
     from tqdm.auto import tqdm
 
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if snapshot_every < 1:
+        raise ValueError(f"snapshot_every must be >= 1, got {snapshot_every}")
     split_envs = mesh is not None and mesh.axis_names[0] == "envs"
     check_divisible("num_envs" if split_envs else "seeds", cfg.num_envs if split_envs else cfg.seeds, mesh)
     last = cfg.updates if until is None else until
@@ -468,9 +508,18 @@ def train_experts(
     window = np.zeros((0, 2, cfg.seeds))  # [<= eval_window, (episodes, successes), seeds]
     history = np.zeros((0, cfg.seeds))
     returns = np.zeros((0, cfg.seeds))
+    snapshots = Snapshots.empty(cfg.seeds)
     start = 0
     if checkpoint is not None and checkpoint.exists():
         raw = serialization.msgpack_restore(checkpoint.read_bytes())
+        if "snapshots" in raw:  # checkpoints written before snapshots existed have none
+            kept = raw["snapshots"]
+            template = acting_params(jax.tree.map(lambda p: p[0], params))
+            snapshots = Snapshots(
+                serialization.from_state_dict(template, kept["params"]) if "params" in kept else None,
+                np.asarray(kept["solve_rate"]).reshape(-1, cfg.seeds),
+                np.asarray(kept["update"], dtype=np.int64).reshape(-1),
+            )
         params, opt_state, carry, best = (
             serialization.from_state_dict(template, raw[name])
             for template, name in ((params, "params"), (opt_state, "opt_state"), (carry, "carry"), (best, "best"))
@@ -498,7 +547,10 @@ def train_experts(
                 "window": window,
                 "history": history,
                 "returns": returns,
+                "snapshots": {"solve_rate": snapshots.solve_rate, "update": snapshots.update},
             }
+            if snapshots.params is not None:
+                tree["snapshots"]["params"] = snapshots.params
             _save(checkpoint, jax.device_get(tree))
 
     bar = tqdm(
@@ -527,12 +579,14 @@ def train_experts(
         if improved.any():
             best = hold(jnp.asarray(improved), params, best)
             best_rate = np.where(improved, np.nan_to_num(rate, nan=0.0), best_rate)
+        if (u + 1) % snapshot_every == 0:
+            snapshots = snapshots.add(acting_params(jax.device_get(params)), rate, u + 1)
         bar.set_postfix(solve=" ".join(f"{r:.2f}" for r in np.nan_to_num(rate)), best=f"{best_rate.max():.2f}")
         if (u + 1) % checkpoint_every == 0 and u + 1 < last:
             save(u + 1)
     bar.close()
     save(len(history))
-    return ExpertResult(best, best_rate, history, returns)
+    return ExpertResult(best, best_rate, history, returns, snapshots)
 
 
 def survivors(result: ExpertResult, threshold: float) -> tuple[Any, np.ndarray]:

@@ -1,8 +1,10 @@
 """PPO experts shipped with the package, so ``rtc kinetix run`` skips the hours of PPO on a CPU.
 
 A shipped expert is two files in ``rtc/kinetix/experts/``: ``<level>.msgpack`` (what acting needs:
-the surviving seeds' actor MLPs, stacked on axis 0, in float16, and their observation statistics
-(and, for an expert trained with ``squash``, its action bounds) in float32; the critic and the exploration ``log_std`` stay behind) and ``<level>.json`` (the PPO
+the surviving seeds' actor MLPs, stacked on axis 0, in float16, and their observation statistics,
+exploration ``log_std`` (for sampled demonstrations; experts shipped before it was kept lack it)
+and, for an expert trained with ``squash``, action bounds in float32; the critic stays behind:
+``rtc.kinetix.ppo.acting_params``) and ``<level>.json`` (the PPO
 config it was trained with, the sha256 of the level file, the training curve's summary and the
 mean-action solve rate in float32 and float16, paired on the same noise).
 
@@ -21,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
@@ -35,15 +36,6 @@ MIN_SOLVE_RATE = 0.5  # an expert is shipped only if its mean action solves this
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str, Any]:
-    """The part of PPO's parameters that ``actor_mean`` reads, the MLP cast to ``dtype``."""
-    actor = jax.tree.map(lambda p: np.asarray(p, dtype=dtype), params["actor"])
-    kept = {"actor": actor, "obs_norm": jax.tree.map(lambda p: np.asarray(p, np.float32), params["obs_norm"])}
-    if "squash" in params:  # the action bounds of an expert trained with ``squash``
-        kept["squash"] = jax.tree.map(lambda p: np.asarray(p, np.float32), params["squash"])
-    return kept
 
 
 def as_float32(params: dict[str, Any]) -> dict[str, Any]:
@@ -77,12 +69,12 @@ def save_expert(
     return params_path
 
 
-def _restore(raw: Any) -> Any:
+def restore_tree(raw: Any) -> Any:
     """msgpack's state dict back to the parameter tree (lists were stored as ``{"0": ..., "1": ...}``)."""
     if isinstance(raw, dict):
         if raw and all(k.isdigit() for k in raw):
-            return [_restore(raw[str(i)]) for i in range(len(raw))]
-        return {k: _restore(v) for k, v in raw.items()}
+            return [restore_tree(raw[str(i)]) for i in range(len(raw))]
+        return {k: restore_tree(v) for k, v in raw.items()}
     return np.asarray(raw)
 
 
@@ -114,4 +106,4 @@ def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tup
     blob = _paths(level, folder)[0].read_bytes()
     if hashlib.sha256(blob).hexdigest() != meta["params_sha256"]:
         raise ValueError(f"{folder / (level + '.msgpack')} does not match its {level}.json (damaged or replaced)")
-    return as_float32(_restore(serialization.msgpack_restore(blob))), meta
+    return as_float32(restore_tree(serialization.msgpack_restore(blob))), meta
