@@ -38,7 +38,8 @@ def test_normalisation_statistics_round_trip_through_save_and_load(tmp_path):
     for key in ("mean", "var", "count"):  # float32 in, float32 out: exact
         np.testing.assert_array_equal(loaded["obs_norm"][key], np.asarray(params["obs_norm"][key]))
     assert not np.allclose(loaded["obs_norm"]["mean"], 0.0)
-    assert set(loaded) == {"actor", "obs_norm"} and loaded["actor"][0]["w"].dtype == np.float32
+    assert set(loaded) == {"actor", "obs_norm", "log_std"} and loaded["actor"][0]["w"].dtype == np.float32
+    np.testing.assert_array_equal(loaded["log_std"], np.asarray(params["log_std"]))  # sampled demonstrations read it
     x = jax.random.normal(jax.random.key(2), (5, 12)) * 3.0 + 5.0
     seed0 = jax.tree.map(lambda p: p[0], params)
     seed0_loaded = jax.tree.map(lambda p: p[0], loaded)
@@ -53,7 +54,7 @@ def test_a_squashed_expert_keeps_its_bounds_through_save_and_load(tmp_path):
     params = _trained_like(bounds=bounds)
     shipped.save_expert("catapult", acting_params(params), {}, level_file, tmp_path)
     loaded, _ = shipped.load_expert("catapult", level_file, tmp_path)
-    assert set(loaded) == {"actor", "obs_norm", "squash"}
+    assert set(loaded) == {"actor", "obs_norm", "squash", "log_std"}
     np.testing.assert_array_equal(loaded["squash"]["low"][0], bounds[0])
     x = jax.random.normal(jax.random.key(2), (5, 12)) * 3.0 + 5.0
     seed0, seed0_loaded = (jax.tree.map(lambda p: p[0], t) for t in (params, loaded))
