@@ -107,6 +107,7 @@ def _checked_shaping(shaping: str) -> str:
 
 
 HISTORY = 4  # the experts see the last 4 observations and actions (the paper's section 5.1)
+EXPERT_STREAM = 1  # folded into a step's key for a sampled expert action (``KinetixTask.expert``)
 
 
 class KinetixState(NamedTuple):
@@ -124,6 +125,8 @@ class KinetixTask:
 
     ``expert_params``: the surviving PPO experts' actor parameters stacked on axis 0 (see
     ``rtc.kinetix.ppo``); each episode draws one of them at reset, so demonstrations are a mixture.
+    ``expert_actions``: "mean" (the expert's mean action) or "sampled" (a draw of its Gaussian,
+    with ``expert_std`` in place of the learned std where given: ``rtc.kinetix.protocol``).
     The flow policy sees only the current observation; the experts read their history from the
     state, as the scripted experts of the fast suite read their hidden decision.
     """
@@ -144,9 +147,14 @@ class KinetixTask:
         expert_params: Any = None,
         fingerprint: str = "",
         shaping: str = "progress",
+        expert_actions: str = "mean",
+        expert_std: float | None = None,
     ):
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        if expert_actions not in ("mean", "sampled"):
+            raise ValueError(f"expert_actions must be 'mean' or 'sampled', got {expert_actions!r}")
+        self.expert_actions, self.expert_std = expert_actions, expert_std
         self.shaping = _checked_shaping(shaping)
         self.level, self.name, self.action_noise = level, task_name(level), action_noise
         self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
@@ -210,12 +218,16 @@ class KinetixTask:
         return jnp.concatenate([state.obs_hist.reshape(-1), state.act_hist.reshape(-1)])
 
     def expert(self, key: jax.Array, state: KinetixState) -> jax.Array:
-        """The drawn expert's mean action (the task adds the execution noise)."""
+        """The drawn expert's action, its mean or a sample (``expert_actions``); the task adds the
+        execution noise. Callers hand ``expert`` and ``step`` the same key, so the sample draws
+        from a stream of its own: otherwise its noise and the execution noise would be equal."""
         if self.expert_params is None:
             raise NotImplementedError(
                 f"{self.name}: no experts given; train them with `rtc kinetix train-expert` (PPO)"
             )
-        from rtc.kinetix.ppo import actor_mean
+        from rtc.kinetix.ppo import actor_mean, sample_action
 
         params = jax.tree.map(lambda p: p[state.expert], self.expert_params)
+        if self.expert_actions == "sampled":
+            return sample_action(params, self.features(state), jax.random.fold_in(key, EXPERT_STREAM), self.expert_std)
         return actor_mean(params, self.features(state))

@@ -42,6 +42,7 @@ from rtc.kinetix.ppo import (
     survivors,
     train_experts,
 )
+from rtc.kinetix.protocol import DataProtocol, demonstrators
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 
@@ -52,9 +53,52 @@ class KinetixPreset:
     levels: tuple[str, ...]
     ppo: PPOConfig
     bench: BenchConfig
+    data: DataProtocol = dataclasses.field(
+        default_factory=DataProtocol
+    )  # how experts demonstrate (rtc.kinetix.protocol)
 
 
 _MAIN = ("naive", "rtc", "hard", "bid", "te_sparse", "synchronous")
+
+# One seed, up to 5M PPO steps (it stops once the training solve rate held 0.9 for 20 updates),
+# 128k expert transitions; sized for two levels at once on 2 cores (costs: docs/kinetix.md).
+_CPU = KinetixPreset(
+    "cpu",
+    # the levels with a shipped expert of this preset (README's survey): no PPO stage
+    (
+        "hard_lunar_lander",
+        "chain_lander",
+        "h17_unicycle",
+        "mjc_half_cheetah",
+        "catapult",
+        "mjc_swimmer",
+        "grasp_easy",
+    ),
+    PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
+    BenchConfig(
+        name="kinetix-cpu",
+        model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
+        train=TrainConfig(steps=4000, batch_size=256),
+        transitions=128_000,
+        rollouts=256,
+        methods=_MAIN,
+        horizon_sweep_methods=("naive", "rtc"),
+        bid_samples=8,
+        command="rtc kinetix run --preset cpu",
+    ),
+)
+
+# The cpu preset with the paper's data protocol (rtc.kinetix.protocol): 3 PPO seeds, each
+# demonstrating with a snapshot drawn among its eligible ones, actions sampled from its Gaussian.
+_CPU_PAPER_DATA = dataclasses.replace(
+    _CPU,
+    name="cpu-paper-data",
+    ppo=dataclasses.replace(_CPU.ppo, seeds=3),
+    bench=dataclasses.replace(
+        _CPU.bench, name="kinetix-cpu-paper-data", command="rtc kinetix run --preset cpu-paper-data"
+    ),
+    data=DataProtocol.paper(),
+)
 
 PRESETS = {
     p.name: p
@@ -78,33 +122,8 @@ PRESETS = {
                 command="rtc kinetix run --preset smoke",
             ),
         ),
-        # One seed, up to 5M PPO steps (~1.5-3 h on one core, 4.6-10 s per update; it stops once the training solve rate
-        # held 0.9 for 20 updates), 128k expert transitions; two levels at once on 2 cores.
-        KinetixPreset(
-            "cpu",
-            # the levels with a shipped expert of this preset (README's survey): no PPO stage
-            (
-                "hard_lunar_lander",
-                "chain_lander",
-                "h17_unicycle",
-                "mjc_half_cheetah",
-                "catapult",
-                "mjc_swimmer",
-                "grasp_easy",
-            ),
-            PPOConfig(seeds=1, num_envs=32, rollout_steps=128, total_steps=5_000_000, success_threshold=0.3),
-            BenchConfig(
-                name="kinetix-cpu",
-                model=MixerConfig(channel_dim=128, channel_hidden_dim=256, token_hidden_dim=32),
-                train=TrainConfig(steps=4000, batch_size=256),
-                transitions=128_000,
-                rollouts=256,
-                methods=_MAIN,
-                horizon_sweep_methods=("naive", "rtc"),
-                bid_samples=8,
-                command="rtc kinetix run --preset cpu",
-            ),
-        ),
+        _CPU,
+        _CPU_PAPER_DATA,
         # The paper's sizes: 8 seeds x 65M steps per level, 1M transitions, 32 epochs, 2048 rollouts.
         KinetixPreset(
             "paper",
@@ -145,6 +164,9 @@ def save_snapshots(path: Path, snapshots: Snapshots) -> None:
 
 
 def load_snapshots(path: Path, seeds: int) -> Snapshots:
+    """The snapshots ``save_snapshots`` wrote; none for a run from before they were kept."""
+    if not path.exists():
+        return Snapshots.empty(seeds)
     raw = serialization.msgpack_restore(path.read_bytes())
     params = shipped.restore_tree(raw["params"]) if "params" in raw else None
     rates = np.asarray(raw["solve_rate"], dtype=np.float64).reshape(-1, seeds)
@@ -175,6 +197,11 @@ def experts_for(
     from rtc.kinetix.env import KinetixTask
 
     known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir)
+    if known is not None and preset.data.checkpoints == "eligible":
+        raise ValueError(
+            f"{level}: the shipped expert keeps only each seed's best parameters, not the snapshots that "
+            "--data-checkpoints eligible draws from: pass --retrain-experts (PPO keeps them), or use best"
+        )
     if known is not None:
         params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
         log(
@@ -221,10 +248,49 @@ def experts_for(
             f"{meta['seconds']:.0f}s; {len(keep)} of {preset.ppo.seeds} reach {preset.ppo.success_threshold}; "
             f"learning curve in {folder / 'learning_curve.png'}"
         )
-    n = len(meta["survivors"])
-    if n == 0:
-        return None, fingerprint, meta
-    return serialization.from_bytes(stacked_template(task, preset, n), params_path.read_bytes()), fingerprint, meta
+    if preset.data.checkpoints == "eligible":
+        params, meta["demonstrators"] = demonstrators(load_snapshots(folder / SNAPSHOTS, preset.ppo.seeds), preset.data)
+        log(f"[{level}] demonstrators (the paper's choice of checkpoints): {meta['demonstrators']}")
+    elif meta["survivors"]:
+        template = stacked_template(task, preset, len(meta["survivors"]))
+        params = serialization.from_bytes(template, params_path.read_bytes())
+    else:
+        params = None
+    return params, with_protocol(fingerprint, preset.data), meta
+
+
+def with_protocol(fingerprint: str, data: DataProtocol) -> str:
+    """The experts' fingerprint with the data protocol's: the default protocol adds nothing, so
+    the caches made before the protocol existed keep their keys."""
+    return f"{fingerprint}-data{data.tag()}" if not data.is_default else fingerprint
+
+
+def demonstrator_task(
+    level: str,
+    preset: KinetixPreset,
+    levels_dir: Any,
+    out_dir: Path,
+    progress: bool = True,
+    log: Any = print,
+    devices: int = 1,
+    retrain: bool = False,
+) -> tuple[Any, dict[str, Any]]:
+    """``(KinetixTask whose expert makes the preset's demonstrations, or None, meta)``: the
+    experts of ``experts_for``, acting as ``preset.data`` says."""
+    from rtc.kinetix.env import KinetixTask
+
+    params, fingerprint, meta = experts_for(level, preset, levels_dir, out_dir, progress, log, devices, retrain)
+    if params is None:
+        return None, meta
+    task = KinetixTask(
+        level,
+        levels_dir,
+        expert_params=params,
+        fingerprint=fingerprint,
+        expert_actions=preset.data.actions,
+        expert_std=preset.data.action_sample_std,
+    )
+    return task, meta
 
 
 def stacked_template(task: Any, preset: KinetixPreset, n: int) -> Any:
@@ -315,21 +381,25 @@ def run(
     ``devices`` (0: all local ones) split PPO's seeds (or environments) and the sweep's rollouts; ``retrain``: PPO
     even where an expert is shipped."""
     from rtc.bench.pipeline import run_bench
-    from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir as resolve
 
     check_levels(levels or preset.levels)
     folder = resolve(levels_dir)
     tasks = []
     for level in levels or preset.levels:
-        params, fingerprint, meta = experts_for(level, preset, folder, out_dir, progress, log, devices, retrain)
-        if params is None:
+        task, meta = demonstrator_task(level, preset, folder, out_dir, progress, log, devices, retrain)
+        if task is None:
+            needed = (
+                preset.data.eligible_solve_rate
+                if preset.data.checkpoints == "eligible"
+                else preset.ppo.success_threshold
+            )
             log(
-                f"[{level}] skipped: no PPO seed reached solve rate {preset.ppo.success_threshold} at the "
+                f"[{level}] skipped: no PPO seed reached solve rate {needed} at the "
                 f"'{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})"
             )
             continue
-        tasks.append(KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint))
+        tasks.append(task)
     if not tasks:
         return None
     return run_bench(preset.bench, out_dir, progress, log, tasks=tasks, devices=devices)

@@ -237,6 +237,23 @@ def actor_mean(params: dict[str, Any], features: jax.Array) -> jax.Array:
     return squash(params, _actor_output(params, features))
 
 
+def sample_action(params: dict[str, Any], features: jax.Array, key: jax.Array, std: float | None = None) -> jax.Array:
+    """A draw of the expert's Gaussian for ``features`` ``[..., F]``, squashed like its mean:
+    ``squash(mean + std * N(0, 1))`` with the learned ``exp(log_std)``, or ``std`` where given
+    (the paper's ``action_sample_std``). What the paper's data script records as the action."""
+    pre = _actor_output(params, features)
+    if std is None:
+        if "log_std" not in params:
+            raise ValueError(
+                "sampled actions with the learned std need the expert's log_std, which this expert lacks (experts "
+                "shipped before it was kept): give a fixed action_sample_std"
+            )
+        scale = jnp.exp(params["log_std"])
+    else:
+        scale = jnp.float32(std)
+    return squash(params, pre + scale * jax.random.normal(key, pre.shape))
+
+
 def _value(params: dict[str, Any], features: jax.Array) -> jax.Array:
     return _mlp(params["critic"], normalize(params["obs_norm"], features))[..., 0]
 

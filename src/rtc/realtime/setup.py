@@ -47,16 +47,14 @@ def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, 
 
     if not cfg.task.startswith("kinetix-"):
         return get_task(cfg.task), dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
-    from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir
     from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
-    from rtc.kinetix.pipeline import experts_for
+    from rtc.kinetix.pipeline import demonstrator_task
 
     level, preset, folder = cfg.task.removeprefix("kinetix-"), KINETIX_PRESETS[cfg.preset], levels_dir(cfg.levels_dir)
-    params, fingerprint, _ = experts_for(level, preset, folder, out_dir, log=log)
-    if params is None:
+    task, _ = demonstrator_task(level, preset, folder, out_dir, log=log)
+    if task is None:
         raise ValueError(f"no expert reached the '{cfg.preset}' preset's threshold on {level}: no policy to run")
-    task = KinetixTask(level, folder, expert_params=params, fingerprint=fingerprint)
     return task, dataclasses.replace(preset.bench, tasks=(task.name,))
 
 
