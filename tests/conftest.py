@@ -3,7 +3,7 @@
 Also one JAX compilation cache per test run, shared by every xdist worker and every subprocess a
 test starts: the tests build many closures (a rollout function per method, a sampler per
 schedule) whose programs are identical, and without a persistent cache each is compiled again.
-It halved the CPU time of ``tests/bench/test_engine.py -k "simulated_clock and rtc"`` (214 s -> 117 s).
+(What it saved: docs/notes/2026-12-17-test-suite-time.md.)
 The cache is keyed by the program, the JAX version and the devices, so a hit is the executable
 a fresh compile would give; it lives in a temporary folder removed when the run ends, and a run
 that sets ``JAX_COMPILATION_CACHE_DIR`` itself keeps its own.
@@ -12,7 +12,7 @@ And the files marked ``heavy`` (minutes each) are collected first. ``make test``
 ``--dist loadfile --no-loadscope-reorder``: xdist hands the files to its workers in collection
 order as they free up, so the long files start at once and the short ones fill in at the end.
 xdist's default order (most tests first) put the Kinetix files, which hold few but long tests,
-last, and one worker ran them alone for the final ~10 minutes.
+last, and one worker ran them alone at the end.
 """
 
 import dataclasses

@@ -55,7 +55,7 @@ _HELP = {
     "retrain_experts": "run PPO even for levels whose expert ships with the package (rtc/kinetix/experts/)",
     "outcomes": "survey: also run this many episodes per level of random actions and of PPO's policy, and say how "
     "they end (solved / died / timed out, share of the way to the goal); 0 = skip (needs --levels-dir; the "
-    "engine compiles once, ~2 min, then ~10-30 s per level at 64)",
+    "engine compiles once for all levels)",
 }
 
 
@@ -227,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bench",
         help="train flow policies on the task suite and sweep methods x delays",
         description="Any field of the preset's BenchConfig is a flag (nested: --train-steps, --model-channel-dim); "
-        f"presets: {', '.join(sorted(PRESETS))} (cpu: ~18 min on 2 cores); methods: {', '.join(METHODS)}.",
+        f"presets: {', '.join(sorted(PRESETS))} ; methods: {', '.join(METHODS)}.",
     )
     add_config_flags(bench, BenchCommand, help_of=_HELP)
     add_config_flags(
@@ -240,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
         "kinetix",
         help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep",
         description="Any field of the preset (KinetixPreset: --levels, --ppo-*, --bench-*) is a flag; presets: "
-        f"{', '.join(sorted(KINETIX_PRESETS))} (cpu: up to ~3 h of PPO per level and core).",
+        f"{', '.join(sorted(KINETIX_PRESETS))} (what each costs: docs/guides/kinetix.md).",
     )
     kin.add_argument(
         "stage",

@@ -32,9 +32,9 @@ converted Euler sampler meet as the step count grows: tested).
 - ``"continuous"``: the fractional timestep ``k*`` at which the table, linearly interpolated in
   ``abar``, equals ``abar(tau)``, given to the network as a float. Exact for the exact predictor
   (the tests) and for networks trained with continuous time; for a network trained on integers
-  it is right only if its timestep embedding is smooth between them. Measured: the benchmark's
-  Mixer, whose sinusoidal time features reach periods of 0.4 of a training step, solves 0.500 of
-  the obstacle task read continuously and 0.844 read at the nearest timestep (README).
+  it is right only if its timestep embedding is smooth between them, and the benchmark's Mixer,
+  whose sinusoidal time features reach periods under one training step, is not: read
+  continuously it solves far less of the obstacle task (docs/notes/2026-12-18-numbers-from-the-code.md).
 
 Outside the schedule's range (tau below the flow time of ``k = K-1``, e.g. tau = 0, pure noise:
 ``abar_{K-1}`` is small but not 0; or above that of ``k = 0``) tau is clamped to the range: the

@@ -11,7 +11,7 @@ paper:
   once per distinct time, not once per token, and the result is selected onto the tokens
   (training-time RTC's two times per example cost what one does);
 - every dense layer runs on a 2-D ``[rows, features]`` view: XLA's CPU gradients of 3-D batched
-  matmuls are about 2x slower;
+  matmuls are slower (docs/notes/2026-12-18-numbers-from-the-code.md);
 - the input projection of a token ``[action, obs]`` is split into its action and observation parts,
   the latter computed once per example (the same weights, so old checkpoints load unchanged): with
   the Kinetix levels' 679-D observations it was most of the first layer's cost, per token;
@@ -159,7 +159,7 @@ class FlowMixer(nnx.Module):
         if values.shape == (1, 1):
             # One time in all: XLA's CPU compiler turns one-row matmuls into vector dots fused into
             # their consumers, where they run as slow loops; two equal rows keep them matmuls
-            # (benchmarks/sampler_latency.py: plain sampling at batch 1 ~1.4x faster).
+            # (benchmarks/sampler_latency.py measures plain sampling at batch 1).
             values, index = jnp.concatenate([values, values], axis=1), jnp.zeros((b, h), jnp.int32)
         cond = time_embedding(values.astype(jnp.float32), self.cfg.channel_dim)
         cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))

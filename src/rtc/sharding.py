@@ -6,7 +6,7 @@ number (up to float reassociation) and needs no communication (PPO's environment
 gradient of a minibatch drawn from every device); XLA's partitioner carries the split
 through the jitted scan from a sharding constraint on its carry (or from sharded inputs). On a
 plain CPU there is one device; ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` makes two
-(about 2x the Kinetix env throughput on 2 cores), a GPU box has one per card.
+(``benchmarks/sharding_speedup.py`` measures what that buys), a GPU box has one per card.
 
 Choice: a batch that does not divide by the requested device count uses the largest count that
 divides it (``gcd``) and says so, rather than refusing: the split only changes speed.

@@ -68,7 +68,7 @@ class BenchConfig:
         return list(dict.fromkeys(out))
 
 
-# The default job: every figure and claim of the paper at CPU sizes (~16 min on 2 cores).
+# The default job: every figure and claim of the paper at CPU sizes, sized for 2 cores.
 CPU = BenchConfig(
     name="cpu",
     model=MixerConfig(channel_dim=64, channel_hidden_dim=128, token_hidden_dim=32),

@@ -227,6 +227,23 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def spreads(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Per task, the solve rate's spread over every cell at the default beta (all methods, delays,
+    horizons): a task whose spread is under ``claims.MARGIN`` ranks no method."""
+    rates: dict[str, list[float]] = defaultdict(list)
+    for r in rows:
+        if r["beta"] == DEFAULT_BETA:
+            rates[r["task"]].append(r["solve_rate"])
+    return {task: max(v) - min(v) for task, v in rates.items()}
+
+
+def ranking_tasks(rows: list[dict[str, Any]]) -> tuple[str, ...]:
+    """The tasks whose spread reaches ``claims.MARGIN``: the only ones a pooled claim may read, since
+    pooling in tasks where every method ties dilutes a real difference until a margin-based claim
+    flips to 'holds' by dilution alone."""
+    return tuple(task for task, width in sorted(spreads(rows).items()) if width >= claims.MARGIN)
+
+
 def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
     """Per task: the expert closed and open loop, the trained policy at d = 0 (naive, s = 1) and
     its ratio to the expert; a ratio under 0.9 is flagged, since every result is then read
@@ -237,10 +254,7 @@ def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
     no such test: obstacle and catch lose nothing open loop yet separate the methods, because
     what they punish is a multimodal policy switching modes between chunks.)"""
     index = {(r["task"], r["method"], r["d"], r["s"], r["beta"]): r for r in rows}
-    spread: dict[str, list[float]] = defaultdict(list)
-    for r in rows:
-        if r["beta"] == DEFAULT_BETA:
-            spread[r["task"]].append(r["solve_rate"])
+    widths = spreads(rows)
     lines = [
         "| task | role | expert, closed loop | expert, open loop for a chunk (s = H) | policy at d = 0 | policy / expert "
         "| solve-rate spread over all cells |",
@@ -253,7 +267,7 @@ def quality_table(rows: list[dict[str, Any]], experts: dict[str, Any]) -> str:
         rate = policy["solve_rate"] if policy else None
         ratio = rate / closed if rate is not None and closed else None
         flag = "" if ratio is None or ratio >= 0.9 else " (under 0.9: weak policy)"
-        width = max(spread[task]) - min(spread[task]) if spread[task] else None
+        width = widths.get(task)
         blunt = width is not None and width < claims.MARGIN and not q.get("control")
         ranked = " (under the margin: ranks no method)" if blunt else ""
         lines.append(

@@ -13,8 +13,9 @@ updates the acting part of every seed's parameters is also kept with its trainin
 (``rtc.kinetix.protocol``).
 
 What cleanrl's and purejaxrl's continuous PPO do, each behind a ``PPOConfig`` switch so that a
-learning curve can show what it is worth (measured so far: observation normalisation and reward
-scaling each *prevent* learning on hard_lunar_lander at this scale, so both are off by default):
+learning curve can show what it is worth (observation normalisation and reward scaling each
+*prevented* learning on hard_lunar_lander at this scale, so both are off by default; the curves are
+in docs/notes/2026-12-17-kinetix-cpu-findings.md):
 
 - ``obs_norm``: running mean / variance of the features (all environments, every rollout), inputs
   normalised and clipped to +-10. The statistics are *part of the parameters*
@@ -97,8 +98,8 @@ class PPOConfig:
     minibatches: int = 8
     learning_rate: float = 3e-4
     # The references' three extras, off by default: on hard_lunar_lander each of obs_norm and
-    # reward_scaling alone kept the solve rate at 0 for 60 updates where the run without them
-    # reached 0.25 (README, "PPO"); anneal_lr is unmeasured and stays off with them.
+    # reward_scaling alone kept PPO from learning where the run without them learned (module doc);
+    # anneal_lr was not tried and stays off with them.
     anneal_lr: bool = False
     obs_norm: bool = False
     reward_scaling: bool = False

@@ -51,7 +51,7 @@ class RealTimeController:
         initial_delay: the delay predicted before any non-warm-up inference was observed.
         ensemble_decay: temporal-ensembling weight decay (``te_*`` only).
         history: how many of the latest step and inference records ``steps`` and
-            ``inferences`` keep (default 10,000: the last ~3 min at 50 Hz, a few MB), so that
+            ``inferences`` keep (default 10,000: the last 200 s at 50 Hz), so that
             memory stays flat for hours; ``step_count``, ``inference_count`` and ``underruns``
             count everything.
     """

@@ -1,7 +1,7 @@
 """How evenly does ``make test`` load its xdist workers? Replays a run's per-test times.
 
 Run: ``PYTEST_ADDOPTS=--junitxml=run.xml make test``, then
-``.venv/bin/python benchmarks/xdist_balance.py run.xml [--workers 2]``
+``.venv/bin/python scripts/xdist_balance.py run.xml [--workers 2]``
 
 The suite's wall time is the busiest worker's. ``--dist loadfile`` keeps a file on one worker and
 hands the files out in a queue: each worker starts with one, and whenever a worker holds two

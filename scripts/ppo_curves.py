@@ -3,7 +3,7 @@
 A ``PPOConfig`` switch earns its place on a learning curve: run the same level with and without it
 (the cache keys each config apart), then
 
-    python benchmarks/ppo_curves.py --out curves.png \\
+    python scripts/ppo_curves.py --out curves.png \\
         plain=OUT/kinetix-experts/catapult-70d5e31e1f squash=OUT/kinetix-experts/catapult-96b7e0a3ad
 
 prints, per run, the training solve rate (averaged over the run's ``eval_window``; or with

@@ -3,7 +3,7 @@
 Run on a GPU box (``pip install -e '.[bench,kinetix]'`` with a CUDA jax; the levels folder given
 with ``--levels-dir`` or ``$RTC_KINETIX_LEVELS``)::
 
-    python benchmarks/kinetix_experts_gpu.py --levels-dir /path/to/worlds/l --out rtc-results
+    python scripts/kinetix_experts_gpu.py --levels-dir /path/to/worlds/l --out rtc-results
 
 Per level: ``--seeds`` PPO-RPO seeds vmapped, ``--num-envs`` environments each, ``--steps`` env
 steps per seed; the experts land in the same cache as ``rtc kinetix run`` (``--preset gpu-experts``

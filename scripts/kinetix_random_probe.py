@@ -6,7 +6,7 @@ red shape, timed out: ``rtc.kinetix.outcomes``), the start distance to the goal 
 closest distance reached. One compilation for all 12 levels (the start state is an argument);
 about 2 min of compilation, then ~10 s per level on a CPU core::
 
-    python benchmarks/kinetix_random_probe.py --levels-dir ../shared/kinetix_levels
+    python scripts/kinetix_random_probe.py --levels-dir ../shared/kinetix_levels
 """
 
 from __future__ import annotations

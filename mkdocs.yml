@@ -1,0 +1,57 @@
+site_name: rtc — real-time chunking
+site_description: Real-time chunking for action-chunking flow policies
+docs_dir: docs
+site_dir: site
+strict: true
+# the per-level summaries are raw `rtc kinetix report` output beside their CSVs (their figures are
+# not committed); results/kinetix.md is the page generated from the same rows
+exclude_docs: |
+  results/kinetix-cpu/**/summary-*.md
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: null
+            show_source: false
+            members_order: source
+            show_signature_annotations: true
+            separate_signature: true
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Guides:
+      - The runtime on a robot: guides/runtime.md
+      - Remote inference and batching: guides/remote.md
+      - Torch, LeRobot and openpi policies: guides/torch.md
+      - Diffusion policies: guides/diffusion.md
+      - Training-time RTC: guides/training-time.md
+      - The benchmark and your own task: guides/benchmark.md
+      - Kinetix: guides/kinetix.md
+      - The wall-clock protocol: guides/wall-clock.md
+      - What guidance costs: guides/cost-of-guidance.md
+      - The analytic demo: guides/demo.md
+  - Results:
+      - Kinetix: results/kinetix.md
+  - Reference:
+      - CLI: reference/cli.md
+      - API: reference/api.md
+  - Notes:
+      - notes/index.md
+      - Kinetix findings to 2026-12-17: notes/2026-12-17-kinetix-cpu-findings.md
+      - The test suite's time: notes/2026-12-17-test-suite-time.md
+      - Numbers moved out of the code: notes/2026-12-18-numbers-from-the-code.md
