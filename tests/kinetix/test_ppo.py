@@ -69,7 +69,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     ckpt = tmp_path / "ppo.msgpack"
     part = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, until=5, snapshot_every=3)
     assert part.history.shape == (5, 2) and ckpt.exists()
-    assert part.snapshots.update.tolist() == [3]
+    assert part.snapshots.update.tolist() == [3]  # a time-sliced run (until) has not ended: no last snapshot
     resumed = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, snapshot_every=3)
     np.testing.assert_array_equal(resumed.history, whole.history)
     np.testing.assert_array_equal(resumed.best_solve_rate, whole.best_solve_rate)
@@ -77,6 +77,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
     # the snapshots (every 3 updates: 3, 6, 9, 12) survive the interruption too
     assert resumed.snapshots.update.tolist() == whole.snapshots.update.tolist() == [3, 6, 9, 12]
+    assert train_experts(task, cfg, progress=False, snapshot_every=5).snapshots.update.tolist() == [5, 10, 12]
     np.testing.assert_array_equal(resumed.snapshots.solve_rate, whole.snapshots.solve_rate)
     np.testing.assert_array_equal(whole.snapshots.solve_rate, whole.history[[2, 5, 8, 11]])
     assert whole.snapshots.params["actor"][0]["w"].shape == (4, 2, Reach.feature_dim, 16)  # [snapshots, seeds, ...]

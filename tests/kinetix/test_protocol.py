@@ -20,7 +20,7 @@ NAN = np.nan
 
 def test_a_random_eligible_snapshot_per_seed_and_the_argmax_masked_where_none_is():
     # [snapshots, seeds]: seed 0 is eligible at snapshots 1 and 3, seed 1 never (best: snapshot 2),
-    # seed 2 only at snapshot 0; NaN (no episode ended) is never eligible, nor the argmax
+    # seed 2 only at snapshot 0; NaN (no episode ended) reads as 0, so it is eligible only at a threshold of 0
     rates = np.array([[0.1, 0.2, 0.7], [0.7, 0.3, 0.1], [0.5, 0.6, NAN], [0.9, NAN, 0.2]])
     picks = []
     for seed in range(200):
@@ -30,6 +30,7 @@ def test_a_random_eligible_snapshot_per_seed_and_the_argmax_masked_where_none_is
         picks.append(index[0])
     assert set(picks) == {1, 3}  # at random among the eligible, not the best (3) every time
     assert 0.35 < np.mean(np.array(picks) == 1) < 0.65
+    assert choose_checkpoints(rates, 0.0, np.random.default_rng(0))[1].all()  # a threshold of 0 keeps every seed
     again = choose_checkpoints(rates, 0.65, np.random.default_rng(7))
     np.testing.assert_array_equal(again[0], choose_checkpoints(rates, 0.65, np.random.default_rng(7))[0])
     with pytest.raises(ValueError, match="snapshots >= 1"):

@@ -497,7 +497,8 @@ def train_experts(
     early once every seed has held ``cfg.stop_solve_rate`` for ``cfg.stop_window`` updates; the
     result's ``history`` is then shorter than ``cfg.updates``. ``snapshot_every``: keep every
     seed's ``acting_params`` (float16 MLP) and training solve rate after each such number of
-    updates (the paper's code keeps one every 20 of its updates); it does not change training.
+    updates and at the end (the paper's code keeps one every 20 of its updates); it does not
+    change training.
     """
     from tqdm.auto import tqdm
 
@@ -603,7 +604,11 @@ def train_experts(
         if (u + 1) % checkpoint_every == 0 and u + 1 < last:
             save(u + 1)
     bar.close()
-    save(len(history))
+    done = len(history)
+    ended = done == cfg.updates or held_above(history, cfg.stop_solve_rate, cfg.stop_window).all()
+    if ended and (not len(snapshots.update) or snapshots.update[-1] != done):  # a run's last parameters are one too
+        snapshots = snapshots.add(acting_params(jax.device_get(params)), history[-1], done)
+    save(done)
     return ExpertResult(best, best_rate, history, returns, snapshots)
 
 

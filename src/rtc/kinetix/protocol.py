@@ -84,14 +84,14 @@ def choose_checkpoints(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per seed, which snapshot acts: ``(index [seeds], eligible [seeds])``.
 
-    ``solve_rate`` ``[snapshots, seeds]`` (NaN: no episode ended, never eligible). A seed with
+    ``solve_rate`` ``[snapshots, seeds]`` (NaN: no episode ended, read as 0, as PPO's best does). A seed with
     snapshots at or above ``threshold`` gets one of them uniformly at random; a seed with none
     gets its argmax and ``eligible`` False, so that the caller masks it out (the official rule).
     Seeds are drawn in order from ``rng``, so the choice is reproducible from its seed."""
     rates = np.asarray(solve_rate, dtype=np.float64)
     if rates.ndim != 2 or rates.shape[0] == 0:
         raise ValueError(f"solve_rate must be [snapshots >= 1, seeds], got shape {rates.shape}")
-    filled = np.nan_to_num(rates, nan=-np.inf)
+    filled = np.nan_to_num(rates, nan=0.0)
     index = np.argmax(filled, axis=0)
     eligible = np.zeros(rates.shape[1], dtype=bool)
     for seed in range(rates.shape[1]):
