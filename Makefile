@@ -1,6 +1,6 @@
 # Two entry points, both self-contained on a fresh machine: `make run` and `make test`.
-# `make test` is the fast tier (every test not marked `slow`); `make test-all` is every test, lint and
-# the generated pages' check, and is what CI runs (with `make docs`).
+# `make test` is the fast tier (every test not marked `slow`); `make test-all` is lint and every test,
+# and is what CI runs (with `make docs`).
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -25,9 +25,8 @@ test: $(STAMP)  ## lint + the fast tier: every test not marked slow (minutes)
 	$(VENV)/bin/ruff check src tests
 	$(PYTEST) -m "not slow"
 
-test-all: $(STAMP)  ## lint + the generated pages' check + every test, slow ones included (what CI runs)
+test-all: $(STAMP)  ## lint + every test, slow ones included (what CI runs; tests/test_pages.py checks the generated pages)
 	$(VENV)/bin/ruff check src tests
-	$(PY) -m rtc.pages --check
 	$(PYTEST)
 
 docs: $(STAMP)  ## the documentation site in site/ (fails on any warning: a broken link, a missing page)

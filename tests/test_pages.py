@@ -9,10 +9,16 @@ from rtc import pages
 from rtc.bench import report
 
 
-def test_every_generated_page_matches_its_files():
+@pytest.mark.parametrize("path", list(pages.PAGES), ids=lambda p: p.name)
+def test_every_generated_page_matches_its_files(path):
     """A page edited by hand, or left behind by a change of its data or of the CLI, fails here:
     `make results` rewrites them."""
-    assert pages.main(["--check"]) == 0
+    committed = path.read_text()
+    if path.name == "cli.md" and f"{pages.CLI_PYTHON}{pages.python_version()} " not in committed:
+        pytest.skip(
+            f"the CLI page was written by another Python than {pages.python_version()}: argparse lays help out differently"
+        )
+    assert pages.PAGES[path]() == committed, f"{path} is stale: run `make results`"
 
 
 def test_the_kinetix_page_follows_its_rows(tmp_path):

@@ -39,8 +39,50 @@ class BenchCommand:
 class KinetixCommand:
     preset: str = "cpu"
     levels_dir: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RetrainOption:
     retrain_experts: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class SurveyOptions:
     outcomes: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class KinetixStage:
+    """One ``rtc kinetix`` stage and the options it takes (and no others)."""
+
+    help: str
+    options: tuple[type, ...]  # small option dataclasses beside the preset's fields
+    skip: tuple[str, ...] = ()  # the preset's fields this stage does not read
+
+
+_PRESET_SKIP = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")
+_PPO_ONLY = (*_PRESET_SKIP, "bench", "data")  # stages that read only the levels and PPO's config
+KINETIX_STAGES = {
+    "run": KinetixStage(
+        "every stage, cached and resumable (a shipped expert replaces PPO)", (RetrainOption, RunOptions)
+    ),
+    "train-expert": KinetixStage("PPO only", (RunOptions,), _PPO_ONLY),
+    "ship-expert": KinetixStage(
+        "copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
+        (OutDir,),
+        _PPO_ONLY,
+    ),
+    "survey": KinetixStage(
+        "where PPO stands on all 12 levels in --out (learning curves of unfinished runs too)",
+        (SurveyOptions, RunOptions),
+        _PPO_ONLY,
+    ),
+    "report": KinetixStage(
+        "the summary and figures of --levels from the results CSV in --out alone (merged or committed rows); "
+        "the sweep's flags name the command that made them",
+        (OutDir,),
+    ),
+}
 
 
 _HELP = {
@@ -116,6 +158,7 @@ def _kinetix(args: argparse.Namespace) -> None:
     from rtc.kinetix.levels import check_levels
 
     cmd, run = config_from_args(KinetixCommand(), args), config_from_args(RunOptions(), args)
+    retrain, survey = config_from_args(RetrainOption(), args), config_from_args(SurveyOptions(), args)
     base = _preset(pipeline.PRESETS, cmd.preset)
     preset = config_from_args(base, args)
     if preset != base:
@@ -129,11 +172,11 @@ def _kinetix(args: argparse.Namespace) -> None:
     if args.stage == "survey":
         from rtc.kinetix.survey import add_outcomes, format_survey, survey_rows
 
-        if cmd.outcomes < 0:
-            raise SystemExit(f"--outcomes must be >= 0 (episodes per level; 0 = skip), got {cmd.outcomes}")
+        if survey.outcomes < 0:
+            raise SystemExit(f"--outcomes must be >= 0 (episodes per level; 0 = skip), got {survey.outcomes}")
         rows = survey_rows(preset, out)
-        if cmd.outcomes:
-            add_outcomes(rows, preset, out, _levels_folder(cmd.levels_dir), cmd.outcomes, progress=run.progress)
+        if survey.outcomes:
+            add_outcomes(rows, preset, out, _levels_folder(cmd.levels_dir), survey.outcomes, progress=run.progress)
         print(format_survey(rows))
         return
     if args.stage == "report":
@@ -153,7 +196,9 @@ def _kinetix(args: argparse.Namespace) -> None:
             else:
                 pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
     elif (
-        pipeline.run(preset, folder, out, preset.levels, run.progress, devices=run.devices, retrain=cmd.retrain_experts)
+        pipeline.run(
+            preset, folder, out, preset.levels, run.progress, devices=run.devices, retrain=retrain.retrain_experts
+        )
         is None
     ):
         raise SystemExit("no level reached an expert at this preset: nothing to sweep")
@@ -239,22 +284,18 @@ def build_parser() -> argparse.ArgumentParser:
     kin = sub.add_parser(
         "kinetix",
         help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep",
-        description="Any field of the preset (KinetixPreset: --levels, --ppo-*, --bench-*) is a flag; presets: "
+        description="One subcommand per stage, each with its own options; any field of the preset that the stage "
+        "reads is a flag (--levels, --ppo-*, --bench-*, --data-*); presets: "
         f"{', '.join(sorted(KINETIX_PRESETS))} (what each costs: docs/guides/kinetix.md).",
     )
-    kin.add_argument(
-        "stage",
-        choices=("run", "train-expert", "ship-expert", "survey", "report"),
-        help="run: every stage (cached, resumable; a shipped expert replaces PPO); train-expert: PPO only; "
-        "ship-expert: copy the experts PPO trained in --out into the package (float16, with the level's sha256); "
-        "survey: where PPO stands on all 12 levels in --out (learning curves of unfinished runs too); "
-        "report: the summary and figures of --levels from the results CSV in --out alone (merged or committed rows)",
-    )
-    add_config_flags(kin, KinetixCommand, help_of=_HELP)
-    kin_skip = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")
-    add_config_flags(kin, KinetixPreset, shown=KINETIX_PRESETS["cpu"], shown_as="cpu preset", skip=kin_skip)
-    add_config_flags(kin, RunOptions, help_of=_HELP)
-    kin.set_defaults(func=_kinetix)
+    stages = kin.add_subparsers(dest="stage", required=True, metavar="STAGE")
+    for name, stage in KINETIX_STAGES.items():
+        p = stages.add_parser(name, help=stage.help, description=stage.help)
+        add_config_flags(p, KinetixCommand, help_of=_HELP)
+        add_config_flags(p, KinetixPreset, shown=KINETIX_PRESETS["cpu"], shown_as="cpu preset", skip=stage.skip)
+        for options in stage.options:
+            add_config_flags(p, options, help_of=_HELP)
+        p.set_defaults(func=_kinetix)
 
     serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")
     add_config_flags(serve, ServeOptions)

@@ -50,6 +50,14 @@ def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
     assert not (alone / "checkpoints").exists() and not (alone / "kinetix-experts").exists()  # nothing trained
     with pytest.raises(SystemExit, match="no rows for kinetix-catapult"):
         cli.main(["kinetix", "report", "--preset", "smoke", "--levels", "catapult", "--out", str(alone)])
+    # the paper's data protocol (what --preset paper runs at full size) on the same PPO run: the
+    # demonstrators come from its snapshots, their actions are sampled, and it keys caches of its own
+    protocol = ["--data-actions", "sampled", "--data-checkpoints", "eligible", "--data-eligible-solve-rate", "0"]
+    cli.main([*argv, *protocol])
+    paper = capsys.readouterr().out
+    assert "reusing experts" in paper and "demonstrators (the paper's choice of checkpoints)" in paper
+    assert "'kept': [0, 1]" in paper and "collected" in paper and "reusing policy checkpoints" not in paper
+    assert len(list(tmp_path.glob("checkpoints/kinetix-cartpole_thrust-*"))) == 2  # a policy of its own
 
 
 def test_unknown_level_and_missing_folder_are_refused(tmp_path, monkeypatch):

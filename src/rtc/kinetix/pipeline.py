@@ -124,7 +124,9 @@ PRESETS = {
         ),
         _CPU,
         _CPU_PAPER_DATA,
-        # The paper's sizes: 8 seeds x 65M steps per level, 1M transitions, 32 epochs, 2048 rollouts.
+        # The paper's sizes and data protocol: 8 seeds x 65M steps per level, demonstrators drawn among
+        # each seed's snapshots >= 0.65 with sampled actions, 1M transitions, 32 epochs, 2048 rollouts.
+        # What a GPU box runs: `rtc kinetix run --preset paper` (resumable; the same rows as the cpu preset).
         KinetixPreset(
             "paper",
             LEVELS,
@@ -141,6 +143,7 @@ PRESETS = {
                 schedule_methods=("linear", "ones", "inpaint"),
                 command="rtc kinetix run --preset paper",
             ),
+            DataProtocol.paper(),
         ),
     )
 }

@@ -123,5 +123,6 @@ def demonstrators(snapshots: Snapshots, protocol: DataProtocol) -> tuple[Any, di
     }
     if not eligible.any():
         return None, record
-    params = jax.tree.map(lambda p: np.asarray(p)[index[eligible], seeds[eligible]], snapshots.params)
+    # float32 for acting, as the shipped experts are loaded (the snapshots keep the MLP in float16)
+    params = jax.tree.map(lambda p: np.asarray(p, np.float32)[index[eligible], seeds[eligible]], snapshots.params)
     return params, record
