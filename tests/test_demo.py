@@ -1,8 +1,11 @@
 """The default job end to end at a small size, through the CLI."""
 
+import pytest
+
 from rtc import cli
 
 
+@pytest.mark.slow
 def test_demo_cli_writes_table_and_plot(tmp_path, capsys):
     cli.main(
         [

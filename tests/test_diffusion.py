@@ -68,6 +68,7 @@ def test_the_vp_point_has_the_flow_points_signal_to_noise():
         np.testing.assert_allclose(estimates(target, a * x1 + sigma * eps, a, sigma, prediction), (x1, eps), atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prediction", PREDICTIONS)
 @pytest.mark.parametrize(
     "schedule",
@@ -106,6 +107,7 @@ def test_nearest_timesteps_are_integers_at_the_flow_time_the_network_knows():
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prediction", PREDICTIONS)
 def test_ddim_and_the_converted_euler_sampler_meet(prediction):
     """Both discretise the same probability-flow ODE: with many steps they reach the same samples
@@ -124,6 +126,7 @@ def test_ddim_and_the_converted_euler_sampler_meet(prediction):
     assert abs(float(jnp.mean(modes == 1)) - 0.5) < 0.1  # and they sample the mixture
 
 
+@pytest.mark.slow
 def test_rtc_on_a_diffusion_policy_keeps_the_frozen_prefix(scenario):
     sc, schedule = scenario, NoiseSchedule.from_betas("squaredcos_cap_v2", 100)
     field = velocity_field(mixture_network(sc.field, schedule), schedule, DiffusionSpec(clip_sample=3.0))
@@ -139,6 +142,7 @@ def test_rtc_on_a_diffusion_policy_keeps_the_frozen_prefix(scenario):
     assert float(jnp.mean(sc.field.mode_of(sc.obs, plain) == sc.prev_mode)) < 0.3
 
 
+@pytest.mark.slow
 def test_every_method_samples_a_diffusion_policy(scenario):
     sc, schedule = scenario, NoiseSchedule.from_betas("linear", 100)
     field = velocity_field(mixture_network(sc.field, schedule), schedule)

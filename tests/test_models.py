@@ -32,6 +32,7 @@ def _perturbed(seed=0):
     return model
 
 
+@pytest.mark.slow
 def test_shapes_and_paper_defaults():
     assert MixerConfig() == MixerConfig(256, 512, 64, 4, 8)
     model = _perturbed()
@@ -43,6 +44,7 @@ def test_shapes_and_paper_defaults():
         model(jnp.ones((4, 6)), jnp.ones((4, 8, 3)), jnp.full((4,), 0.5))
 
 
+@pytest.mark.slow
 def test_per_token_time_equals_per_example_when_constant_and_matters_otherwise():
     model = _perturbed()
     obs, x = jax.random.normal(jax.random.key(0), (4, 5)), jax.random.normal(jax.random.key(1), (4, 8, 3))
@@ -55,6 +57,7 @@ def test_per_token_time_equals_per_example_when_constant_and_matters_otherwise()
     assert float(jnp.max(jnp.abs(c - a))) > 1e-3
 
 
+@pytest.mark.slow
 def test_factored_times_equal_dense_times_in_outputs_and_gradients():
     """TokenTimes condition once per distinct time; the outputs and the training gradients must
     be the per-token path's, for per-example values, values shared by the batch, and K = 1."""
@@ -96,6 +99,7 @@ def test_bound_fields_accept_factored_times_only_for_flow_models():
     assert not getattr(bind(apply_diffusion, params), "accepts_token_times", False)
 
 
+@pytest.mark.slow
 def test_fresh_model_blocks_start_as_identity():
     """adaLN-zero: a fresh model ignores time (all gates are zero)."""
     model = FlowMixer(5, 3, CFG, rngs=nnx.Rngs(0))
@@ -112,6 +116,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert (tmp_path / "p.json").exists()
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((512, 5)).astype(np.float32)
@@ -130,6 +135,7 @@ def test_training_is_deterministic_and_learns():
         train(Dataset(obs[:10], chunks[:10], 1.0), 5, 3, CFG, cfg, progress=False)
 
 
+@pytest.mark.slow
 def test_observation_statistics_live_in_the_model_and_its_checkpoint(tmp_path):
     rng = np.random.default_rng(1)
     obs = (rng.standard_normal((256, 5)) * [1, 10, 100, 0.1, 0] + [0, 5, -50, 1, 3]).astype(np.float32)
@@ -173,6 +179,7 @@ def test_learning_rate_warms_up_then_decays_by_cosine():
         TrainConfig(ema_decay=1.0)
 
 
+@pytest.mark.slow
 def test_the_saved_policy_is_the_ema_of_the_weights():
     """With the EMA capped at 0 the result is the raw last weights; at 0.999 it lags behind them."""
     rng = np.random.default_rng(2)

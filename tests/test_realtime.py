@@ -6,6 +6,7 @@ import pytest
 from rtc import realtime
 
 
+@pytest.mark.slow
 def test_realtime_small_run(tmp_path):
     cfg = realtime.RealtimeConfig(
         task="obstacle", methods=("synchronous", "rtc"), latencies_ms=(0.0, 40.0), dt=0.01, episodes=2, preset="smoke"
@@ -36,6 +37,7 @@ def test_realtime_small_run(tmp_path):
     assert (tmp_path / "realtime-obstacle.json").exists()
 
 
+@pytest.mark.slow
 def test_remote_run_reports_the_network_breakdown(tmp_path):
     cfg = realtime.RealtimeConfig(
         task="obstacle", methods=("rtc",), latencies_ms=(30.0,), dt=0.01, episodes=1, preset="smoke", remote=True

@@ -16,6 +16,7 @@ from rtc.training import TrainConfig, diffusion_loss
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
 
+@pytest.mark.slow
 def test_the_diffusion_loss_is_zero_for_the_true_noise():
     """A 'model' that reads the timestep back from its time input and inverts the VP path has
     loss 0: the loss's path and the time input agree with ``diffusion_time``."""
@@ -54,6 +55,7 @@ def test_a_diffusion_preset_refuses_training_time_methods():
         dataclasses.replace(PRESETS["smoke"], train=TrainConfig(objective="diffusion"))
 
 
+@pytest.mark.slow
 def test_a_diffusion_policy_runs_through_the_benchmark(tmp_path):
     argv = ["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress", "--train-objective", "diffusion"]
     cells = ["--methods", "naive,rtc", "--schedule-methods", "", "--horizon-sweep-methods", "", "--delays", "1"]

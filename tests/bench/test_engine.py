@@ -55,6 +55,7 @@ class EngineNoisePolicy:
 CASES = [(m, 2, 3) for m in METHODS] + [("rtc", 0, 1), ("hard", 3, 4), ("rtc", 3, 5), ("te_dense", 0, 1)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("method", "d", "s"), CASES)
 def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
     apply, params = policy
@@ -81,6 +82,7 @@ def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
     assert len(engine_actions) >= 10
 
 
+@pytest.mark.slow
 def test_engine_statistics_are_consistent(policy):
     apply, params = policy
     fn = make_rollout_fn(TASK, apply, "synchronous", H, TASK.action_dim, 8, record_actions=True)
@@ -158,6 +160,7 @@ class ShortEpisodes:
         return jnp.zeros(self.action_dim)
 
 
+@pytest.mark.slow
 def test_engine_skips_the_steps_after_every_rollout_has_ended(policy):
     apply, params = policy
     results, calls = {}, {}

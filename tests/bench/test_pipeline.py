@@ -12,6 +12,7 @@ from rtc.bench.presets import CPU, PAPER, SMOKE
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
 
+@pytest.mark.slow
 def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
     cli.main(["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress"])
     out = capsys.readouterr().out
@@ -38,6 +39,7 @@ def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
     assert len(list(csv.DictReader((tmp_path / "results-smoke.csv").open()))) == len(rows)
 
 
+@pytest.mark.slow
 def test_a_users_task_runs_through_the_same_pipeline(tmp_path, capsys):
     example = Path(__file__).resolve().parents[2] / "examples" / "fork_task.py"
     argv = ["bench", "--preset", "smoke", "--task", f"{example}:Fork", "--out", str(tmp_path), "--no-progress"]

@@ -158,6 +158,7 @@ def test_soft_mask_beats_hard_mask_on_later_overlap(scenario):
     assert later_err(soft) < 0.7 * later_err(hard), (later_err(soft), later_err(hard))
 
 
+@pytest.mark.slow
 def test_flow_sampling_reaches_the_analytic_target():
     """The analytic field is right: many Euler steps land on the mixture's modes, in proportion."""
     means = jnp.stack([jnp.ones((H, A)), -jnp.ones((H, A))])

@@ -42,6 +42,7 @@ def test_only_a_field_that_says_so_gets_factored_times():
     assert times_for(plain, times, B).shape == (B, H) and times_for(marked, times, B) is times
 
 
+@pytest.mark.slow
 def test_samplers_and_loss_equal_with_factored_and_dense_times():
     apply, params = as_velocity_fn(FlowMixer(OBS, A, MixerConfig(32, 64, 16, 2, H), rngs=nnx.Rngs(0)))
     params = perturb(params)

@@ -30,6 +30,7 @@ def test_delay_probabilities():
         delay_probabilities(3, "linear")
 
 
+@pytest.mark.slow
 def test_loss_is_blind_to_prefix_targets_end_to_end():
     """With a field that ignores its input, changing prefix targets leaves the loss unchanged."""
     const = lambda obs, x, t: jnp.ones_like(x)  # noqa: E731

@@ -39,6 +39,7 @@ def _rollout(step, actions):
     return jax.jit(lambda s: jax.lax.scan(body, s, actions)[1])
 
 
+@pytest.mark.slow
 @needs_data
 def test_reference_rollouts_match_the_papers_engine(env):
     """All 12 levels, the reference action sequence: rewards, dones and GoalR are exact through the
@@ -66,6 +67,7 @@ def test_reference_rollouts_match_the_papers_engine(env):
             assert np.mean(got == ref[f"{level}__{key}"]) >= 0.95, (level, key)
 
 
+@pytest.mark.slow
 @needs_data
 def test_the_packages_own_step_would_not_match(env):
     """The check has teeth: kinetix-env 3.0.2's native step (dense reward, first-done reward) differs."""
@@ -85,6 +87,7 @@ def test_the_packages_own_step_would_not_match(env):
     assert np.sum(rewards != ref["car_launch__r"]) > 10
 
 
+@pytest.mark.slow
 @needs_data
 def test_task_interface_noise_and_success():
     from rtc.kinetix import KinetixTask
@@ -120,6 +123,7 @@ def test_the_distance_penalty_by_hand():
     np.testing.assert_allclose(distance_penalty(dist, t, done, solved), expected, rtol=1e-6)
 
 
+@pytest.mark.slow
 @needs_data
 def test_the_training_reward_is_the_chosen_shaping():
     """From the start state, ``progress`` adds nothing on the first step (no distance closed yet) and

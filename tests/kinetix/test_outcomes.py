@@ -26,6 +26,7 @@ def test_classify_counts_solved_died_and_timed_out_by_hand():
     assert np.isnan(EpisodeOutcomes(0, 0, 1, 0.0, 0.0).approach)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not LEVELS_DIR.is_dir(), reason=f"level files not at {LEVELS_DIR}")
 def test_the_shipped_expert_solves_where_random_actions_do_not_with_one_compilation():
     pytest.importorskip("kinetix")

@@ -13,6 +13,7 @@ pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/con
 pytest.importorskip("kinetix", reason="needs the kinetix extra: pip install -e '.[kinetix]'")
 
 
+@pytest.mark.slow
 @needs_data
 def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
     argv = [

@@ -25,6 +25,7 @@ from rtc.testing import Reach
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("squashed", [False, True])
 def test_ppo_learns_a_goal_conditioned_action(squashed):
     task = Reach()
@@ -62,6 +63,7 @@ def test_bad_minibatch_split_is_refused():
         PPOConfig(num_envs=3, rollout_steps=5, minibatches=4)
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     task = Reach()
     cfg = PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 12, minibatches=2, width=16)
@@ -111,6 +113,7 @@ def test_running_stats_of_two_batches_are_the_stats_of_both():
     assert float(stats.count) == 120
 
 
+@pytest.mark.slow
 def test_the_actor_reads_its_own_normalisation():
     """A consumer passes raw features; the statistics inside the parameters do the rest."""
     params = init_params(jax.random.key(0), 3, 2, 8)
@@ -151,6 +154,7 @@ def test_squash_bounds_are_checked():
         train_experts(Unbounded(), cfg, progress=False)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_a_squashed_update_never_trains_the_bounds():
     task = Reach()
     cfg = PPOConfig(num_envs=8, rollout_steps=8, total_steps=8 * 8 * 2, minibatches=2, width=16, squash=True)
@@ -186,6 +190,7 @@ def test_a_shaping_the_task_does_not_offer_is_refused():
         make_update(task, PPOConfig(num_envs=4, rollout_steps=8, minibatches=2, shaping="distance_penalty"))
 
 
+@pytest.mark.slow
 def test_an_update_tracks_the_features_and_leaves_them_untrained():
     task = Reach()
     # 8 steps: exactly one Reach episode, so the rollout's features are the first goals
@@ -216,6 +221,7 @@ def test_held_above_needs_every_update_of_the_window():
     assert held_above(h, 0.9, 0).tolist() == [False, False] and held_above(h, 0.9, 9).tolist() == [False, False]
 
 
+@pytest.mark.slow
 def test_a_run_stops_early_once_every_seed_held_the_rate():
     cfg = PPOConfig(
         seeds=2,

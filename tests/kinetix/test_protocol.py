@@ -99,6 +99,7 @@ def test_squashed_samples_stay_inside_the_bounds():
     assert draws[:, 0].std() > 0.5  # and they do spread
 
 
+@pytest.mark.slow
 @needs_levels
 def test_a_kinetix_expert_samples_apart_from_the_execution_noise_and_is_drawn_per_episode():
     from rtc.kinetix.env import KinetixTask

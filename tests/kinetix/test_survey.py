@@ -67,6 +67,7 @@ def test_the_table_says_how_episodes_end_when_outcomes_were_run():
     assert lines[3].endswith("| 0.00 / 0.00 / 1.00, +0% | - |")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not LEVELS_DIR.is_dir(), reason=f"level files not at {LEVELS_DIR}")
 def test_the_probed_policy_is_the_best_survivor_else_the_latest_seed_that_does_best(tmp_path):
     from rtc.kinetix.env import KinetixTask

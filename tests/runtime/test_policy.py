@@ -47,6 +47,7 @@ def test_rtc_closed_loop_is_smoother_than_naive():
     assert jumps["bid"] < 0.3 * jumps["naive"], jumps
 
 
+@pytest.mark.slow
 def test_every_method_runs_with_delays_beyond_h_over_2():
     for method in ("rtc", "hard", "linear", "inpaint", "bid"):
         _, run = _closed_loop(method, d=9, s_min=2, steps=30)  # d > H / 2: clamped, never invalid

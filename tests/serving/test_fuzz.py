@@ -95,6 +95,7 @@ def _decodes_to_good_request(frame: bytes) -> bool:
 SEEN: list[str] = []
 
 
+@pytest.mark.slow
 @settings(
     max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
 )

@@ -39,6 +39,7 @@ def _start(
                 raise AssertionError(proc.communicate()[1]) from None
 
 
+@pytest.mark.slow
 def test_serve_reads_the_token_from_the_environment():
     port = _free_port()
     env = os.environ | {"RTC_SERVE_TOKEN": "from-env", "JAX_PLATFORMS": "cpu"}
@@ -54,6 +55,7 @@ def test_serve_reads_the_token_from_the_environment():
     assert "from-env" not in " ".join(proc.args)  # the token never was on the command line
 
 
+@pytest.mark.slow
 def test_serve_a_users_factory_by_file_path_with_arguments():
     pytest.importorskip("torch")
     example = Path(__file__).resolve().parents[2] / "examples" / "serve_torch_policy.py"
@@ -90,6 +92,7 @@ def _assert_stopped_quietly(proc: subprocess.Popen, out: str, err: str) -> None:
     assert "Traceback" not in err and "CancelledError" not in err, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_a_signal_stops_the_server_quietly_with_a_client_connected(sig):
     env = os.environ | {"JAX_PLATFORMS": "cpu"}

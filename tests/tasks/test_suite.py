@@ -14,6 +14,7 @@ from rtc.training import collect
 
 # measured with 512 episodes (seed 0): at the default noise N(0, 0.1) every expert solves 1.000 closed
 # loop and 0.988 / 1.000 / 1.000 open loop for a whole chunk (H = 8); at noise 0.5 open loop fails
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SUITE))
 def test_expert_solves_and_open_loop_suffers_under_noise(name):
     task = get_task(name)
@@ -36,6 +37,7 @@ def test_noise_free_copies_any_task_object():
     assert noise_free(get_task("catch")).action_noise == 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SUITE))
 def test_expert_is_multimodal(name):
     """Two experts started from the same state but with their hidden choice flipped act differently."""
@@ -94,6 +96,7 @@ def _one_episode(task, key, replan_every=1):
     return np.stack(observed), np.stack(actions), False
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["catch", "obstacle"])
 def test_collect_and_expert_solve_rate_match_episodes_stepped_one_by_one(name):
     """The batched rollouts (all episodes step together; the steps after the last one ended are

@@ -43,6 +43,7 @@ def test_torch_conversion_equals_jax(prediction, timestep, clip_sample):
     np.testing.assert_allclose(t_chunk.detach().numpy(), j_chunk, rtol=0, atol=atol)
 
 
+@pytest.mark.slow
 def test_the_torch_diffusion_example_keeps_the_committed_prefix():
     """examples/torch_diffusion_policy.py: a diffusers-trained noise predictor served with RTC."""
     import importlib.util
