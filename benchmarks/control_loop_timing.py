@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/control_loop_timing.py [--episodes 3] [--channel 256]``
 
-Each row runs ``rtc.realtime.run_episode`` (the loop of ``rtc realtime``: the world ticks every
+Each row runs ``rtc.wallclock.run_episode`` (the loop of ``rtc wallclock``: the world ticks every
 ``dt`` of wall time, ``get_action`` is called without blocking) on ``swingup`` (100 ticks an
 episode) and reports deadline misses (a tick that starts more than a whole period late), tick
 lateness (how long after its scheduled time a tick started: the jitter a robot would see) and the
@@ -30,7 +30,7 @@ import numpy as np
 from flax import nnx
 
 from rtc.models import FlowMixer, MixerConfig
-from rtc.realtime import RealtimeConfig, run_episode
+from rtc.wallclock import WallClockConfig, run_episode
 from rtc.runtime import VelocityPolicy
 from rtc.serving import RemotePolicy
 from rtc.serving.server import PolicyServer, ServerConfig
@@ -100,7 +100,7 @@ def main() -> None:
     model = FlowMixer(task.obs_dim, task.action_dim, mcfg, rngs=nnx.Rngs(0))
     step_fn = jax.jit(task.step)
     h, a = mcfg.horizon, task.action_dim
-    cfg = RealtimeConfig(task="swingup", dt=args.dt, min_execution_horizon=2)
+    cfg = WallClockConfig(task="swingup", dt=args.dt, min_execution_horizon=2)
 
     def local(method: str) -> VelocityPolicy:
         return VelocityPolicy(model, h, a, method=method)

@@ -58,9 +58,9 @@ def test_every_subcommand_builds_its_config_from_flags():
     assert (cfg.rollouts, cfg.methods, cfg.train.steps) == (64, ("naive", "rtc_identity"), 9)
     assert cfg.delays == PRESETS["cpu"].delays  # untouched fields keep the preset's value
     args = parser.parse_args(["realtime", "--latencies-ms", "0,50", "--remote", "--seed", "3"])
-    from rtc.realtime import RealtimeConfig
+    from rtc.wallclock import WallClockConfig
 
-    rt = config_from_args(RealtimeConfig(), args)
+    rt = config_from_args(WallClockConfig(), args)
     assert (rt.latencies_ms, rt.remote, rt.seed) == ((0.0, 50.0), True, 3)
     args = parser.parse_args(["kinetix", "train-expert", "--levels", "catapult", "--ppo-total-steps", "1000"])
     from rtc.kinetix.pipeline import PRESETS as KINETIX

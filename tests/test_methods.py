@@ -47,17 +47,17 @@ def test_unknown_method_names_the_parameter_and_the_choices():
         get_method("te_sparse", param="policy method", among=POLICY_METHODS)
 
 
-def test_rtc_identity_runs_in_the_runtime_the_server_and_realtime():
+def test_rtc_identity_runs_in_the_runtime_the_server_and_the_wall_clock():
     """The method added through one registry entry reaches every consumer (the engine: its
     step-for-step test in tests/bench/test_engine.py runs every registered method)."""
     import numpy as np
 
     from rtc.analytic import obstacle_field
-    from rtc.realtime import RealtimeConfig
     from rtc.runtime import VelocityPolicy, make_strategy
     from rtc.serving import RemotePolicy
     from rtc.serving.policies import build_factory
     from rtc.serving.server import ServerConfig
+    from rtc.wallclock import WallClockConfig
 
     assert make_strategy("rtc_identity").uses_prev_chunk
     policy = VelocityPolicy(obstacle_field(16), 16, 2, method="rtc_identity")
@@ -72,4 +72,4 @@ def test_rtc_identity_runs_in_the_runtime_the_server_and_realtime():
         remote.close()
     finally:
         server.stop()
-    assert RealtimeConfig(methods=("rtc_identity",)).methods == ("rtc_identity",)
+    assert WallClockConfig(methods=("rtc_identity",)).methods == ("rtc_identity",)

@@ -230,20 +230,20 @@ def _serve(args: argparse.Namespace) -> None:
     print("stopped")
 
 
-def _realtime(args: argparse.Namespace) -> None:
-    from rtc import realtime
+def _wallclock(args: argparse.Namespace) -> None:
+    from rtc import wallclock
 
-    cfg = config_from_args(realtime.RealtimeConfig(), args)
+    cfg = config_from_args(wallclock.WallClockConfig(), args)
     out = Path(config_from_args(OutDir(), args).out)
-    models = realtime.load_models(cfg, out)
-    episodes = realtime.run(cfg, out, models=models)
-    rows = realtime.summary(episodes)
-    print(realtime.format_summary(rows))
+    models = wallclock.load_models(cfg, out)
+    episodes = wallclock.run(cfg, out, models=models)
+    rows = wallclock.summary(episodes)
+    print(wallclock.format_summary(rows))
     print("latency per inference by component (ms, the paper's Table 2):")
-    print(realtime.format_breakdown(rows))
+    print(wallclock.format_breakdown(rows))
     print("compared with the simulated clock at the observed delay:")
-    print(realtime.format_agreement(realtime.agreement(cfg, episodes, out, models)))
-    for p in realtime.plots(episodes, out, cfg.dt):
+    print(wallclock.format_agreement(wallclock.agreement(cfg, episodes, out, models)))
+    for p in wallclock.plots(episodes, out, cfg.dt):
         print(f"wrote {p}")
 
 
@@ -256,9 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
     from rtc.kinetix.pipeline import KinetixPreset
     from rtc.methods import METHODS
-    from rtc.realtime import RealtimeConfig
     from rtc.serving.policies import ServeOptions
     from rtc.serving.server import ServerConfig
+    from rtc.wallclock import WallClockConfig
 
     parser = argparse.ArgumentParser(prog="rtc", description="Real-time chunking for action-chunking flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -312,13 +312,14 @@ def build_parser() -> argparse.ArgumentParser:
     serve.set_defaults(func=_serve)
 
     rt = sub.add_parser(
-        "realtime",
+        "wallclock",
+        aliases=["realtime"],  # its name before the package was named for what it is (rtc.wallclock)
         help="wall-clock closed loop: simulator at 1/dt Hz, real threads, injected latency",
-        description=f"Every field of RealtimeConfig is a flag. Methods: {', '.join(METHODS)}.",
+        description=f"Every field of WallClockConfig is a flag. Methods: {', '.join(METHODS)}.",
     )
     add_config_flags(
         rt,
-        RealtimeConfig,
+        WallClockConfig,
         help_of={
             "task": "a suite task, or kinetix-<level> (experts from rtc kinetix run)",
             "latencies_ms": "injected latencies in ms",
@@ -327,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
         },
     )
     add_config_flags(rt, OutDir, help_of=_HELP)
-    rt.set_defaults(func=_realtime)
+    rt.set_defaults(func=_wallclock)
     return parser
 
 

@@ -4,7 +4,7 @@ A method is one ``Method`` entry: which sampler makes a chunk (and with which pr
 schedule and Jacobian), how chunks become executed actions, and what it needs besides the policy.
 Everything else derives from this table: the runtime's strategies (``rtc.runtime``), both
 ``VelocityPolicy`` backends (``rtc.jax.sample_chunk``, ``rtc.torch.sampling.sample_chunk``), the
-benchmark engine, the server's advertised methods, ``rtc realtime`` and the CLI choices. Adding a
+benchmark engine, the server's advertised methods, ``rtc wallclock`` and the CLI choices. Adding a
 method is one entry here (plus its sampler, if it needs a new one).
 
 Backend-neutral: no JAX or torch import here.

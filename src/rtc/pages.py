@@ -121,8 +121,11 @@ def cli_page() -> str:
         found = [(name, parser)]
         for action in parser._actions:
             if isinstance(action, argparse._SubParsersAction):
+                seen: set[int] = set()  # an alias maps to the parser of its command: list it once
                 for sub_name, sub in action.choices.items():
-                    found += commands(sub, f"{name} {sub_name}")
+                    if id(sub) not in seen:
+                        seen.add(id(sub))
+                        found += commands(sub, f"{name} {sub_name}")
         return found
 
     parts = [

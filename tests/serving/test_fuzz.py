@@ -113,6 +113,7 @@ def test_every_malformed_request_gets_a_text_error_frame(server, frame):
     SEEN.append(reply)
 
 
+@pytest.mark.slow  # it reads what the fuzzing above recorded
 def test_the_server_still_answers_after_the_fuzzing(server):
     assert len(SEEN) >= 500
     assert RemotePolicy(f"ws://127.0.0.1:{server.port}").infer(np.float32(1.0), None, 0, H).shape == (H, A)

@@ -1,4 +1,4 @@
-"""``rtc realtime``: the paper's real-world protocol against a simulator, on the wall clock.
+"""``rtc wallclock``: the paper's real-world protocol against a simulator, on the wall clock.
 
 The simulator advances one control step every ``dt`` of wall time in its own loop and never waits:
 each tick it asks the ``RealTimeController`` for an action without blocking; when there is none
@@ -17,16 +17,16 @@ Read top to bottom: ``config`` (what to run), ``setup`` (the task and its polici
 simulated clock at the observed delay).
 """
 
-from rtc.realtime.agreement import agreement, format_agreement
-from rtc.realtime.config import RealtimeConfig
-from rtc.realtime.loop import Episode, run, run_episode
-from rtc.realtime.report import format_breakdown, format_summary, plots, summary
-from rtc.realtime.setup import Models, load_models
+from rtc.wallclock.agreement import agreement, format_agreement
+from rtc.wallclock.config import WallClockConfig
+from rtc.wallclock.loop import Episode, run, run_episode
+from rtc.wallclock.report import format_breakdown, format_summary, plots, summary
+from rtc.wallclock.setup import Models, load_models
 
 __all__ = [
     "Episode",
     "Models",
-    "RealtimeConfig",
+    "WallClockConfig",
     "agreement",
     "format_agreement",
     "format_breakdown",

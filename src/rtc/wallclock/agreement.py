@@ -9,16 +9,16 @@ from typing import Any
 import jax
 import numpy as np
 
-from rtc.realtime.config import RealtimeConfig
-from rtc.realtime.loop import Episode
-from rtc.realtime.report import summary
-from rtc.realtime.setup import Models, load_models
+from rtc.wallclock.config import WallClockConfig
+from rtc.wallclock.loop import Episode
+from rtc.wallclock.report import summary
+from rtc.wallclock.setup import Models, load_models
 
 SIM_ROLLOUTS = 512
 
 
 def agreement(
-    cfg: RealtimeConfig, episodes: list[Episode], out_dir: Path, models: Models | None = None
+    cfg: WallClockConfig, episodes: list[Episode], out_dir: Path, models: Models | None = None
 ) -> list[dict[str, Any]]:
     """Simulated-clock solve rate (and Wilson interval) at the median delay the wall clock produced.
 

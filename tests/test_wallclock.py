@@ -3,16 +3,16 @@
 import numpy as np
 import pytest
 
-from rtc import realtime
+from rtc import wallclock
 
 
 @pytest.mark.slow
-def test_realtime_small_run(tmp_path):
-    cfg = realtime.RealtimeConfig(
+def test_wallclock_small_run(tmp_path):
+    cfg = wallclock.WallClockConfig(
         task="obstacle", methods=("synchronous", "rtc"), latencies_ms=(0.0, 40.0), dt=0.01, episodes=2, preset="smoke"
     )
-    models = realtime.load_models(cfg, tmp_path, log=lambda *_: None)
-    episodes = realtime.run(cfg, tmp_path, log=lambda *_: None, models=models)
+    models = wallclock.load_models(cfg, tmp_path, log=lambda *_: None)
+    episodes = wallclock.run(cfg, tmp_path, log=lambda *_: None, models=models)
     assert len(episodes) == 2 * 2 * 2
     for e in episodes:  # the simulator advanced one step per dt of wall time (sleeps never end early)
         assert (e.steps - 1) * cfg.dt <= e.wall_s < 3 * e.steps * cfg.dt + 1.0
@@ -24,25 +24,25 @@ def test_realtime_small_run(tmp_path):
     assert delays and np.median(delays) >= 4  # >= 40 ms at 10 ms per step
     assert all(e.pauses == 0 for e in episodes if e.method == "rtc")
     assert all(e.breakdown["injected"] == e.latency_ms and e.breakdown["total"] >= e.latency_ms for e in episodes)
-    rows = realtime.summary(episodes)
+    rows = wallclock.summary(episodes)
     assert {r["method"] for r in rows} == {"synchronous", "rtc"}
-    assert "injected" in realtime.format_breakdown(rows)
-    agree = realtime.agreement(cfg, episodes, tmp_path, models)
+    assert "injected" in wallclock.format_breakdown(rows)
+    agree = wallclock.agreement(cfg, episodes, tmp_path, models)
     assert len(agree) == 2  # synchronous is not comparable: on the simulated clock the world waits
     assert all(0 <= r["sim"] <= 1 for r in agree if r["latency_ms"] == 0.0)
     assert all(r["sim"] is None for r in agree if r["d"] > 4)  # d > H/2: not comparable, not clamped
-    assert "intervals overlap" in realtime.format_agreement(agree)
-    for p in realtime.plots(episodes, tmp_path, cfg.dt):
+    assert "intervals overlap" in wallclock.format_agreement(agree)
+    for p in wallclock.plots(episodes, tmp_path, cfg.dt):
         assert p.stat().st_size > 5_000
-    assert (tmp_path / "realtime-obstacle.json").exists()
+    assert (tmp_path / "wallclock-obstacle.json").exists()
 
 
 @pytest.mark.slow
 def test_remote_run_reports_the_network_breakdown(tmp_path):
-    cfg = realtime.RealtimeConfig(
+    cfg = wallclock.WallClockConfig(
         task="obstacle", methods=("rtc",), latencies_ms=(30.0,), dt=0.01, episodes=1, preset="smoke", remote=True
     )
-    (e,) = realtime.run(cfg, tmp_path, log=lambda *_: None)
+    (e,) = wallclock.run(cfg, tmp_path, log=lambda *_: None)
     b = e.breakdown
     assert b["injected"] == 30.0 and b["network"] >= 0 and b["model"] > 0
     assert b["total"] >= b["injected"] + b["model"]
@@ -51,6 +51,6 @@ def test_remote_run_reports_the_network_breakdown(tmp_path):
 
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="methods must be among"):
-        realtime.RealtimeConfig(methods=("rtc", "fast"))
+        wallclock.WallClockConfig(methods=("rtc", "fast"))
     with pytest.raises(ValueError, match="dt > 0"):
-        realtime.RealtimeConfig(dt=0)
+        wallclock.WallClockConfig(dt=0)

@@ -10,7 +10,7 @@ import numpy as np
 from rtc.plotting import pyplot, save
 
 if TYPE_CHECKING:
-    from rtc.realtime.loop import Episode
+    from rtc.wallclock.loop import Episode
 
 BREAKDOWN = ("model", "queue", "network", "injected", "other", "total")  # Table 2's columns, ms
 
@@ -122,7 +122,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="throughput (successes / s)",
         title="Throughput vs latency (Fig. 6 right)",
     )
-    written.append(save(fig, out_dir / "realtime_throughput.png", ax))
+    written.append(save(fig, out_dir / "wallclock_throughput.png", ax))
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for method in dict.fromkeys(e.method for e in episodes):
@@ -134,7 +134,7 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
         ylabel="cumulative successes",
         title="Successes vs time (Fig. 6 left)",
     )
-    written.append(save(fig, out_dir / "realtime_cumulative.png", ax))
+    written.append(save(fig, out_dir / "wallclock_cumulative.png", ax))
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for method in dict.fromkeys(e.method for e in episodes):
@@ -149,5 +149,5 @@ def plots(episodes: list[Episode], out_dir: Path, dt: float) -> list[Path]:
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(fontsize=7, ncol=3)
     axes[0].set_title(f"One episode per method at +{max(x.latency_ms for x in episodes):.0f} ms (Fig. 1 bottom)")
-    written.append(save(fig, out_dir / "realtime_traces.png"))
+    written.append(save(fig, out_dir / "wallclock_traces.png"))
     return written

@@ -14,10 +14,10 @@ import numpy as np
 
 from rtc.methods import get_method
 from rtc.metrics import episode_metrics
-from rtc.realtime.config import RealtimeConfig
-from rtc.realtime.report import breakdown
-from rtc.realtime.setup import Models, load_models, local_policy, remote_policy, start_server
 from rtc.runtime import RealTimeController
+from rtc.wallclock.config import WallClockConfig
+from rtc.wallclock.report import breakdown
+from rtc.wallclock.setup import Models, load_models, local_policy, remote_policy, start_server
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,7 @@ def run_episode(
     task: Any,
     policy: Any,
     method: str,
-    cfg: RealtimeConfig,
+    cfg: WallClockConfig,
     key: jax.Array,
     step_fn: Any,
     latency_ms: float = 0.0,
@@ -114,7 +114,7 @@ def run_episode(
     )
 
 
-def _warn_long_latencies(cfg: RealtimeConfig, horizon: int, log: Any) -> None:
+def _warn_long_latencies(cfg: WallClockConfig, horizon: int, log: Any) -> None:
     for latency in cfg.latencies_ms:
         steps = latency / 1e3 / cfg.dt
         if steps > horizon // 2:
@@ -135,7 +135,7 @@ def _log_cell(episodes: list[Episode], log: Any) -> None:
     )
 
 
-def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print, models: Models | None = None) -> list[Episode]:
+def run(cfg: WallClockConfig, out_dir: Path, log: Any = print, models: Models | None = None) -> list[Episode]:
     """Every method x latency x episode on the wall clock. ``models``: from ``load_models`` (loaded
     here when not given; pass the same object to ``agreement`` to load the policies once)."""
     models = models if models is not None else load_models(cfg, out_dir, log)
@@ -168,5 +168,5 @@ def run(cfg: RealtimeConfig, out_dir: Path, log: Any = print, models: Models | N
         if server is not None:
             server.stop()
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"realtime-{cfg.task}.json").write_text(json.dumps([dataclasses.asdict(e) for e in episodes]))
+    (out_dir / f"wallclock-{cfg.task}.json").write_text(json.dumps([dataclasses.asdict(e) for e in episodes]))
     return episodes

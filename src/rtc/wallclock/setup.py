@@ -10,8 +10,8 @@ import jax
 import numpy as np
 
 from rtc.methods import get_method
-from rtc.realtime.config import RealtimeConfig
 from rtc.runtime import LatencyInjected, VelocityPolicy
+from rtc.wallclock.config import WallClockConfig
 
 
 @dataclasses.dataclass
@@ -39,7 +39,7 @@ class Models:
         return self.training_time
 
 
-def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, Any]:
+def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any, Any]:
     """The task and the bench configuration whose cached policy drives it. ``kinetix-<level>``:
     that level with the experts ``rtc kinetix run --preset <preset>`` trained (they must exist)."""
     from rtc.bench.presets import PRESETS
@@ -58,7 +58,7 @@ def _task_and_bench(cfg: RealtimeConfig, out_dir: Path, log: Any) -> tuple[Any, 
     return task, dataclasses.replace(preset.bench, tasks=(task.name,))
 
 
-def load_models(cfg: RealtimeConfig, out_dir: Path, log: Any = print) -> Models:
+def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models:
     """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
     training-time twin only when a method in ``cfg.methods`` needs it."""
     from rtc.bench.pipeline import policy_for

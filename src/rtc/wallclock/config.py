@@ -1,4 +1,4 @@
-"""What one ``rtc realtime`` run does: task, methods, injected latencies, control period."""
+"""What one ``rtc wallclock`` run does: task, methods, injected latencies, control period."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ ACC_LIMITS = {"obstacle": 1.5, "catch": 1.5, "swingup": 1.5}
 
 
 @dataclasses.dataclass(frozen=True)
-class RealtimeConfig:
+class WallClockConfig:
     task: str = "obstacle"  # a suite task, or kinetix-<level> (experts from rtc kinetix run)
     methods: tuple[str, ...] = ("synchronous", "naive", "te_sparse", "te_dense", "rtc", "training_time")
     latencies_ms: tuple[float, ...] = (0.0, 100.0, 200.0)  # injected on top of the model

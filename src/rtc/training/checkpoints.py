@@ -1,0 +1,41 @@
+"""Checkpoints: Flax msgpack files of the whole model state (parameters and observation
+statistics) plus a JSON sidecar."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import flax.nnx as nnx
+import jax
+import jax.numpy as jnp
+from flax import serialization
+
+from rtc.models import FlowMixer, MixerConfig
+
+
+def save_checkpoint(path: Path, model: FlowMixer, meta: dict[str, Any]) -> None:
+    """The whole model state (parameters and observation statistics) as Flax msgpack (``path``),
+    ``meta`` (configs, dims, losses) as JSON beside it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+
+
+def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerConfig) -> FlowMixer:
+    model = FlowMixer(obs_dim, action_dim, model_cfg, rngs=nnx.Rngs(0))
+    state = nnx.state(model)
+    restored = serialization.from_bytes(nnx.to_pure_dict(state), path.read_bytes())
+    nnx.replace_by_pure_dict(state, restored)
+    nnx.update(model, state)
+    return model
+
+
+def with_params(model: FlowMixer, params: Any) -> FlowMixer:
+    """A copy of ``model`` carrying ``params`` (e.g. the EMA or an early snapshot); the observation
+    statistics are kept."""
+    graphdef, state = nnx.split(model)
+    new = nnx.merge(graphdef, jax.tree.map(jnp.copy, state))
+    nnx.update(new, params)
+    return new

@@ -1,0 +1,94 @@
+"""Expert demonstrations: ``collect`` rolls the task's scripted expert closed loop with the task's
+action noise and keeps, for every visited step, the observation and the next H *commanded* expert
+actions (padded with the last one after the episode ends), until it has the requested number of
+transitions."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtc.tasks.base import Task, episode_keys, hold
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    obs: np.ndarray  # [N, obs_dim]
+    chunks: np.ndarray  # [N, H, action_dim]
+    expert_success: float  # the expert's solve rate while collecting
+    episode: np.ndarray | None = None  # [N] the expert episode each transition came from (None: each its own)
+    episodes: int = 0  # expert episodes collected
+
+
+def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
+    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted.
+
+    The episodes step together (``lax.scan`` over time, the task ``vmap``ped over episodes), so
+    once every one of them has ended the rest of the time limit is skipped behind a ``lax.cond``
+    (Kinetix episodes end after ~55 of 256 steps); a ``vmap`` over whole episodes would run every
+    step of every episode."""
+
+    def run(keys: jax.Array) -> tuple[jax.Array, ...]:
+        reset_keys, step_keys = episode_keys(keys, task.max_steps)
+        state, obs = jax.vmap(task.reset)(reset_keys)
+        n = keys.shape[0]
+
+        def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+            state, obs, done, success = carry
+            action = jax.vmap(task.expert)(kk, state)
+            new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
+            carry = (
+                hold(done, state, new_state),
+                hold(done, obs, new_obs),
+                done | new_done,
+                success | (new_success & ~done),
+            )
+            return carry, (obs, action, ~done)
+
+        def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+            _, obs, done, _ = carry
+            return carry, (obs, jnp.zeros((n, task.action_dim)), ~done)
+
+        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+            return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
+
+        init = (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool))
+        (_, _, _, success), trace = jax.lax.scan(body, init, step_keys)
+        obs_seq, act_seq, valid = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
+        return obs_seq, act_seq, valid, success
+
+    return jax.jit(run)
+
+
+def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int | None = None) -> Dataset:
+    """Expert episodes, ``round_episodes`` at a time (one compilation; default: enough full-length
+    episodes for the target, at most 256), until at least ``transitions`` (obs, next-H-actions)
+    pairs; every transition of the last round is kept."""
+    if round_episodes is None:
+        round_episodes = min(256, -(-transitions // task.max_steps))
+    if transitions < 1 or round_episodes < 1:
+        raise ValueError(f"transitions and round_episodes must be >= 1, got {transitions} and {round_episodes}")
+    run = _expert_episodes(task)
+    t = np.arange(task.max_steps)
+    parts: list[tuple[np.ndarray, ...]] = []
+    total, rounds = 0, 0
+    while total < transitions:
+        obs, act, valid, success = (
+            np.asarray(x) for x in run(jax.random.split(jax.random.fold_in(key, rounds), round_episodes))
+        )
+        # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
+        n_valid = valid.sum(axis=1)  # [E]
+        idx = np.minimum(t[:, None] + np.arange(horizon)[None], task.max_steps - 1)  # [T, H]
+        idx = np.minimum(idx[None], (n_valid - 1)[:, None, None])  # [E, T, H]
+        chunks = np.take_along_axis(act[:, :, None, :], idx[..., None], axis=1)  # [E, T, H, A]
+        episode = np.broadcast_to((rounds * round_episodes + np.arange(round_episodes))[:, None], valid.shape)
+        parts.append((obs[valid], chunks[valid], episode[valid], success))
+        total += int(valid.sum())
+        rounds += 1
+    obs, chunks, episode, success = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return Dataset(obs, chunks, float(success.mean()), episode, rounds * round_episodes)
