@@ -53,15 +53,14 @@ class KinetixPreset:
     levels: tuple[str, ...]
     ppo: PPOConfig
     bench: BenchConfig
-    data: DataProtocol = dataclasses.field(
-        default_factory=DataProtocol
-    )  # how experts demonstrate (rtc.kinetix.protocol)
+    # how the experts make demonstrations (rtc.kinetix.protocol)
+    data: DataProtocol = dataclasses.field(default_factory=DataProtocol)
 
 
 _MAIN = ("naive", "rtc", "hard", "bid", "te_sparse", "synchronous")
 
 # One seed, up to 5M PPO steps (it stops once the training solve rate held 0.9 for 20 updates),
-# 128k expert transitions; sized for two levels at once on 2 cores (costs: docs/kinetix.md).
+# 128k expert transitions; sized for two levels at once on 2 cores (costs measured: docs/notes/).
 _CPU = KinetixPreset(
     "cpu",
     # the levels with a shipped expert of this preset (README's survey): no PPO stage
@@ -126,7 +125,7 @@ PRESETS = {
         _CPU_PAPER_DATA,
         # The paper's sizes and data protocol: 8 seeds x 65M steps per level, demonstrators drawn among
         # each seed's snapshots >= 0.65 with sampled actions, 1M transitions, 32 epochs, 2048 rollouts.
-        # What a GPU box runs: `rtc kinetix run --preset paper` (resumable; the same rows as the cpu preset).
+        # What a GPU box runs: `rtc kinetix run --preset paper` (resumable; rows in the cpu preset's format).
         KinetixPreset(
             "paper",
             LEVELS,
@@ -159,21 +158,15 @@ SNAPSHOTS = "snapshots.msgpack"  # every seed's acting parameters every 25 updat
 
 
 def save_snapshots(path: Path, snapshots: Snapshots) -> None:
-    """``snapshots`` as one msgpack file (read back by ``load_snapshots``)."""
-    tree: dict[str, Any] = {"solve_rate": snapshots.solve_rate, "update": snapshots.update}
-    if snapshots.params is not None:
-        tree["params"] = snapshots.params
-    path.write_bytes(serialization.to_bytes(tree))
+    """``snapshots`` as one msgpack file (``load_snapshots`` reads it back)."""
+    path.write_bytes(serialization.to_bytes(snapshots.to_state()))
 
 
 def load_snapshots(path: Path, seeds: int) -> Snapshots:
     """The snapshots ``save_snapshots`` wrote; none for a run from before they were kept."""
     if not path.exists():
         return Snapshots.empty(seeds)
-    raw = serialization.msgpack_restore(path.read_bytes())
-    params = shipped.restore_tree(raw["params"]) if "params" in raw else None
-    rates = np.asarray(raw["solve_rate"], dtype=np.float64).reshape(-1, seeds)
-    return Snapshots(params, rates, np.asarray(raw["update"], dtype=np.int64).reshape(-1))
+    return Snapshots.from_state(serialization.msgpack_restore(path.read_bytes()), seeds)
 
 
 def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:

@@ -427,6 +427,28 @@ class Snapshots(NamedTuple):
             grown = jax.tree.map(lambda old, new: np.concatenate([old, new]), self.params, grown)
         return Snapshots(grown, np.concatenate([self.solve_rate, solve_rate[None]]), np.append(self.update, update))
 
+    def to_state(self) -> dict[str, Any]:
+        """What a checkpoint or ``snapshots.msgpack`` stores (``from_state`` reads it back)."""
+        state: dict[str, Any] = {"solve_rate": self.solve_rate, "update": self.update}
+        if self.params is not None:
+            state["params"] = self.params
+        return state
+
+    @staticmethod
+    def from_state(state: dict[str, Any], seeds: int) -> Snapshots:
+        params = restore_tree(state["params"]) if "params" in state else None
+        rates = np.asarray(state["solve_rate"], dtype=np.float64).reshape(-1, seeds)
+        return Snapshots(params, rates, np.asarray(state["update"], dtype=np.int64).reshape(-1))
+
+
+def restore_tree(raw: Any) -> Any:
+    """msgpack's state dict back to a parameter tree (lists were stored as ``{"0": ..., "1": ...}``)."""
+    if isinstance(raw, dict):
+        if raw and all(k.isdigit() for k in raw):
+            return [restore_tree(raw[str(i)]) for i in range(len(raw))]
+        return {k: restore_tree(v) for k, v in raw.items()}
+    return np.asarray(raw)
+
 
 class ExpertResult(NamedTuple):
     best_params: Any  # stacked over seeds
@@ -532,13 +554,7 @@ def train_experts(
     if checkpoint is not None and checkpoint.exists():
         raw = serialization.msgpack_restore(checkpoint.read_bytes())
         if "snapshots" in raw:  # checkpoints written before snapshots existed have none
-            kept = raw["snapshots"]
-            template = acting_params(jax.tree.map(lambda p: p[0], params))
-            snapshots = Snapshots(
-                serialization.from_state_dict(template, kept["params"]) if "params" in kept else None,
-                np.asarray(kept["solve_rate"]).reshape(-1, cfg.seeds),
-                np.asarray(kept["update"], dtype=np.int64).reshape(-1),
-            )
+            snapshots = Snapshots.from_state(raw["snapshots"], cfg.seeds)
         params, opt_state, carry, best = (
             serialization.from_state_dict(template, raw[name])
             for template, name in ((params, "params"), (opt_state, "opt_state"), (carry, "carry"), (best, "best"))
@@ -566,10 +582,8 @@ def train_experts(
                 "window": window,
                 "history": history,
                 "returns": returns,
-                "snapshots": {"solve_rate": snapshots.solve_rate, "update": snapshots.update},
+                "snapshots": snapshots.to_state(),
             }
-            if snapshots.params is not None:
-                tree["snapshots"]["params"] = snapshots.params
             _save(checkpoint, jax.device_get(tree))
 
     bar = tqdm(

@@ -26,7 +26,7 @@ import jax
 import numpy as np
 from flax import serialization
 
-from rtc.kinetix.ppo import PPOConfig, config_record
+from rtc.kinetix.ppo import PPOConfig, config_record, restore_tree
 
 SHIPPED_DIR = Path(__file__).with_name("experts")
 MAX_BYTES = 2_000_000  # per level
@@ -67,15 +67,6 @@ def save_expert(
     }
     meta_path.write_text(json.dumps(full, indent=1, sort_keys=True) + "\n")
     return params_path
-
-
-def restore_tree(raw: Any) -> Any:
-    """msgpack's state dict back to the parameter tree (lists were stored as ``{"0": ..., "1": ...}``)."""
-    if isinstance(raw, dict):
-        if raw and all(k.isdigit() for k in raw):
-            return [restore_tree(raw[str(i)]) for i in range(len(raw))]
-        return {k: restore_tree(v) for k, v in raw.items()}
-    return np.asarray(raw)
 
 
 def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
