@@ -57,3 +57,4 @@ nav:
       - Kinetix findings to 2026-12-17: notes/2026-12-17-kinetix-cpu-findings.md
       - The test suite's time: notes/2026-12-17-test-suite-time.md
       - Numbers moved out of the code: notes/2026-12-18-numbers-from-the-code.md
+      - Two test tiers: notes/2026-12-18-test-tiers.md
