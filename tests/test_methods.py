@@ -73,3 +73,28 @@ def test_rtc_identity_runs_in_the_runtime_the_server_and_the_wall_clock():
     finally:
         server.stop()
     assert WallClockConfig(methods=("rtc_identity",)).methods == ("rtc_identity",)
+
+
+def test_the_methods_defaults_are_written_once():
+    """beta, the TE decay and BID's sample count are defined in rtc.methods and read from there:
+    no other module writes these values out for these parameters (a copy would drift). Presets
+    that choose other sizes (BID with 8 samples on a CPU) are choices, not copies."""
+    import re
+    from pathlib import Path
+
+    import rtc
+    from rtc.methods import BID_SAMPLES, ENSEMBLE_DECAY, GUIDANCE_LIMIT
+
+    assert (GUIDANCE_LIMIT, ENSEMBLE_DECAY, BID_SAMPLES) == (5.0, 0.01, 32)  # the paper's values
+    literal = re.compile(
+        r"\b(max_guidance_weight|bid_samples|ensemble_decay|decay|beta|beta_a)\s*(:\s*[\w\[\], |]+)?=\s*(5\.0|0\.01|32)\b"
+    )
+    package = Path(rtc.__file__).parent
+    found = [
+        f"{path.relative_to(package)}:{n}: {line.strip()}"
+        for path in package.rglob("*.py")
+        if path.name != "methods.py"
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if literal.search(line)
+    ]
+    assert not found, found

@@ -25,6 +25,12 @@ from typing import Any, Literal
 
 from rtc.masks import Schedule
 
+# The methods' shared defaults, defined here once: the runtime, both backends' samplers, the
+# benchmark engine, its presets and its report read them from here.
+GUIDANCE_LIMIT = 5.0  # beta: the clip of RTC's guidance weight (the paper's Table 4)
+ENSEMBLE_DECAY = 0.01  # temporal ensembling's weights exp(-decay * k), k = 0 for the oldest chunk (ACT's)
+BID_SAMPLES = 32  # BID's candidate chunks per decision (the paper's N)
+
 Sampler = Literal["flow", "guided", "inpaint", "bid", "training_time"]
 Jacobian = Literal["vjp", "identity"]
 Execution = Literal["switch", "ensemble", "synchronous"]

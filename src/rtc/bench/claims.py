@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from rtc.methods import GUIDANCE_LIMIT
+
 MARGIN = 0.05
 Z95 = 1.959963984540054
 HOLDS, FAILS, UNSURE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
@@ -128,7 +130,7 @@ class Outcomes:
             self.success[key] = outcomes_from_hex(r["outcomes"], r["rollouts"])
             self.acc[key] = (r["acc_max"], float(r.get("acc_max_sd") or "nan"), r["rollouts"])
 
-    def main(self, task: str, method: str, d: int, beta: float = 5.0) -> np.ndarray | None:
+    def main(self, task: str, method: str, d: int, beta: float = GUIDANCE_LIMIT) -> np.ndarray | None:
         """The Figure-5 cell: s = max(1, d)."""
         return self.success.get((task, method, d, max(1, d), beta))
 
@@ -136,7 +138,9 @@ class Outcomes:
         return sorted({k[2] for k in self.success if k[0] == task and k[1] == method and k[3] == max(1, k[2])})
 
 
-def _diff_over(out: Outcomes, tasks: Sequence[str], a: str, b: str, delays: Sequence[int], beta_a: float = 5.0):
+def _diff_over(
+    out: Outcomes, tasks: Sequence[str], a: str, b: str, delays: Sequence[int], beta_a: float = GUIDANCE_LIMIT
+):
     """Per task, each rollout's mean over ``delays`` of ``a - b`` (None when a cell is missing)."""
     per_task = []
     for task in tasks:
@@ -147,7 +151,7 @@ def _diff_over(out: Outcomes, tasks: Sequence[str], a: str, b: str, delays: Sequ
     return per_task
 
 
-def _compare(out, tasks, a, b, kind, delays, label, beta_a=5.0) -> Part | None:
+def _compare(out, tasks, a, b, kind, delays, label, beta_a=GUIDANCE_LIMIT) -> Part | None:
     diffs = _diff_over(out, tasks, a, b, delays, beta_a)
     if diffs is None:
         return None
@@ -241,7 +245,7 @@ def claim_f(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
 def claim_g(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
     """Solve rate at each beta > 5 vs beta = 5 (no gain), and its max acceleration (higher: an
     unpaired interval from the per-cell mean and standard deviation), both averaged over d."""
-    betas = sorted({k[4] for k in out.success if k[0] in tasks and k[1] == "rtc" and k[4] > 5.0})
+    betas = sorted({k[4] for k in out.success if k[0] in tasks and k[1] == "rtc" and k[4] > GUIDANCE_LIMIT})
     delays = _common_delays(out, tasks, "rtc")
     parts: list[Part | None] = []
     for beta in betas:
@@ -251,7 +255,10 @@ def claim_g(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
         parts.append(_compare(out, tasks, "rtc", "rtc", "no_gain", have, f"solve, beta={beta:g} - 5", beta_a=beta))
         means, ses = [], []
         for t in tasks:
-            cells = [(out.acc[(t, "rtc", d, max(1, d), beta)], out.acc[(t, "rtc", d, max(1, d), 5.0)]) for d in have]
+            cells = [
+                (out.acc[(t, "rtc", d, max(1, d), beta)], out.acc[(t, "rtc", d, max(1, d), GUIDANCE_LIMIT)])
+                for d in have
+            ]
             means.append(float(np.mean([a[0] - b[0] for a, b in cells])))
             ses.append(math.sqrt(sum(a[1] ** 2 / a[2] + b[1] ** 2 / b[2] for a, b in cells)) / len(cells))
         e = Estimate.of(means, ses)

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh
 
 from rtc.jax import sample_chunk, sample_flow
-from rtc.methods import get_method
+from rtc.methods import BID_SAMPLES, ENSEMBLE_DECAY, get_method
 from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
@@ -150,9 +150,9 @@ def make_rollout_fn(
     horizon: int,
     action_dim: int,
     num_rollouts: int,
-    bid_samples: int = 32,
+    bid_samples: int = BID_SAMPLES,
     bid_mode_size: int = 3,
-    ensemble_decay: float = 0.01,
+    ensemble_decay: float = ENSEMBLE_DECAY,
     record_actions: bool = False,
     mesh: Mesh | None = None,
     skip_finished: bool = True,

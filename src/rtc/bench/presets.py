@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from rtc.bench.sweep import Cell, valid_horizons
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 
@@ -27,10 +28,10 @@ class BenchConfig:
     full_horizon_grid: bool = False  # every s in [max(1, d), H - d] for every method and d
     horizon_sweep_methods: tuple[str, ...] = ("naive", "rtc", "hard")  # solve rate vs s at horizon_sweep_delay
     horizon_sweep_delay: int = 1
-    betas: tuple[float, ...] = (5.0,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
+    betas: tuple[float, ...] = (GUIDANCE_LIMIT,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
     schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
     num_flow_steps: int = 5  # n (paper: 5)
-    bid_samples: int = 32  # BID candidates per decision (paper: 32)
+    bid_samples: int = BID_SAMPLES  # BID candidates per decision
     measure_experts: bool = True  # the experts closed and open loop for the quality table (Kinetix: minutes)
     seed: int = 0
     command: str = ""  # how to reproduce it, for the summary (default: rtc bench --preset NAME)

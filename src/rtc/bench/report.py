@@ -17,9 +17,10 @@ import numpy as np
 from rtc.bench import claims
 from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
+from rtc.methods import GUIDANCE_LIMIT
 from rtc.plotting import pyplot, save
 
-DEFAULT_BETA = 5.0
+DEFAULT_BETA = GUIDANCE_LIMIT  # the beta of the main grid
 # one colour per registered method (a test checks that none is missing or shared), so a figure
 # with many methods never gives two of them matplotlib's same default colour
 COLORS = {

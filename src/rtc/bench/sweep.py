@@ -16,7 +16,7 @@ from jax.sharding import Mesh
 from rtc.bench.claims import outcomes_to_hex
 from rtc.bench.engine import RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
-from rtc.methods import get_method
+from rtc.methods import GUIDANCE_LIMIT, get_method
 from rtc.tasks.base import Task
 
 
@@ -26,7 +26,7 @@ class Cell:
     method: str
     d: int
     s: int
-    beta: float = 5.0
+    beta: float = GUIDANCE_LIMIT
     num_steps: int = 5
     seed: int = 0
 

@@ -10,7 +10,7 @@ import jax
 from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
 from rtc.jax.training_time import sample_training_time
-from rtc.methods import Method
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Method
 
 
 def sample_chunk(
@@ -23,8 +23,8 @@ def sample_chunk(
     execution_horizon: Any,
     num_steps: Any,
     shape: tuple[int, int, int],
-    max_guidance_weight: Any = 5.0,
-    bid_samples: int = 32,
+    max_guidance_weight: Any = GUIDANCE_LIMIT,
+    bid_samples: int = BID_SAMPLES,
     bid_mode_size: int = 3,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> jax.Array:

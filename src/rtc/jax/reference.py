@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from rtc.jax.sampling import VelocityFn
 from rtc.masks import guidance_weight, prefix_weights
+from rtc.methods import GUIDANCE_LIMIT
 
 
 def reference_sample_rtc(
@@ -24,7 +25,7 @@ def reference_sample_rtc(
     inference_delay: int,
     execution_horizon: int,
     num_steps: int,
-    max_guidance_weight: float = 5.0,
+    max_guidance_weight: float = GUIDANCE_LIMIT,
 ) -> jax.Array:
     """Exact RTC (exp schedule) example by example. ``obs``: ``[batch, obs_dim]``; ``noise``,
     ``prev_chunk`` and the result: ``[batch, horizon, action_dim]``."""

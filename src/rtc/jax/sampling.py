@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from rtc.jax.times import accepts_token_times, shared_time
 from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
-from rtc.methods import Jacobian, check_jacobian
+from rtc.methods import GUIDANCE_LIMIT, Jacobian, check_jacobian
 from rtc.validation import (
     check_chunk_args,
     check_chunk_ndim,
@@ -134,7 +134,7 @@ def sample_rtc(
     execution_horizon: Any,
     num_steps: Any,
     schedule: Schedule = "exp",
-    max_guidance_weight: Any = 5.0,
+    max_guidance_weight: Any = GUIDANCE_LIMIT,
     jacobian: Jacobian = "vjp",
     guided_steps: int | None = None,
 ) -> jax.Array:

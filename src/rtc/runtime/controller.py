@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
 from rtc.runtime.policy import BuiltForMethod, Policy
@@ -65,7 +66,7 @@ class RealTimeController:
         delay_buffer_size: int = 10,
         delay_statistic: str | float = "max",
         initial_delay: int = 0,
-        ensemble_decay: float = 0.01,
+        ensemble_decay: float = ENSEMBLE_DECAY,
         close_timeout_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
         history: int = 10_000,

@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rtc.methods import POLICY_METHODS, get_method
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 
 
 @runtime_checkable
@@ -58,8 +58,8 @@ class VelocityPolicy:
         action_dim: int,
         method: str = "rtc",
         num_steps: int = 5,
-        max_guidance_weight: float = 5.0,
-        bid_samples: int = 32,
+        max_guidance_weight: float = GUIDANCE_LIMIT,
+        bid_samples: int = BID_SAMPLES,
         mode_size: int = 3,
         weak_velocity_fn: Callable[..., Any] | None = None,
         seed: int = 0,

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, StepRecord
 from rtc.runtime.policy import Policy
@@ -44,7 +45,7 @@ def simulate(
     min_execution_horizon: int,
     delay_buffer_size: int = 10,
     delay_statistic: str | float = "max",
-    ensemble_decay: float = 0.01,
+    ensemble_decay: float = ENSEMBLE_DECAY,
 ) -> SimulatedRun:
     """Run ``num_steps`` actions of ``method`` against ``env_step(action) -> next_obs``.
 

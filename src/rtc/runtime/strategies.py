@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from rtc.methods import get_method
+from rtc.methods import ENSEMBLE_DECAY, get_method
 
 
 @dataclasses.dataclass
@@ -81,7 +81,7 @@ class TemporalEnsemble:
 
     name: str
     dense: bool
-    decay: float = 0.01
+    decay: float = ENSEMBLE_DECAY
     uses_prev_chunk: bool = False
     policy_method: str | None = None
     blocking: bool = False
@@ -101,7 +101,7 @@ class TemporalEnsemble:
         return mixed.astype(live[-1].actions.dtype), live[-1]
 
 
-def make_strategy(method: str, ensemble_decay: float = 0.01) -> Strategy:
+def make_strategy(method: str, ensemble_decay: float = ENSEMBLE_DECAY) -> Strategy:
     """The strategy for ``method`` (one of ``rtc.methods.METHODS``)."""
     spec = get_method(method)
     if spec.execution == "ensemble":

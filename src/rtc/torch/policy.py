@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.methods import POLICY_METHODS, get_method
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 from rtc.torch import sampling
 
 
@@ -23,8 +23,8 @@ class TorchVelocityPolicy:
         action_dim: int,
         method: str = "rtc",
         num_steps: int = 5,
-        max_guidance_weight: float = 5.0,
-        bid_samples: int = 32,
+        max_guidance_weight: float = GUIDANCE_LIMIT,
+        bid_samples: int = BID_SAMPLES,
         mode_size: int = 3,
         weak_velocity_fn: sampling.VelocityFn | None = None,
         device: str | torch.device = "cpu",

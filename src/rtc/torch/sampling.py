@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
-from rtc.methods import Jacobian, Method, check_jacobian
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -102,7 +102,7 @@ def sample_rtc(
     execution_horizon: int,
     num_steps: int,
     schedule: str = "exp",
-    max_guidance_weight: float = 5.0,
+    max_guidance_weight: float = GUIDANCE_LIMIT,
     jacobian: Jacobian = "vjp",
     guided_steps: int | None = None,
 ) -> torch.Tensor:
@@ -255,8 +255,8 @@ def sample_chunk(
     inference_delay: int,
     execution_horizon: int,
     num_steps: int,
-    max_guidance_weight: float = 5.0,
-    bid_samples: int = 32,
+    max_guidance_weight: float = GUIDANCE_LIMIT,
+    bid_samples: int = BID_SAMPLES,
     bid_mode_size: int = 3,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> torch.Tensor:
