@@ -30,12 +30,12 @@ import numpy as np
 from flax import nnx
 
 from rtc.models import FlowMixer, MixerConfig
-from rtc.wallclock import WallClockConfig, run_episode
 from rtc.runtime import VelocityPolicy
 from rtc.serving import RemotePolicy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.tasks import get_task
 from rtc.training import save_checkpoint
+from rtc.wallclock import WallClockConfig, run_episode
 
 
 class Instant:

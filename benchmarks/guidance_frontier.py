@@ -21,10 +21,11 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import time
 from pathlib import Path
 
 import numpy as np
+
+from rtc.timing import interleaved_ms
 
 HEADLINE = ("obstacle", "catch")
 DELAYS = (1, 2, 3, 4)
@@ -35,22 +36,6 @@ def guided_methods() -> list[str]:
     from rtc.methods import POLICY_METHODS, get_method
 
     return [m for m in POLICY_METHODS if get_method(m).uses_prev_chunk and not get_method(m).weak_policy]
-
-
-def interleaved_ms(base, base_args, fn, fn_args, repeats: int) -> tuple[float, float]:
-    """Median ms of ``base`` and of ``fn``, timed alternately (A, B, A, B, ...), so that a load
-    change on a shared machine hits both alike and their ratio stays meaningful."""
-    import jax
-
-    jax.block_until_ready(base(*base_args))  # compile
-    jax.block_until_ready(fn(*fn_args))
-    samples: tuple[list[float], list[float]] = ([], [])
-    for _ in range(repeats):
-        for out, (f, args) in zip(samples, ((base, base_args), (fn, fn_args)), strict=True):
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            out.append(time.perf_counter() - t0)
-    return float(np.median(samples[0])) * 1e3, float(np.median(samples[1])) * 1e3
 
 
 def _time_shape(

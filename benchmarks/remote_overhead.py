@@ -18,6 +18,7 @@ import numpy as np
 
 from rtc.serving import RemotePolicy, timing_table
 from rtc.serving.server import PolicyServer, ServerConfig
+from rtc.timing import time_calls
 
 H, A = 50, 14
 
@@ -30,13 +31,8 @@ class Constant:
 
 
 def measure(fn, calls: int) -> np.ndarray:
-    fn()
-    out = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return np.asarray(out) * 1e3
+    """Milliseconds per call (``rtc.timing``, one untimed call first)."""
+    return time_calls(fn, calls) * 1e3
 
 
 def _robot(url: str, calls: int, barrier, out) -> None:

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from rtc import timing
 from rtc.analytic import obstacle_field
 from rtc.runtime import DelayEstimator, ExecutionState, RealTimeController, VelocityPolicy, make_strategy
 
@@ -22,8 +23,9 @@ H = 16
 
 
 def percentiles(samples: list[float]) -> tuple[float, float, float]:
-    us = np.asarray(samples) * 1e6
-    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())
+    """p50, p99 and max in microseconds (``rtc.timing``)."""
+    p = timing.percentiles(samples, "us")
+    return p["p50"], p["p99"], p["max"]
 
 
 def baseline(method: str, policy: VelocityPolicy, calls: int) -> list[float]:

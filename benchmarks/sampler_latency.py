@@ -27,12 +27,12 @@ from collections.abc import Callable
 import flax.nnx as nnx
 import jax
 import numpy as np
-from guidance_frontier import interleaved_ms  # this folder: one timing helper for both scripts
 
 from rtc.jax import sample_flow, sample_rtc, sample_training_time
 from rtc.jax.reference import reference_sample_rtc
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind
 from rtc.testing import perturb
+from rtc.timing import add_json_argument, interleaved_ms, write_json
 
 SHAPES = {  # name: (horizon, action_dim, obs_dim)
     "H=8 x 2 (paper)": (8, 2, 8),
@@ -96,7 +96,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10, help="timed pairs per sampler at batch 1")
     parser.add_argument("--large-repeats", type=int, default=3, help="timed pairs per sampler at larger batches")
     parser.add_argument("--shapes", nargs="+", default=list(SHAPES), choices=list(SHAPES))
+    add_json_argument(parser)
     args = parser.parse_args()
+    table = []
     print(f"median per-chunk latency, n = 5, {jax.devices()[0]}; ratios to sample_flow timed alternately with it")
     print(f"{'shape':<30} {'batch':>5} {'sampler':<26} {'ms':>9} {'x flow':>7} {'flops':>6} {'bytes':>6}")
     for shape in args.shapes:
@@ -104,7 +106,12 @@ def main() -> None:
             repeats = args.repeats if batch == 1 else args.large_repeats
             for name, ms, ratio, flops, nbytes in bench(shape, batch, repeats):
                 print(f"{shape:<30} {batch:>5} {name:<26} {ms:>9.2f} {ratio:>6.2f}x {flops:>5.2f}x {nbytes:>5.2f}x")
+                table.append(
+                    {"shape": shape, "batch": batch, "sampler": name, "ms": ms, "x_flow": ratio}
+                    | {"flops_ratio": flops, "bytes_ratio": nbytes}
+                )
             print(flush=True)
+    write_json(args.json, "sampler_latency", table, repeats=args.repeats, large_repeats=args.large_repeats)
 
 
 if __name__ == "__main__":

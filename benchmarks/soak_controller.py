@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from rtc.runtime import RealTimeController
+from rtc.timing import percentiles
 
 H, A = 16, 2
 
@@ -36,8 +37,8 @@ def rss_mb() -> float:
 
 
 def percentiles_us(samples: np.ndarray) -> str:
-    us = np.asarray(samples) * 1e6
-    return f"p50 {np.percentile(us, 50):7.1f}  p99 {np.percentile(us, 99):7.1f}  max {us.max():8.1f}"
+    p = percentiles(samples, "us")
+    return f"p50 {p['p50']:7.1f}  p99 {p['p99']:7.1f}  max {p['max']:8.1f}"
 
 
 def main() -> None:

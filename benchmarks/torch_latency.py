@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 import numpy as np
 import torch
 from torch import nn
 
+from rtc.timing import time_calls
 from rtc.torch import sample_flow, sample_rtc, sample_training_time
 
 
@@ -45,13 +45,8 @@ class ActionExpert(nn.Module):
 
 
 def timed(fn, repeats: int) -> float:
-    fn()
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return float(np.median(samples)) * 1e3
+    """Median milliseconds per call (``rtc.timing``)."""
+    return float(np.median(time_calls(fn, repeats))) * 1e3
 
 
 def main() -> None:
