@@ -125,3 +125,41 @@ def test_sigterm_stops_the_server_quietly_in_the_middle_of_replies():
         out, err = _stop_with(proc, signal.SIGTERM)
     client.join(30)
     _assert_stopped_quietly(proc, out, err)
+
+
+@pytest.mark.slow
+def test_the_controller_fails_over_to_the_live_replica_when_its_server_is_killed():
+    """Two `rtc serve` processes behind one RemotePolicy; the one in use is killed mid-run: the
+    controller keeps executing, the requests move to the other, and nothing hangs."""
+    from rtc.runtime import RealTimeController
+
+    env = os.environ | {"JAX_PLATFORMS": "cpu"}
+    ports = [_free_port(), _free_port()]
+    procs = []
+    try:
+        for port in ports:
+            proc, warm = _start(port, env)
+            warm.infer(np.float32(1.0), np.zeros((16, 2), np.float32), 2, 4)  # compile the guided sampler
+            warm.close()
+            procs.append(proc)
+        policy = RemotePolicy([f"ws://127.0.0.1:{p}" for p in ports], reconnect_timeout_s=20, replica_seed=0)
+        first = policy.url
+        with RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=4) as ctrl:
+            for k in range(400):
+                if k == 150:
+                    procs[ports.index(int(first.rsplit(":", 1)[1]))].kill()
+                ctrl.get_action(np.float32(k % 20))
+                time.sleep(0.01)
+            after_kill = [r for r in ctrl.inferences if r.start_step > 160]
+        assert policy.url != first and policy.failovers >= 1
+        assert len(after_kill) >= 10  # the other replica kept answering
+        assert ctrl.underruns <= 16, ctrl.underruns  # at most one chunk's worth of held actions
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.communicate(timeout=30)
+
+
+def test_a_replica_list_is_checked():
+    with pytest.raises(ValueError, match="non-empty list"):
+        RemotePolicy([])

@@ -8,12 +8,22 @@ current chunk, as the runtime defines. Every reply must come within ``request_ti
 ``RemoteTimeout``, and the connection is dropped so that a late reply cannot be taken for the next
 one), and a request the server drops is resent at most ``max_retries`` times (else
 ``RemoteDropped``): a server that accepts and then drops every request is not retried forever.
+
+Replicas: ``RemotePolicy([url_a, url_b, ...])`` talks to one replica at a time and fails over to
+the next when its connection drops or a reply is late, within the same ``reconnect_timeout_s``
+and ``max_retries`` (a late request is resent to the next replica, not raised, when there is
+one). The server keeps no state between requests (the previous chunk travels in each one), so
+any replica can answer any request. Each client starts at a replica drawn at random
+(``replica_seed``), so a fleet of robots spreads over the replicas; a replica must serve the same
+horizon, action dimension and methods as the first one, else it is refused.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import random
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -68,7 +78,7 @@ class RemotePolicy:
 
     def __init__(
         self,
-        url: str,
+        url: str | Sequence[str],
         method: str = "rtc",
         token: str | None = None,
         inject_latency_ms: float = 0.0,
@@ -79,6 +89,7 @@ class RemotePolicy:
         protocol: str = "rtc",
         horizon: int | None = None,
         action_dim: int | None = None,
+        replica_seed: int | None = None,
     ) -> None:
         if protocol not in ("rtc", "openpi"):
             raise ValueError(f"protocol must be 'rtc' or 'openpi', got {protocol!r}")
@@ -93,7 +104,11 @@ class RemotePolicy:
                 f"request_timeout_s must be > 0 and max_retries >= 0, got {request_timeout_s}, {max_retries}"
             )
         self.request_timeout_s, self.max_retries = request_timeout_s, max_retries
-        self.url, self.method, self.token = url, method, token
+        self.urls = [url] if isinstance(url, str) else list(url)
+        if not self.urls or not all(isinstance(u, str) and u for u in self.urls):
+            raise ValueError(f"url must be a server URL or a non-empty list of them, got {url!r}")
+        self._replica = random.Random(replica_seed).randrange(len(self.urls))
+        self.method, self.token = method, token
         self.inject_latency_ms, self.reconnect_timeout_s, self.max_message_bytes = (
             inject_latency_ms,
             reconnect_timeout_s,
@@ -101,7 +116,9 @@ class RemotePolicy:
         )
         self.timings: list[CallTiming] = []
         self.reconnects = 0
+        self.failovers = 0  # switches from one replica to another
         self._conn, self.metadata = self._connect(deadline=time.monotonic() + reconnect_timeout_s)
+        self._first_metadata = self.metadata
         if protocol == "openpi":
             self.horizon, self.action_dim = int(horizon), int(action_dim)  # type: ignore[arg-type]
             return
@@ -109,9 +126,22 @@ class RemotePolicy:
         if method not in self.metadata["methods"]:
             raise ValueError(f"method must be one of the server's {self.metadata['methods']}, got {method!r}")
 
+    @property
+    def url(self) -> str:
+        """The replica in use."""
+        return self.urls[self._replica]
+
+    def _next_replica(self) -> None:
+        if len(self.urls) > 1:
+            self._replica = (self._replica + 1) % len(self.urls)
+            self.failovers += 1
+
     def _connect(self, deadline: float) -> tuple[ClientConnection, dict[str, Any]]:
+        """A connection to the replica in use, else to the next ones in turn, with backoff after
+        each full round, until ``deadline``."""
         headers = {"Authorization": f"Api-Key {self.token}"} if self.token else None
         delay = 0.05
+        tried = 0
         while True:
             try:
                 conn = connect(
@@ -119,17 +149,33 @@ class RemotePolicy:
                     additional_headers=headers,
                     compression=None,
                     max_size=self.max_message_bytes,
-                    open_timeout=5,
+                    open_timeout=min(5.0, max(0.1, deadline - time.monotonic())),
                     legacy=True,
                 )
-                return conn, wire.unpackb(conn.recv(timeout=self.request_timeout_s))
+                metadata = wire.unpackb(conn.recv(timeout=self.request_timeout_s))
+                self._check_replica(metadata)
+                return conn, metadata
             except InvalidStatus:
                 raise  # e.g. 401: retrying will not help
-            except (OSError, ConnectionClosed):
-                if time.monotonic() + delay > deadline:
-                    raise
-                time.sleep(delay)
-                delay = min(delay * 2, 2.0)
+            except (OSError, ConnectionClosed, TimeoutError):
+                tried += 1
+                if tried % len(self.urls) == 0:  # every replica refused this round: wait, then again
+                    if time.monotonic() + delay > deadline:
+                        raise
+                    time.sleep(delay)
+                    delay = min(delay * 2, 2.0)
+                self._next_replica()
+
+    def _check_replica(self, metadata: dict[str, Any]) -> None:
+        first = getattr(self, "_first_metadata", None)
+        if first is None or self.protocol == "openpi":
+            return
+        for key in ("horizon", "action_dim", "methods"):
+            if metadata.get(key) != first.get(key):
+                raise ValueError(
+                    f"replica {self.url} serves {key}={metadata.get(key)!r}, the first one {first.get(key)!r}: "
+                    "replicas must serve the same model"
+                )
 
     def _request(self, frame: bytes) -> Any:
         self._conn.send(frame)
@@ -167,12 +213,17 @@ class RemotePolicy:
                 reply = self._request(frame)
                 break
             except RemoteTimeout:
-                raise  # the connection is closed: the next call reconnects
+                if len(self.urls) == 1 or attempt == self.max_retries:
+                    raise  # the connection is closed: the next call reconnects
+                self._next_replica()  # a late replica: resend to the next one
+                self._conn, self.metadata = self._connect(deadline)
+                self.reconnects += 1
             except (ConnectionClosed, OSError) as exc:
                 if attempt == self.max_retries:
                     raise RemoteDropped(
                         f"{self.url} closed the connection on this request {attempt + 1} times; not retrying"
                     ) from exc
+                self._next_replica()
                 self._conn, self.metadata = self._connect(deadline)
                 self.reconnects += 1
         self.timings.append(
