@@ -13,6 +13,7 @@ from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.runtime import simulate
 from rtc.tasks import Obstacle
 from rtc.testing import perturb
+from rtc.timeline import first_start, inference_interval
 
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
@@ -34,7 +35,7 @@ class EngineNoisePolicy:
         self.horizon, self.action_dim = H, TASK.action_dim
         self.apply, self.params, self.k_policy, self.every = apply, params, k_policy, every
         self.spec, self.calls = get_method(method), 0
-        self.first = 1 if self.spec.dense else every  # the engine's first inference after step 0
+        self.first = first_start(self.spec.dense, every)  # the engine's first inference after step 0
 
     def infer(self, obs, prev, d, s):
         t = 0 if self.calls == 0 else self.first + (self.calls - 1) * self.every
@@ -74,7 +75,7 @@ def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
         box["t"] += 1
         return np.asarray(o)
 
-    every = max(d, 1) if get_method(method).dense else s
+    every = int(inference_interval(get_method(method).dense, d, s))
     rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
     run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s)
     # same executed actions up to float32 rounding (one is compiled batched, the other per call)

@@ -37,6 +37,7 @@ from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task, hold
+from rtc.timeline import ensemble_weights, first_start, inference_interval
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
 
@@ -111,14 +112,13 @@ def select_action(
 ) -> tuple[jax.Array, jax.Array]:
     """The action at a step from every buffered chunk's plan for it, ``at_t`` ``[N, K, A]``;
     ``live`` ``[K]``: landed and covering the step. Switching: the newest live chunk's; ensemble:
-    the ACT-weighted mean of the live ones (``rtc.runtime.te_weights``, oldest first).
+    the ACT-weighted mean of the live ones (``rtc.timeline.ensemble_weights``, oldest first).
     Returns ``(action [N, A], newest live slot)``; with no live chunk the caller holds on."""
     newest_live = jnp.argmax(jnp.where(live, starts, -_NEVER))
     if not ensemble:
         return at_t[:, newest_live], newest_live
     rank = jnp.argsort(jnp.argsort(jnp.where(live, starts, _NEVER)))  # 0 = oldest live
-    w = jnp.where(live, jnp.exp(-decay * rank), 0.0)
-    return jnp.einsum("k,nka->na", w / jnp.maximum(w.sum(), 1e-12), at_t), newest_live
+    return jnp.einsum("k,nka->na", ensemble_weights(rank, live, decay, xp=jnp), at_t), newest_live
 
 
 def accumulate(
@@ -190,8 +190,8 @@ def make_rollout_fn(
 
     def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
         d = jnp.asarray(d, jnp.int32)
-        every = jnp.maximum(d, 1) if spec.dense else jnp.asarray(s, jnp.int32)
-        second = jnp.int32(1) if spec.dense else every  # the step of the inference after step 0's
+        every = inference_interval(spec.dense, d, jnp.asarray(s, jnp.int32), xp=jnp)
+        second = jnp.asarray(first_start(spec.dense, every), jnp.int32)  # the inference after step 0's
         lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))

@@ -22,6 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY, get_method
+from rtc.timeline import ensemble_weights, min_interval
 
 
 @dataclasses.dataclass
@@ -40,9 +41,9 @@ class Chunk:
 
 
 def te_weights(num_chunks: int, decay: float) -> np.ndarray:
-    """Normalised ensembling weights, oldest chunk first: ``exp(-decay * k) / sum``."""
-    w = np.exp(-decay * np.arange(num_chunks, dtype=np.float64))
-    return w / w.sum()
+    """Normalised ensembling weights of ``num_chunks`` live chunks, oldest first
+    (``rtc.timeline.ensemble_weights``, which the engine reads too)."""
+    return ensemble_weights(np.arange(num_chunks), decay=decay)
 
 
 class Strategy(Protocol):
@@ -68,7 +69,7 @@ class Switch:
     ensembles: bool = False
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
-        return steps_since_start >= min_execution_horizon
+        return steps_since_start >= min_interval(False, min_execution_horizon)
 
     def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
         newest = chunks[-1]
@@ -88,9 +89,7 @@ class TemporalEnsemble:
     ensembles: bool = True
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
-        # Dense: infer as often as possible (a new inference right after each arrival; >= 1 step
-        # apart so that a zero-delay simulated clock still advances).
-        return steps_since_start >= (1 if self.dense else min_execution_horizon)
+        return steps_since_start >= min_interval(self.dense, min_execution_horizon)
 
     def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
         live = [c for c in chunks if c.covers(step)]
