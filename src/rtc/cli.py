@@ -272,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bench",
         help="train flow policies on the task suite and sweep methods x delays",
         description="Any field of the preset's BenchConfig is a flag (nested: --train-steps, --model-channel-dim); "
-        f"presets: {', '.join(sorted(PRESETS))} ; methods: {', '.join(METHODS)}.",
+        f"presets: {', '.join(sorted(PRESETS))}; methods: {', '.join(METHODS)}.",
     )
     add_config_flags(bench, BenchCommand, help_of=_HELP)
     add_config_flags(
@@ -286,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper's Kinetix levels: PPO experts -> data -> flow policy -> sweep",
         description="One subcommand per stage, each with its own options; any field of the preset that the stage "
         "reads is a flag (--levels, --ppo-*, --bench-*, --data-*); presets: "
-        f"{', '.join(sorted(KINETIX_PRESETS))} (what each costs: docs/guides/kinetix.md).",
+        f"{', '.join(sorted(KINETIX_PRESETS))} (docs/guides/kinetix.md; measured costs in docs/notes/).",
     )
     stages = kin.add_subparsers(dest="stage", required=True, metavar="STAGE")
     for name, stage in KINETIX_STAGES.items():

@@ -117,6 +117,7 @@ class RemotePolicy:
         self.timings: list[CallTiming] = []
         self.reconnects = 0
         self.failovers = 0  # switches from one replica to another
+        self._first_metadata: dict[str, Any] | None = None  # what every later replica must match
         self._conn, self.metadata = self._connect(deadline=time.monotonic() + reconnect_timeout_s)
         self._first_metadata = self.metadata
         if protocol == "openpi":
@@ -167,7 +168,7 @@ class RemotePolicy:
                 self._next_replica()
 
     def _check_replica(self, metadata: dict[str, Any]) -> None:
-        first = getattr(self, "_first_metadata", None)
+        first = self._first_metadata
         if first is None or self.protocol == "openpi":
             return
         for key in ("horizon", "action_dim", "methods"):
