@@ -236,3 +236,13 @@ def test_a_run_stops_early_once_every_seed_held_the_rate():
     result = train_experts(Reach(), cfg, progress=False)
     assert result.history.shape == (3, 2) and result.returns.shape == (3, 2)
     assert np.all(result.returns < 0)  # Reach's rewards are -||a - goal||^2
+
+
+@pytest.mark.parametrize("bounds", [None, ((-1.0, 0.0), (1.0, 1.0))])
+def test_fresh_parameters_have_the_types_an_update_returns(bounds):
+    """A weakly typed leaf (``jnp.full(n, -0.5)``) comes back strongly typed from the first update,
+    so the second update compiles again: half an hour on a Kinetix level on CPU."""
+    params = init_params(jax.random.key(0), 3, 2, 8, bounds)
+    weak = [jax.tree_util.keystr(p) for p, leaf in jax.tree_util.tree_leaves_with_path(params) if leaf.weak_type]
+    assert not weak, f"weakly typed parameters: {weak}"
+    assert not [leaf for leaf in jax.tree.leaves(RunningStats.init((3,))) if leaf.weak_type]

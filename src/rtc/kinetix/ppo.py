@@ -203,7 +203,7 @@ def init_params(
     critic = [_dense(k, i, o, g) for k, (i, o, g) in zip(ks[3:5], sizes, strict=True)]
     critic.append(_dense(ks[5], width, 1, 1.0))
     stats = RunningStats.init((feature_dim,))._asdict()
-    params = {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5), "obs_norm": stats}
+    params = {"actor": actor, "critic": critic, "log_std": jnp.full(action_dim, -0.5, jnp.float32), "obs_norm": stats}
     if bounds is not None:
         low, high = (np.asarray(b, np.float32) for b in bounds)
         if low.shape != (action_dim,) or high.shape != (action_dim,) or not np.all(low < high):
