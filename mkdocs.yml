@@ -48,7 +48,11 @@ nav:
       - What guidance costs: guides/cost-of-guidance.md
       - The analytic demo: guides/demo.md
   - Results:
+      - The fast suite: results/bench.md
       - Kinetix: results/kinetix.md
+      - What guidance costs: results/cost.md
+      - Serving and the control loop: results/serving.md
+      - The analytic demo: results/demo.md
   - Reference:
       - CLI: reference/cli.md
       - API: reference/api.md
@@ -58,3 +62,4 @@ nav:
       - The test suite's time: notes/2026-12-17-test-suite-time.md
       - Numbers moved out of the code: notes/2026-12-18-numbers-from-the-code.md
       - Two test tiers: notes/2026-12-18-test-tiers.md
+      - Measurements moved out of the guides: notes/2026-12-18-guide-measurements.md

@@ -34,6 +34,7 @@ from rtc.runtime import VelocityPolicy
 from rtc.serving import RemotePolicy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.tasks import get_task
+from rtc.timing import add_json_argument, write_json
 from rtc.training import save_checkpoint
 from rtc.wallclock import WallClockConfig, run_episode
 
@@ -93,6 +94,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3, help="episodes per row (100 ticks each)")
     parser.add_argument("--dt", type=float, default=0.02, help="control period (default 0.02 s: 50 Hz)")
     parser.add_argument("--channel", type=int, default=256, help="MLP-Mixer width (paper: 256)")
+    add_json_argument(parser)
     args = parser.parse_args()
 
     task = get_task("swingup")
@@ -174,6 +176,8 @@ def main() -> None:
             r["d"],
         )
         print(f"{r['name']:<24}" + "".join(f"{v:>18.2f}" if isinstance(v, float) else f"{v:>18}" for v in vals))
+    table = [{k: v if isinstance(v, str) else float(v) for k, v in r.items()} for r in rows]
+    write_json(args.json, "control_loop_timing", table, episodes=args.episodes, dt=args.dt, channel=args.channel)
 
 
 if __name__ == "__main__":

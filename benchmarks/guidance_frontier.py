@@ -19,13 +19,12 @@ the first 2 steps only, inpainting, BID, training-time RTC), in one run:
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from rtc.timing import interleaved_ms
+from rtc.timing import add_json_argument, interleaved_ms, write_json
 
 HEADLINE = ("obstacle", "catch")
 DELAYS = (1, 2, 3, 4)
@@ -93,17 +92,14 @@ def latency_ratios(methods: list[str], batch: int, repeats: int) -> dict[tuple[s
 
 def quality(csv_path: Path, methods: list[str]) -> dict[tuple[str, int], tuple[float, float, float]]:
     """``(method, d) -> (mean, low, high)`` of method - naive, paired, pooled over the headline."""
-    from rtc.bench.claims import outcomes_from_hex, paired
+    from rtc.bench import report
 
-    cells = {}
-    for r in csv.DictReader(csv_path.open()):
-        if float(r["beta"]) == 5.0 and int(r["s"]) == max(1, int(r["d"])):
-            cells[r["task"], r["method"], int(r["d"])] = outcomes_from_hex(r["outcomes"], int(r["rollouts"]))
+    rows = report.load(csv_path)
     out = {}
     for m in methods:
-        for d in DELAYS:
-            e = paired([cells[t, m, d] - cells[t, "naive", d] for t in HEADLINE])
-            out[m, d] = (e.mean, e.low, e.high)
+        for d, e in report.paired_gains(rows, m, "naive", HEADLINE).items():
+            if d in DELAYS:
+                out[m, d] = (e.mean, e.low, e.high)
     return out
 
 
@@ -130,6 +126,7 @@ def main() -> None:
     parser.add_argument("--out", default="rtc-frontier")
     parser.add_argument("--batch", type=int, default=256, help="the large batch (the issue asks 2048: GPU scale here)")
     parser.add_argument("--repeats", type=int, default=5)
+    add_json_argument(parser)
     args = parser.parse_args()
     out = Path(args.out)
     methods = guided_methods()
@@ -160,6 +157,11 @@ def main() -> None:
         q = " | ".join(f"{gains[m, d][0]:+.3f} [{gains[m, d][1]:+.3f}, {gains[m, d][2]:+.3f}]" for d in DELAYS)
         print(f"| {m} | {lat} | {q} |")
     plot(ratios, gains, methods, out / "frontier.png")
+    latency = [
+        {"method": m, "shape": s, "batch": b, "ms" if m == "flow" else "x_flow": value}
+        for (m, s, b), value in ratios.items()
+    ]
+    write_json(args.json, "guidance_frontier", latency, batch=args.batch, repeats=args.repeats, out=args.out)
     print(f"\nwrote {out / 'frontier.png'}")
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from rtc.serving import RemotePolicy, timing_table
 from rtc.serving.server import PolicyServer, ServerConfig
-from rtc.timing import time_calls
+from rtc.timing import add_json_argument, time_calls, write_json
 
 H, A = 50, 14
 
@@ -64,6 +64,7 @@ def throughput(url: str, clients: int, calls: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=300)
+    add_json_argument(parser)
     args = parser.parse_args()
     local = Constant()
     obs = {"image": np.zeros((224, 224, 3), np.uint8), "state": np.zeros(14, np.float32)}
@@ -95,6 +96,11 @@ def main() -> None:
         print(f"{n:>8} {r:>10.0f} {r / rates[1]:>11.2f}x")
     print("\nTable 2 for the RTC + image calls (constant model, so Model ~ 0):")
     print(table2)
+    table = [
+        {"path": name, "p50_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99))} for name, t in rows.items()
+    ]
+    table += [{"path": f"throughput, {n} clients", "requests_per_s": r} for n, r in rates.items()]
+    write_json(args.json, "remote_overhead", table, calls=args.calls, horizon=H, action_dim=A)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from rtc.timing import add_json_argument, write_json
+
 H, A, OBS = 8, 6, 679
 
 
@@ -75,6 +77,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=6.0, help="measured seconds per setting")
     parser.add_argument("--clients", default="1,4,16,64")
     parser.add_argument("--window-ms", type=float, default=2.0)
+    add_json_argument(parser)
     args = parser.parse_args()
     clients = [int(c) for c in args.clients.split(",")]
     model = FlowMixer(OBS, A, MixerConfig(), rngs=nnx.Rngs(0))
@@ -103,6 +106,14 @@ def main() -> None:
             f"{n:>7} | {r1:>15.1f} {np.median(l1):>7.1f} {np.percentile(l1, 99):>7.1f} | "
             f"{r2:>13.1f} {np.median(l2):>7.1f} {np.percentile(l2, 99):>7.1f} | {r2 / r1:>5.2f}x"
         )
+    table = [
+        {"setting": name, "clients": n, "requests_per_s": rate, "p50_ms": float(np.median(lat))}
+        | {"p99_ms": float(np.percentile(lat, 99))}
+        for (name, n), (rate, lat) in rows.items()
+    ]
+    write_json(
+        args.json, "serve_batching", table, seconds=args.seconds, window_ms=args.window_ms, max_batch=max(clients)
+    )
 
 
 if __name__ == "__main__":

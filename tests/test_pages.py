@@ -1,12 +1,14 @@
 """The generated documentation pages: equal to what their committed files give, and they follow them."""
 
+import json
 import re
 import shutil
 
+import numpy as np
 import pytest
 
 from rtc import pages
-from rtc.bench import report
+from rtc.bench import claims, report
 
 
 @pytest.mark.parametrize("path", list(pages.PAGES), ids=lambda p: p.name)
@@ -64,3 +66,68 @@ def test_the_readme_is_a_landing_page_whose_links_resolve():
     assert "make run" in first_block and "make test" in first_block  # the two set-up commands come first
     targets = re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", readme)
     assert targets and all((pages.ROOT / t).exists() for t in targets if not t.startswith("http")), targets
+
+
+def _cell(task: str, method: str, d: int, outcomes: list[int]) -> dict:
+    return {
+        "task": task,
+        "method": method,
+        "d": d,
+        "s": max(1, d),
+        "beta": report.DEFAULT_BETA,
+        "rollouts": len(outcomes),
+        "outcomes": claims.outcomes_to_hex(np.array(outcomes, bool)),
+        "solve_rate": float(np.mean(outcomes)),
+        "acc_max": 1.0,
+    }
+
+
+def test_paired_gains_by_hand():
+    """One task, 4 rollouts: rtc wins rollouts 0 and 3, ties 1 and 2 -> +0.5, se = std([1,0,0,1]) / 2."""
+    rows = [
+        _cell("t", "naive", 1, [0, 1, 0, 0]),
+        _cell("t", "rtc", 1, [1, 1, 0, 1]),
+        _cell("t", "naive", 2, [1, 1, 1, 1]),
+    ]
+    gains = report.paired_gains(rows, "rtc", "naive", ["t"])
+    assert list(gains) == [1]  # d = 2 has no rtc cell: left out, not zero
+    se = np.std([1, 0, 0, 1], ddof=1) / 2
+    assert gains[1].mean == pytest.approx(0.5) and gains[1].high - gains[1].low == pytest.approx(
+        2 * 1.959964 * se, rel=1e-4
+    )
+    # pooled over two tasks, each weighs the same whatever its rollouts
+    rows += [_cell("u", "naive", 1, [0, 0]), _cell("u", "rtc", 1, [0, 0])]
+    assert report.paired_gains(rows, "rtc", "naive", ["t", "u"])[1].mean == pytest.approx(0.25)
+    table = report.paired_table(rows, "naive", ["rtc"], {"pooled": ("t", "u"), "t": ("t",)})
+    assert "| t | rtc | +0.500 [" in table and "| pooled | rtc | +0.250 [" in table
+
+
+@pytest.mark.parametrize("page", ["cost", "serving"])
+def test_the_timing_pages_follow_their_json(tmp_path, page):
+    shutil.copytree(pages.TIMING_RESULTS, tmp_path / "timing")
+    make = (lambda d: pages.cost_page(d)) if page == "cost" else pages.serving_page
+    before = make(tmp_path / "timing")
+    name = "sampler_latency" if page == "cost" else "serve_batching"
+    path = tmp_path / "timing" / f"{name}.json"
+    payload = json.loads(path.read_text())
+    key = "ms" if page == "cost" else "requests_per_s"
+    payload["rows"][0][key] = 12345.678
+    path.write_text(json.dumps(payload))
+    after = make(tmp_path / "timing")
+    assert after != before and "12345.68" in after
+    path.unlink()
+    with pytest.raises(FileNotFoundError, match=f"benchmarks/{name}.py --json"):
+        make(tmp_path / "timing")
+
+
+def test_the_bench_and_demo_pages_follow_their_files(tmp_path):
+    for folder, make in ((pages.BENCH_RESULTS, pages.bench_page), (pages.DEMO_RESULTS, pages.demo_page)):
+        copy = tmp_path / folder.name
+        shutil.copytree(folder, copy)
+        before = make(copy)
+        csv = next(copy.glob("*.csv"))
+        csv.write_text(csv.read_text().replace("0.", "0.9", 1))
+        assert make(copy) != before, folder.name
+        (copy / pages.COMMANDS).unlink()
+        with pytest.raises(FileNotFoundError, match="commands"):
+            make(copy)

@@ -192,6 +192,14 @@ def plot_traces(traces: dict[str, np.ndarray], path: Path) -> None:
     save(fig, path)
 
 
+def write_csv(path: Path, table: dict[str, dict[str, float]]) -> Path:
+    """One row per method, one column per metric (the docs' demo page is generated from these)."""
+    cols = list(next(iter(table.values())))
+    rows = [",".join(["method", *cols])] + [",".join([m, *(f"{v[c]:.6f}" for c in cols)]) for m, v in table.items()]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
 def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:
     result = compare(cfg)
     print(
@@ -205,12 +213,7 @@ def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:
     )
     png = out_dir / "demo_chunks.png"
     plot(result, png)
-    csv = out_dir / "demo_metrics.csv"
-    cols = list(next(iter(result.metrics.values())))
-    rows = [",".join(["method", *cols])] + [
-        ",".join([m, *(f"{v[c]:.6f}" for c in cols)]) for m, v in result.metrics.items()
-    ]
-    csv.write_text("\n".join(rows) + "\n")
+    csv = write_csv(out_dir / "demo_metrics.csv", result.metrics)
     print(f"wrote {png} and {csv}")
     summary, traces = closed_loop(cfg)
     print(
@@ -221,5 +224,5 @@ def main(cfg: DemoConfig, out_dir: Path) -> DemoResult:
     print("jump: ||executed - old chunk's plan|| at each chunk switch; ticks: control periods incl. pauses")
     trace_png = out_dir / "demo_closed_loop.png"
     plot_traces(traces, trace_png)
-    print(f"wrote {trace_png}")
+    print(f"wrote {trace_png} and {write_csv(out_dir / 'demo_closed_loop.csv', summary)}")
     return result

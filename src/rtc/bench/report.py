@@ -228,6 +228,60 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def paired_gains(
+    rows: list[dict[str, Any]], method: str, reference: str, tasks: Iterable[str]
+) -> dict[int, claims.Estimate]:
+    """``d -> (method - reference)``, paired over the same rollouts of the Figure-5 cells
+    (s = max(1, d), the default beta) and pooled over ``tasks`` (each weighs the same); a delay
+    is left out unless every task has both cells."""
+    out = claims.Outcomes(rows)
+    tasks = tuple(tasks)
+    gains = {}
+    for d in sorted({r["d"] for r in main_grid(rows)}):
+        pairs = [(out.main(t, method, d), out.main(t, reference, d)) for t in tasks]
+        if tasks and all(a is not None and b is not None and len(a) == len(b) for a, b in pairs):
+            gains[d] = claims.paired([a - b for a, b in pairs])
+    return gains
+
+
+def paired_table(
+    rows: list[dict[str, Any]], reference: str, methods: Iterable[str], groups: dict[str, tuple[str, ...]]
+) -> str:
+    """Markdown: ``method - reference`` with its paired 95% interval per delay (columns), one row
+    per group of tasks (``{"pooled": (...), "obstacle": ("obstacle",)}``) and method; a method
+    missing a cell shows an empty one."""
+    delays = sorted({r["d"] for r in main_grid(rows)})
+    lines = [
+        f"| tasks | method - {reference} | " + " | ".join(f"d={d}" for d in delays) + " |",
+        "|" + " --- |" * (len(delays) + 2),
+    ]
+    for group, tasks in groups.items():
+        for m in methods:
+            gains = paired_gains(rows, m, reference, tasks)
+            if gains:
+                cells = [str(gains[d]) if d in gains else "" for d in delays]
+                lines.append(f"| {group} | {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def smoothness_table(rows: list[dict[str, Any]], tasks: Iterable[str]) -> str:
+    """Markdown: the mean chunk-boundary jump and max acceleration per method (rows) and delay
+    (columns) of the Figure-5 cells, averaged over ``tasks``: what consistency a method buys or
+    costs next to its solve rate."""
+    tasks = set(tasks)
+    main = [r for r in main_grid(rows) if r["task"] in tasks]
+    jump, acc = _mean_by(main, "jump_mean"), _mean_by(main, "acc_max")
+    delays = sorted({r["d"] for r in main})
+    lines = [
+        "| method | " + " | ".join(f"d={d}" for d in delays) + " |",
+        "|" + " --- |" * (len(delays) + 1),
+    ]
+    for m in dict.fromkeys(r["method"] for r in main):
+        cells = [f"{jump[(m, d)]:.3f} / {acc[(m, d)]:.2f}" if (m, d) in jump else "" for d in delays]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def spreads(rows: list[dict[str, Any]]) -> dict[str, float]:
     """Per task, the solve rate's spread over every cell at the default beta (all methods, delays,
     horizons): a task whose spread is under ``claims.MARGIN`` ranks no method."""
