@@ -15,6 +15,10 @@ step for step do. NumPy or JAX, following the inputs (``xp``), like ``rtc.masks`
 - ``first_start``: the step of the first inference after step 0's (whose chunk is ready at once).
 - ``ensemble_weights``: temporal ensembling's weights (ACT, Zhao et al. 2023) over the chunks that
   cover a step, ``exp(-decay * k)`` normalised, ``k = 0`` for the oldest.
+- ``executed_action``: the action a step executes from every buffered chunk's plan for it: the
+  newest live chunk's (switching: naive, every guided method, synchronous) or the ensemble of the
+  live ones (temporal ensembling). The runtime calls it on the chunks it holds, the engine on its
+  ring buffer.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
+
+_NEVER = 1 << 30  # a chunk start no step reaches
 
 
 def min_interval(dense: bool, min_execution_horizon: Any) -> Any:
@@ -48,3 +54,18 @@ def ensemble_weights(rank: Any, live: Any = None, decay: float = ENSEMBLE_DECAY,
     if live is not None:
         w = xp.where(live, w, 0.0)
     return w / xp.maximum(w.sum(), 1e-12)
+
+
+def executed_action(
+    plans: Any, live: Any, starts: Any, ensemble: bool, decay: float = ENSEMBLE_DECAY, *, xp: Any = np
+) -> tuple[Any, Any]:
+    """The action at a step (module doc). ``plans`` ``[..., K, A]``: each of ``K`` buffered chunks'
+    action for this step (any value where not live); ``live`` ``[K]``: landed and covering the
+    step; ``starts`` ``[K]``: the step each chunk's inference started (its age). Returns
+    ``(action [..., A], index of the newest live chunk)``; with no live chunk the action is
+    meaningless and the caller holds the last one."""
+    newest = xp.argmax(xp.where(live, starts, -_NEVER))
+    if not ensemble:
+        return xp.take(plans, newest, axis=-2), newest
+    rank = xp.argsort(xp.argsort(xp.where(live, starts, _NEVER)))  # 0 = oldest live
+    return xp.einsum("k,...ka->...a", ensemble_weights(rank, live, decay, xp=xp), plans), newest

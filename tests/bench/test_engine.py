@@ -111,18 +111,6 @@ def test_unknown_method(policy):
         make_rollout_fn(TASK, apply, "fast", H, 2, 4)
 
 
-def test_select_action_switches_to_the_newest_live_chunk_or_ensembles():
-    from rtc.bench.engine import select_action
-
-    at_t = jnp.array([[[1.0], [2.0], [4.0]]])  # [N=1, K=3, A=1]: three chunks' plans for this step
-    live = jnp.array([True, True, False])  # slot 2 has not landed
-    starts = jnp.array([0, 3, 6])
-    action, newest = select_action(at_t, live, starts, ensemble=False, decay=0.0)
-    assert int(newest) == 1 and float(action[0, 0]) == 2.0
-    action, _ = select_action(at_t, live, starts, ensemble=True, decay=float(np.log(2)))
-    assert float(action[0, 0]) == pytest.approx((1.0 * 1 + 2.0 * 0.5) / 1.5)  # oldest weight 1, next 1/2
-
-
 def test_accumulate_counts_only_running_rollouts():
     from rtc.bench.engine import Stats, accumulate
     from rtc.metrics import Smoothness

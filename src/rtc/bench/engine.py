@@ -37,7 +37,7 @@ from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
 from rtc.tasks.base import Task, hold
-from rtc.timeline import ensemble_weights, first_start, inference_interval
+from rtc.timeline import executed_action, first_start, inference_interval
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
 
@@ -105,20 +105,6 @@ class Carry(NamedTuple):
     schedule: Schedule
     world: World
     stats: Stats
-
-
-def select_action(
-    at_t: jax.Array, live: jax.Array, starts: jax.Array, ensemble: bool, decay: float
-) -> tuple[jax.Array, jax.Array]:
-    """The action at a step from every buffered chunk's plan for it, ``at_t`` ``[N, K, A]``;
-    ``live`` ``[K]``: landed and covering the step. Switching: the newest live chunk's; ensemble:
-    the ACT-weighted mean of the live ones (``rtc.timeline.ensemble_weights``, oldest first).
-    Returns ``(action [N, A], newest live slot)``; with no live chunk the caller holds on."""
-    newest_live = jnp.argmax(jnp.where(live, starts, -_NEVER))
-    if not ensemble:
-        return at_t[:, newest_live], newest_live
-    rank = jnp.argsort(jnp.argsort(jnp.where(live, starts, _NEVER)))  # 0 = oldest live
-    return jnp.einsum("k,nka->na", ensemble_weights(rank, live, decay, xp=jnp), at_t), newest_live
 
 
 def accumulate(
@@ -242,7 +228,7 @@ def make_rollout_fn(
             live = (offset >= 0) & (offset < h) & (sched.lands <= t)
             index = jnp.clip(offset, 0, h - 1)[None, :, None, None]
             at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
-            action, newest_live = select_action(at_t, live, sched.starts, ensemble, ensemble_decay)
+            action, newest_live = executed_action(at_t, live, sched.starts, ensemble, ensemble_decay, xp=jnp)
             any_live = jnp.any(live)
             action = jnp.where(any_live, action, world.last)
             shown = jnp.where(any_live, newest_live, sched.shown)

@@ -22,7 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY, get_method
-from rtc.timeline import ensemble_weights, min_interval
+from rtc.timeline import ensemble_weights, executed_action, min_interval
 
 
 @dataclasses.dataclass
@@ -44,6 +44,21 @@ def te_weights(num_chunks: int, decay: float) -> np.ndarray:
     """Normalised ensembling weights of ``num_chunks`` live chunks, oldest first
     (``rtc.timeline.ensemble_weights``, which the engine reads too)."""
     return ensemble_weights(np.arange(num_chunks), decay=decay)
+
+
+def _executed(
+    chunks: Sequence[Chunk], step: int, ensemble: bool, decay: float = ENSEMBLE_DECAY
+) -> tuple[np.ndarray, Chunk] | None:
+    """``rtc.timeline.executed_action`` over the arrived chunks (oldest first); ``None`` when none
+    covers ``step`` (an underrun)."""
+    live = np.array([c.covers(step) for c in chunks])
+    if not live.any():
+        return None
+    h = len(chunks[0].actions)
+    plans = np.stack([c.actions[min(max(step - c.start_step, 0), h - 1)] for c in chunks])  # [K, A]
+    starts = np.array([c.start_step for c in chunks])
+    action, newest = executed_action(plans, live, starts, ensemble, decay)
+    return action.astype(plans.dtype), chunks[int(newest)]
 
 
 class Strategy(Protocol):
@@ -72,8 +87,7 @@ class Switch:
         return steps_since_start >= min_interval(False, min_execution_horizon)
 
     def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
-        newest = chunks[-1]
-        return (newest.at(step), newest) if newest.covers(step) else None
+        return _executed(chunks, step, ensemble=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,12 +106,7 @@ class TemporalEnsemble:
         return steps_since_start >= min_interval(self.dense, min_execution_horizon)
 
     def action(self, chunks: Sequence[Chunk], step: int) -> tuple[np.ndarray, Chunk] | None:
-        live = [c for c in chunks if c.covers(step)]
-        if not live:
-            return None
-        w = te_weights(len(live), self.decay)
-        mixed = np.einsum("k,ka->a", w, np.stack([c.at(step) for c in live]))
-        return mixed.astype(live[-1].actions.dtype), live[-1]
+        return _executed(chunks, step, ensemble=True, decay=self.decay)
 
 
 def make_strategy(method: str, ensemble_decay: float = ENSEMBLE_DECAY) -> Strategy:

@@ -1,0 +1,182 @@
+"""Training A2C2's correction head (``rtc.correction``) after the base policy, which stays frozen.
+
+The data is the base policy's delayed chunks paired with the expert's action at execution time:
+for an expert transition ``i`` (observation at step ``t``), a chunk is sampled from the base
+policy at that observation; for a delay ``d`` and a position ``k`` with ``d <= k < H`` (the indices
+a chunk started at ``t`` executes under delay ``d``), one example is
+
+- inputs: the latest observation (step ``t + k`` of the same episode), the base chunk's action
+  ``k``, ``k`` and ``d``;
+- target: the expert's commanded action at step ``t + k`` (``chunks[i, k]``);
+
+and the head minimises ``|| base_k + head(...) - target ||^2``, so it learns what the old chunk
+gets wrong given what has been observed since. Choices where the paper is silent or does not fit
+a flow policy:
+
+- one base chunk per transition, sampled once with plain flow sampling (naive's chunks) before
+  training: the head is a per-step MLP, so training costs far less than re-sampling chunks at
+  every step would; the same head corrects RTC's chunks (``rtc_a2c2``), whose executed indices
+  are the same and whose content is closer to the previous plan;
+- delays drawn uniformly from ``0..max_delay`` and positions uniformly from ``d..H-1``;
+- the trajectory is the expert's (offline), as the flow policy's own data is;
+- AdamW with cosine decay, a budget in steps, a validation loss on held-out whole episodes after
+  every epoch, and the head kept at its best validation loss (a small network on ~10^5 examples
+  can overfit; the zero-initialised head is the first candidate, so training never returns a
+  head worse on held-out data than no correction at all).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.nnx as nnx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from rtc.correction import CorrectionConfig, CorrectionHead
+from rtc.training.data import Dataset
+from rtc.training.loop import _progress, obs_statistics, split_episodes
+
+
+@dataclasses.dataclass(frozen=True)
+class CorrectionTrainConfig:
+    """How the head is trained (module doc)."""
+
+    head: CorrectionConfig = dataclasses.field(default_factory=CorrectionConfig)
+    steps: int = 2000
+    batch_size: int = 512
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    max_delay: int = 4
+    validation_fraction: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"steps and batch_size must be >= 1, got {self.steps} and {self.batch_size}")
+        if self.max_delay < 0:
+            raise ValueError(f"max_delay must be >= 0, got {self.max_delay}")
+        if not 0.0 < self.validation_fraction < 1.0:
+            raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CorrectionExamples:
+    """Examples ``[M]`` (module doc): a transition, a position in its chunk and a delay."""
+
+    transition: np.ndarray  # [M] index into the dataset: the chunk's observation
+    index: np.ndarray  # [M] position k in the chunk, d <= k < H
+    delay: np.ndarray  # [M] d
+
+
+def delayed_examples(data: Dataset, rows: np.ndarray, horizon: int, max_delay: int, seed: int) -> CorrectionExamples:
+    """One example per transition in ``rows``: a delay ``d`` in ``0..min(max_delay, H - 1)`` and a
+    position ``d <= k < H`` whose step ``t + k`` is still in the transition's episode (transitions
+    are stored in episode order, so that step is transition ``i + k``)."""
+    rng = np.random.default_rng(seed)
+    episode = data.episode if data.episode is not None else np.arange(len(data.obs))
+    d = rng.integers(0, min(max_delay, horizon - 1) + 1, len(rows))
+    k = d + np.floor(rng.random(len(rows)) * (horizon - d)).astype(int)
+    later = np.minimum(rows + k, len(episode) - 1)
+    inside = (rows + k < len(episode)) & (episode[later] == episode[rows])
+    return CorrectionExamples(rows[inside], k[inside], d[inside])
+
+
+def base_chunks(sample: Any, obs: np.ndarray, batch: int = 2048) -> np.ndarray:
+    """``sample(obs [B, O], key) -> [B, H, A]`` (the base policy) over every row of ``obs``, in batches
+    (the last one padded, so one program compiles)."""
+    out = []
+    for start in range(0, len(obs), batch):
+        part = obs[start : start + batch]
+        padded = np.concatenate([part, np.repeat(part[-1:], batch - len(part), axis=0)]) if len(part) < batch else part
+        out.append(np.asarray(sample(jnp.asarray(padded), jax.random.key(start)))[: len(part)])
+    return np.concatenate(out)
+
+
+def _inputs(data: Dataset, base: np.ndarray, ex: CorrectionExamples) -> tuple[jax.Array, ...]:
+    """``(latest obs, base action, index, delay, target)`` of every example."""
+    latest = data.obs[ex.transition + ex.index]
+    return tuple(
+        jnp.asarray(x)
+        for x in (
+            latest.astype(np.float32),
+            base[ex.transition, ex.index].astype(np.float32),
+            ex.index.astype(np.int32),
+            ex.delay.astype(np.int32),
+            data.chunks[ex.transition, ex.index].astype(np.float32),
+        )
+    )
+
+
+def _loss(
+    head: CorrectionHead, obs: jax.Array, base: jax.Array, index: jax.Array, delay: jax.Array, target: jax.Array
+) -> jax.Array:
+    corrected = base + head(obs, base, index, delay)
+    return jnp.mean(jnp.sum((corrected - target) ** 2, axis=-1))
+
+
+@nnx.jit
+def _step(head: CorrectionHead, opt: nnx.Optimizer, *batch: jax.Array) -> jax.Array:
+    loss, grads = nnx.value_and_grad(_loss)(head, *batch)
+    opt.update(head, grads)
+    return loss
+
+
+_eval = nnx.jit(_loss)
+
+
+@dataclasses.dataclass
+class CorrectionResult:
+    head: CorrectionHead  # at its best validation loss
+    val_losses: list[float]  # held-out loss before training (the base alone) and after every epoch
+    best_epoch: int  # 0: no epoch beat the uncorrected base on held-out data
+    base_val_loss: float  # the uncorrected base's held-out loss (the head's starting point)
+
+
+def train_correction(
+    data: Dataset,
+    base: np.ndarray,
+    horizon: int,
+    cfg: CorrectionTrainConfig,
+    obs_stats: tuple[np.ndarray, np.ndarray] | None = None,
+    progress: bool = True,
+) -> CorrectionResult:
+    """Fit a head to ``data`` given the base policy's chunks ``base [N, H, A]`` (one per
+    transition, ``base_chunks``); ``obs_stats``: the base policy's observation statistics (the
+    training rows' own when ``None``). Deterministic under ``cfg.seed``."""
+    if base.shape[:2] != (len(data.obs), horizon):
+        raise ValueError(f"base must be [N={len(data.obs)}, H={horizon}, A], got {base.shape}")
+    train_rows, val_rows = split_episodes(data, cfg.validation_fraction, cfg.seed)
+    train = _inputs(data, base, delayed_examples(data, train_rows, horizon, cfg.max_delay, cfg.seed))
+    val = _inputs(data, base, delayed_examples(data, val_rows, horizon, cfg.max_delay, cfg.seed + 1))
+    n = len(train[0])
+    if n < cfg.batch_size:
+        raise ValueError(f"{n} training examples, fewer than batch_size={cfg.batch_size}")
+    head = CorrectionHead(data.obs.shape[1], base.shape[2], horizon, cfg.head, rngs=nnx.Rngs(cfg.seed))
+    mean, std = obs_stats if obs_stats is not None else obs_statistics(data.obs[train_rows])
+    head.obs_mean.set_value(jnp.asarray(mean, jnp.float32))
+    head.obs_std.set_value(jnp.asarray(std, jnp.float32))
+    schedule = optax.cosine_decay_schedule(cfg.learning_rate, cfg.steps, alpha=0.05)
+    opt = nnx.Optimizer(head, optax.adamw(schedule, weight_decay=cfg.weight_decay), wrt=nnx.Param)
+    steps_per_epoch = n // cfg.batch_size
+    epochs = -(-cfg.steps // steps_per_epoch)
+    val_losses = [float(_eval(head, *val))]
+    best, best_epoch = jax.tree.map(jnp.copy, nnx.state(head)), 0
+    rng, step = np.random.default_rng(cfg.seed), 0
+    bar = _progress(cfg.steps, "correction head", progress)
+    for epoch in range(1, epochs + 1):
+        perm = rng.permutation(n)[: steps_per_epoch * cfg.batch_size].reshape(steps_per_epoch, cfg.batch_size)
+        for batch in perm[: cfg.steps - step]:
+            _step(head, opt, *(x[batch] for x in train))
+            step += 1
+            bar.update(1)
+        val_losses.append(float(_eval(head, *val)))
+        if val_losses[-1] < min(val_losses[:-1]):
+            best, best_epoch = jax.tree.map(jnp.copy, nnx.state(head)), epoch
+        bar.set_postfix(epoch=epoch, val=f"{val_losses[-1]:.4f}")
+    bar.close()
+    nnx.update(head, best)
+    return CorrectionResult(head, val_losses, best_epoch, val_losses[0])

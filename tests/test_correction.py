@@ -1,0 +1,80 @@
+"""A2C2's correction head: its inputs are the paper's, a zero head is its base method, and it
+learns what a stale chunk gets wrong from the latest observation."""
+
+import flax.nnx as nnx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct, features, time_features
+from rtc.training import Dataset
+from rtc.training.correction import CorrectionTrainConfig, delayed_examples, train_correction
+
+H = 8
+
+
+def test_the_head_reads_position_and_delay_as_the_paper_does():
+    f = time_features(np.array([0, 2]), np.array([0, 1]), H)
+    np.testing.assert_allclose(f[0], [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(f[1], [0.0, 1.0, 2 / H, 1 / H], atol=1e-12)  # cos, sin of 2 pi k / H; k / H; d / H
+    x = features(np.ones((2, 3)), np.full((2, 2), 5.0), np.array([0, 2]), np.array([0, 1]), H)
+    assert x.shape == (2, 3 + 2 + 4)
+    np.testing.assert_allclose(x[1], [1, 1, 1, 5, 5, 0, 1, 2 / H, 1 / H], atol=1e-12)  # obs, base action, time
+    np.testing.assert_allclose(
+        np.asarray(features(jnp.ones((2, 3)), jnp.full((2, 2), 5.0), jnp.array([0, 2]), jnp.array([0, 1]), H, xp=jnp)),
+        x,
+        atol=1e-6,
+    )
+
+
+def test_an_untrained_head_is_its_base_method_exactly():
+    head = CorrectionHead(3, 2, H, CorrectionConfig(16, 2), rngs=nnx.Rngs(0))
+    apply, params = as_correction_fn(head)
+    obs, base = jnp.ones((5, 3)) * 7.0, jnp.linspace(-1, 1, 10).reshape(5, 2)
+    out = correct(apply, params, obs, base, jnp.arange(5), jnp.full(5, 2))
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(base))
+
+
+def _stale_chunks(episodes=60, length=40, seed=0):
+    """The expert acts on the latest observation (a random walk); the 'base' chunk planned at t
+    repeats the action of step t: right at k = 0, staler at every later k."""
+    rng = np.random.default_rng(seed)
+    obs = np.cumsum(rng.normal(0, 0.3, (episodes, length, 2)), axis=1)
+    act = np.tanh(obs)
+    t = np.arange(length)
+    idx = np.minimum(t[:, None] + np.arange(H)[None], length - 1)
+    chunks = act[:, idx]  # [E, T, H, 2]: the commanded actions t .. t+H-1
+    base = np.repeat(act[:, :, None], H, axis=2)  # [E, T, H, 2]
+    episode = np.repeat(np.arange(episodes)[:, None], length, axis=1)
+    data = Dataset(obs.reshape(-1, 2), chunks.reshape(-1, H, 2), 1.0, episode.reshape(-1), episodes)
+    return data, base.reshape(-1, H, 2)
+
+
+def test_delayed_examples_stay_inside_their_episode_and_executed_positions():
+    data, _ = _stale_chunks()
+    ex = delayed_examples(data, np.arange(len(data.obs)), H, 4, seed=0)
+    assert len(ex.transition) > 0.8 * len(data.obs)  # only positions past an episode's end are dropped
+    assert (ex.delay >= 0).all() and (ex.delay <= 4).all() and (ex.index >= ex.delay).all() and (ex.index < H).all()
+    assert (data.episode[ex.transition + ex.index] == data.episode[ex.transition]).all()
+    # the target (the chunk's action k) is the expert's action at the step the latest observation is from
+    np.testing.assert_array_equal(data.chunks[ex.transition, ex.index], data.chunks[ex.transition + ex.index, 0])
+    assert set(np.unique(ex.delay)) == {0, 1, 2, 3, 4}
+
+
+def test_the_head_learns_what_a_stale_chunk_misses_on_held_out_episodes():
+    data, base = _stale_chunks()
+    cfg = CorrectionTrainConfig(head=CorrectionConfig(64, 2), steps=600, batch_size=128, learning_rate=3e-3)
+    result = train_correction(data, base, H, cfg, progress=False)
+    assert result.best_epoch > 0 and len(result.val_losses) > 2
+    assert min(result.val_losses) < 0.3 * result.base_val_loss, result.val_losses  # most of the staleness corrected
+    with pytest.raises(ValueError, match="base must be"):
+        train_correction(data, base[:, :4], H, cfg, progress=False)
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="width and depth"):
+        CorrectionConfig(0, 2)
+    with pytest.raises(ValueError, match="max_delay"):
+        CorrectionTrainConfig(max_delay=-1)
+    with pytest.raises(ValueError, match="validation_fraction"):
+        CorrectionTrainConfig(validation_fraction=0.0)
