@@ -29,8 +29,8 @@ def test_execution_only_methods_run_on_a_naive_policy():
     for m in ("te_sparse", "te_dense", "synchronous", "naive"):
         assert REGISTRY[m].policy_method == "naive"
     for m in GUIDED_METHODS:
-        assert REGISTRY[m].policy_method == m
-    assert set(POLICY_METHODS) == {"naive", *GUIDED_METHODS}
+        assert REGISTRY[m].policy_method == (REGISTRY[m].corrects or m)
+    assert set(POLICY_METHODS) == {"naive", *(m for m in GUIDED_METHODS if not get_method(m).corrected)}
 
 
 def test_servable_methods_need_what_the_model_has():
@@ -98,3 +98,16 @@ def test_the_methods_defaults_are_written_once():
         if literal.search(line)
     ]
     assert not found, found
+
+
+def test_a_corrected_method_runs_its_base_methods_chunks():
+    for name, base in (("a2c2", "naive"), ("rtc_a2c2", "rtc")):
+        spec, plain = get_method(name), get_method(base)
+        assert spec.corrected and not plain.corrected and spec.corrects == base
+        assert (spec.sampler, spec.schedule, spec.jacobian, spec.execution) == (
+            plain.sampler,
+            plain.schedule,
+            plain.jacobian,
+            plain.execution,
+        )
+        assert spec.policy_method == plain.policy_method and name not in POLICY_METHODS

@@ -107,3 +107,21 @@ def correct(
 ) -> jax.Array:
     """The executed action: ``base + head(latest obs, base, position, delay)``, ``[..., action_dim]``."""
     return base + apply(params, obs, base, index, delay)
+
+
+def corrector(head: CorrectionHead) -> Any:
+    """The runtime's per-step correction (``rtc.runtime.execution.Corrector``) of a head:
+    ``(obs, base action [A], position, d) -> executed action [A]``, one jitted call per
+    ``get_action``; the observation is read as a flat ``[O]`` vector (a scalar is ``[1]``). It runs
+    where the control loop runs: robot-side of any server, since it reads every step's
+    observation and must answer within the control period."""
+    apply, params = as_correction_fn(head)
+    step = jax.jit(lambda p, o, a, k, d: correct(apply, p, o, a, k, d))
+
+    def run(obs: Any, base: np.ndarray, index: int, delay: int) -> np.ndarray:
+        out = step(
+            params, jnp.asarray(obs, jnp.float32), jnp.asarray(base, jnp.float32), jnp.int32(index), jnp.int32(delay)
+        )
+        return np.asarray(out, dtype=np.asarray(base).dtype)
+
+    return run

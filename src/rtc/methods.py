@@ -16,6 +16,11 @@ Executions:
 - ``ensemble``: temporal ensembling (ACT): every arrived chunk covering a step votes, weight
   ``exp(-decay * k)``, k = 0 for the oldest (``te_weights``).
 - ``synchronous``: run s actions, then the world waits for the next chunk.
+
+Corrected methods (A2C2, ``rtc.correction``): a method with ``corrects`` set executes the chunks
+of that base method, and at every step adds a per-step correction head's residual computed from
+the latest observation. The chunk is the base method's (``policy_method`` is the base's); the
+head runs wherever the control loop runs.
 """
 
 from __future__ import annotations
@@ -52,6 +57,12 @@ class Method:
     weak_policy: bool = False  # BID's forward contrast needs a weaker checkpoint of the policy
     needs_training_time: bool = False  # only a model trained with training-time RTC can run it
     guided_steps: int | None = None  # guide only the first k Euler steps (None: all); the rest are plain
+    corrects: str | None = None  # A2C2: the base method whose executed actions a correction head adjusts
+
+    @property
+    def corrected(self) -> bool:
+        """A per-step correction head adjusts every executed action (module doc)."""
+        return self.corrects is not None
 
     @property
     def uses_prev_chunk(self) -> bool:
@@ -70,7 +81,10 @@ class Method:
     @property
     def policy_method(self) -> str:
         """The method a policy (``VelocityPolicy``, a server) must be built for to serve this one:
-        the method itself when it reads the previous chunk, else plain sampling (``naive``)."""
+        the method itself when it reads the previous chunk, else plain sampling (``naive``); a
+        corrected method's base method's (the correction is not the policy's business)."""
+        if self.corrected:
+            return REGISTRY[self.corrects].policy_method
         return self.name if self.uses_prev_chunk else "naive"
 
 
@@ -108,6 +122,20 @@ REGISTRY: dict[str, Method] = {
             "training_time",
             needs_training_time=True,
         ),
+    )
+}
+
+
+def _corrected(base: str, name: str, summary: str) -> Method:
+    """``base``'s chunks with A2C2's per-step correction (module doc)."""
+    return dataclasses.replace(REGISTRY[base], name=name, summary=summary, corrects=base)
+
+
+REGISTRY |= {
+    m.name: m
+    for m in (
+        _corrected("naive", "a2c2", "A2C2: naive chunks plus a per-step correction head from the latest observation"),
+        _corrected("rtc", "rtc_a2c2", "A2C2 stacked on RTC: RTC's chunks plus the per-step correction head"),
     )
 }
 METHODS: tuple[str, ...] = tuple(REGISTRY)

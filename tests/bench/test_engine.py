@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rtc.bench.engine import make_rollout_fn, shift_chunk
+from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, corrector
 from rtc.jax import sample_chunk
 from rtc.methods import METHODS, get_method
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
@@ -56,13 +57,28 @@ class EngineNoisePolicy:
 CASES = [(m, 2, 3) for m in METHODS] + [("rtc", 0, 1), ("hard", 3, 4), ("rtc", 3, 5), ("te_dense", 0, 1)]
 
 
+@pytest.fixture(scope="module")
+def head():
+    """A correction head with non-zero weights (an untrained one adds exactly nothing)."""
+    return perturb_head(CorrectionHead(TASK.obs_dim, TASK.action_dim, H, CorrectionConfig(16, 1), rngs=nnx.Rngs(3)))
+
+
+def perturb_head(h: CorrectionHead) -> CorrectionHead:
+    nnx.update(h, perturb(nnx.state(h, nnx.Param), seed=4, scale=0.3))  # weights only, not the obs statistics
+    return h
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("method", "d", "s"), CASES)
-def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
+def test_engine_matches_runtime_simulated_clock(policy, head, method, d, s):
     apply, params = policy
     key = jax.random.key(42)
-    fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 1, bid_samples=4, record_actions=True)
-    _, actions, running = fn(params, params, key, d, s, 5.0, 5)
+    corrected = get_method(method).corrected
+    head_apply, head_params = as_correction_fn(head)
+    fn = make_rollout_fn(
+        TASK, apply, method, H, TASK.action_dim, 1, bid_samples=4, record_actions=True, correction=head_apply
+    )
+    _, actions, running = fn(params, params, key, d, s, 5.0, 5, head_params if corrected else None)
     engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
 
     k_reset, k_policy, k_env = jax.random.split(key, 3)
@@ -77,7 +93,8 @@ def test_engine_matches_runtime_simulated_clock(policy, method, d, s):
 
     every = int(inference_interval(get_method(method).dense, d, s))
     rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
-    run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s)
+    fix = corrector(head) if corrected else None
+    run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s, corrector=fix)
     # same executed actions up to float32 rounding (one is compiled batched, the other per call)
     np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=1e-4)
     assert len(engine_actions) >= 10
@@ -163,3 +180,20 @@ def test_engine_skips_the_steps_after_every_rollout_has_ended(policy):
     per_step = calls[False] / ShortEpisodes.max_steps
     assert per_step >= 1
     assert calls[True] == per_step * int(np.max(results[True].elapsed)) < calls[False]
+
+
+@pytest.mark.slow
+def test_a_corrected_method_with_an_untrained_head_is_its_base_method(policy):
+    """A2C2's head starts at zero: a2c2 executes exactly naive's actions, rtc_a2c2 exactly rtc's."""
+    apply, params = policy
+    head_apply, head_params = as_correction_fn(
+        CorrectionHead(TASK.obs_dim, TASK.action_dim, H, CorrectionConfig(16, 1), rngs=nnx.Rngs(0))
+    )
+    for corrected, base in (("a2c2", "naive"), ("rtc_a2c2", "rtc")):
+        runs = []
+        for method in (corrected, base):
+            fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 4, record_actions=True, correction=head_apply)
+            runs.append(np.asarray(fn(params, params, jax.random.key(7), 2, 3, 5.0, 5, head_params)[1]))
+        np.testing.assert_array_equal(*runs)
+    with pytest.raises(ValueError, match="needs correction"):
+        make_rollout_fn(TASK, apply, "a2c2", H, TASK.action_dim, 4)

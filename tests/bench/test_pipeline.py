@@ -1,6 +1,7 @@
 """`rtc bench --preset smoke` end to end: checkpoints, CSV, figures, summary; a rerun resumes."""
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -70,3 +71,18 @@ def test_presets_grids_are_valid():
     # the default job covers every claim: the mask ablations, Diffuser inpainting and the beta sweep
     cpu = {(c.method, c.beta) for c in CPU.cells("obstacle")}
     assert {("linear", 5.0), ("inpaint", 5.0), ("hard", 5.0), ("bid", 5.0), ("rtc", 20.0)} <= cpu
+
+
+def test_long_horizon_methods_also_run_at_s_equal_h_minus_d():
+    cfg = dataclasses.replace(
+        CPU,
+        methods=("naive",),
+        horizon_sweep_methods=(),
+        schedule_methods=(),
+        betas=(5.0,),
+        long_horizon_methods=("rtc",),
+    )
+    cells = {(c.method, c.d, c.s) for c in cfg.cells("obstacle")}
+    h = cfg.horizon
+    assert {("rtc", d, h - d) for d in cfg.delays} | {("rtc", d, max(1, d)) for d in cfg.delays} <= cells
+    assert {c for c in cells if c[0] == "naive"} == {("naive", d, max(1, d)) for d in cfg.delays}

@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh
 
+from rtc.correction import Apply as CorrectionApply
+from rtc.correction import correct
 from rtc.jax import sample_chunk, sample_flow
 from rtc.methods import BID_SAMPLES, ENSEMBLE_DECAY, get_method
 from rtc.metrics import Smoothness
@@ -142,15 +144,21 @@ def make_rollout_fn(
     record_actions: bool = False,
     mesh: Mesh | None = None,
     skip_finished: bool = True,
+    correction: CorrectionApply | None = None,
 ) -> Callable[..., Any]:
-    """``fn(params, weak_params, key, d, s, beta, num_steps) -> RolloutStats`` (jitted); with
-    ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])`` instead.
+    """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None) -> RolloutStats``
+    (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])``
+    instead. ``correction``: the head's apply function (``rtc.correction.as_correction_fn``) that a
+    corrected method (A2C2) adds to every executed action, with ``head_params``; the chunk a step
+    executes from was generated under delay 0 (the episode's first) or ``d``.
 
     ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
     scalars stay replicated. ``skip_finished``: once every rollout has ended, skip the model and
     the physics for the remaining steps (the same statistics; ``False`` only to measure it,
     ``benchmarks/engine_skip_finished.py``)."""
     spec = get_method(method)
+    if spec.corrected and correction is None:
+        raise ValueError(f"method {method!r} needs correction (a head's apply: rtc.correction.as_correction_fn)")
     check_divisible("num_rollouts", num_rollouts, mesh)
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
     synchronous, ensemble = spec.execution == "synchronous", spec.execution == "ensemble"
@@ -174,7 +182,9 @@ def make_rollout_fn(
             weak_velocity_fn=bind(apply, weak),
         )
 
-    def run(params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any) -> RolloutStats:
+    def run(
+        params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any, head_params: Any = None
+    ) -> RolloutStats:
         d = jnp.asarray(d, jnp.int32)
         every = inference_interval(spec.dense, d, jnp.asarray(s, jnp.int32), xp=jnp)
         second = jnp.asarray(first_start(spec.dense, every), jnp.int32)  # the inference after step 0's
@@ -229,6 +239,10 @@ def make_rollout_fn(
             index = jnp.clip(offset, 0, h - 1)[None, :, None, None]
             at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
             action, newest_live = executed_action(at_t, live, sched.starts, ensemble, ensemble_decay, xp=jnp)
+            if spec.corrected:  # A2C2: the latest observation adjusts the base action
+                index, first = t - sched.starts[newest_live], sched.starts[newest_live] == 0
+                full = lambda x: jnp.full((n,), x, jnp.int32)  # noqa: E731
+                action = correct(correction, head_params, world.obs, action, full(index), full(jnp.where(first, 0, d)))
             any_live = jnp.any(live)
             action = jnp.where(any_live, action, world.last)
             shown = jnp.where(any_live, newest_live, sched.shown)

@@ -14,14 +14,21 @@ import time
 from pathlib import Path
 from typing import Any
 
+import flax.nnx as nnx
 import jax
+import numpy as np
 
 from rtc.bench.presets import BenchConfig
 from rtc.bench.sweep import run_cells
-from rtc.models import FlowMixer, as_velocity_fn
+from rtc.correction import CorrectionHead, as_correction_fn
+from rtc.jax import sample_flow
+from rtc.methods import get_method
+from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import expert_solve_rate
 from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train, with_params
+from rtc.training.checkpoints import load_state
+from rtc.training.correction import base_chunks, train_correction
 
 
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
@@ -99,6 +106,45 @@ def policy_for(
     return result.model, weak
 
 
+def correction_for(
+    cfg: BenchConfig, task: Task, out_dir: Path, strong: FlowMixer, progress: bool, log: Any = print
+) -> CorrectionHead:
+    """A2C2's correction head for ``strong`` (``rtc.training.correction``), trained now on the
+    task's expert data and the policy's own chunks, or loaded from the policy's checkpoint folder."""
+    made_by = {"correction": dataclasses.asdict(cfg.correction), "max_delay": max(cfg.delays), "n": cfg.num_flow_steps}
+    tag = hashlib.sha256(json.dumps(made_by, sort_keys=True).encode()).hexdigest()[:10]
+    path = out_dir / "checkpoints" / f"{task.name}-{_fingerprint(cfg, task, cfg.train)}" / f"correction-{tag}.msgpack"
+    head = CorrectionHead(task.obs_dim, task.action_dim, cfg.horizon, cfg.correction.head, rngs=nnx.Rngs(0))
+    if path.exists():
+        log(f"[{task.name}] reusing the correction head in {path}")
+        return load_state(path, head)
+    t0 = time.perf_counter()
+    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)  # the policy's own data (seeded)
+    apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
+    shape = (cfg.horizon, task.action_dim)
+
+    @jax.jit
+    def sample(obs: jax.Array, key: jax.Array) -> jax.Array:
+        return sample_flow(bind(apply, params), obs, jax.random.normal(key, (obs.shape[0], *shape)), cfg.num_flow_steps)
+
+    base = base_chunks(sample, data.obs)
+    stats = (np.asarray(strong.obs_mean[...]), np.asarray(strong.obs_std[...]))
+    log(f"[{task.name}] training the correction head ({cfg.correction.steps} steps of {cfg.correction.batch_size}):")
+    result = train_correction(data, base, cfg.horizon, max(cfg.delays), cfg.correction, stats, progress)
+    meta = {
+        "made_by": made_by,
+        "val_losses": result.val_losses,
+        "best_epoch": result.best_epoch,
+        "versions": versions(),
+    }
+    save_checkpoint(path, result.head, meta)
+    log(
+        f"[{task.name}] trained the correction head in {time.perf_counter() - t0:.1f}s: held-out error "
+        f"{result.base_val_loss:.4f} uncorrected -> {min(result.val_losses):.4f} (epoch {result.best_epoch})"
+    )
+    return result.head
+
+
 def expert_quality(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print) -> dict[str, Any]:
     """The expert's solve rate closed loop and executed open loop for a whole chunk (``s = H``),
     ``cfg.rollouts`` episodes each; cached in ``experts-<preset>.json`` under the task's data
@@ -154,6 +200,9 @@ def run_bench(
         apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
         _, weak_params = as_velocity_fn(weak)
         cells = cfg.cells(name)
+        correction = None
+        if any(get_method(c.method).corrected for c in cells):
+            correction = as_correction_fn(correction_for(cfg, task, out_dir, strong, progress, log))
         groups = [([c for c in cells if c.method != "training_time"], params)]
         if any(c.method == "training_time" for c in cells):
             tt_cfg = dataclasses.replace(cfg.train, training_time_max_delay=max(cfg.delays))
@@ -175,6 +224,7 @@ def run_bench(
                 cfg.bid_samples,
                 on_row=lambda _row, bar=bar: bar.update(1),
                 mesh=mesh,
+                correction=correction,
             )
         bar.close()
         log(

@@ -8,6 +8,7 @@ from rtc.bench.sweep import Cell, valid_horizons
 from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
+from rtc.training.correction import CorrectionTrainConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,6 +22,7 @@ class BenchConfig:
     horizon: int = 8  # H (paper: 8)
     model: MixerConfig = dataclasses.field(default_factory=MixerConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    correction: CorrectionTrainConfig = dataclasses.field(default_factory=CorrectionTrainConfig)  # A2C2's head
     transitions: int = 250_000  # expert (observation, chunk) pairs collected per task
     rollouts: int = 2048  # evaluation rollouts per cell (paper: 2048)
     methods: tuple[str, ...] = ("naive", "rtc", "hard", "bid", "te_sparse", "te_dense", "synchronous")
@@ -28,6 +30,7 @@ class BenchConfig:
     full_horizon_grid: bool = False  # every s in [max(1, d), H - d] for every method and d
     horizon_sweep_methods: tuple[str, ...] = ("naive", "rtc", "hard")  # solve rate vs s at horizon_sweep_delay
     horizon_sweep_delay: int = 1
+    long_horizon_methods: tuple[str, ...] = ()  # also at the longest execution horizon, s = H - d, for every d
     betas: tuple[float, ...] = (GUIDANCE_LIMIT,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
     schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
     num_flow_steps: int = 5  # n (paper: 5)
@@ -39,7 +42,11 @@ class BenchConfig:
     def __post_init__(self) -> None:
         from rtc.methods import get_method
 
-        trained = [m for m in (*self.methods, *self.control_methods) if get_method(m).needs_training_time]
+        trained = [
+            m
+            for m in (*self.methods, *self.control_methods, *self.long_horizon_methods)
+            if get_method(m).needs_training_time
+        ]
         if trained and self.train.objective != "flow":
             raise ValueError(
                 f"methods {trained} need a training-time flow policy; objective {self.train.objective!r} has none"
@@ -54,10 +61,12 @@ class BenchConfig:
                 for d in self.delays
             ]
         h, out = self.horizon, []
-        for method in (*self.methods, *self.schedule_methods):
+        for method in (*self.methods, *self.schedule_methods, *self.long_horizon_methods):
             for d in self.delays:
                 horizons = valid_horizons(d, h) if self.full_horizon_grid else [max(1, d)]
                 out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in horizons]
+        for method in self.long_horizon_methods:
+            out += [Cell(task, method, d, h - d, seed=self.seed, num_steps=self.num_flow_steps) for d in self.delays]
         for method in self.horizon_sweep_methods:
             d = self.horizon_sweep_delay
             out += [
@@ -88,7 +97,19 @@ PAPER = BenchConfig(
     train=TrainConfig(steps=64_000, batch_size=512, learning_rate=1e-3),
     transitions=1_000_000,
     rollouts=2048,
-    methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous", "training_time"),
+    methods=(
+        "naive",
+        "rtc",
+        "hard",
+        "bid",
+        "bid_weak",
+        "te_sparse",
+        "te_dense",
+        "synchronous",
+        "training_time",
+        "a2c2",
+        "rtc_a2c2",
+    ),
     control_methods=("naive", "rtc", "hard", "bid", "te_sparse"),
     full_horizon_grid=True,
     horizon_sweep_methods=(),
@@ -102,9 +123,10 @@ SMOKE = BenchConfig(
     tasks=("obstacle",),
     model=MixerConfig(channel_dim=32, channel_hidden_dim=64, token_hidden_dim=16, num_layers=2),
     train=TrainConfig(steps=40, batch_size=128),
+    correction=CorrectionTrainConfig(steps=20, batch_size=128),
     transitions=2000,
     rollouts=16,
-    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time"),
+    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time", "rtc_a2c2"),
     delays=(0, 2),
     horizon_sweep_methods=("rtc",),
     betas=(1.0, 5.0),

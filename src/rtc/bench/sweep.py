@@ -119,9 +119,11 @@ def run_cells(
     bid_samples: int,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     mesh: Mesh | None = None,
+    correction: tuple[Callable[..., Any], Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every cell not already in ``csv_path``; one compilation per method; ``mesh`` splits the
-    rollouts over devices."""
+    rollouts over devices; ``correction``: A2C2's head ``(apply, params)``, for corrected methods."""
+    head_apply, head_params = correction if correction is not None else (None, None)
     todo = [c for c in cells if c.key() not in done_keys(csv_path)]
     rows = []
     fns: dict[str, Callable[..., RolloutStats]] = {}
@@ -131,11 +133,19 @@ def run_cells(
             raise ValueError(f"cell {cell}: s must satisfy max(1, d) <= s <= H - d = {horizon - cell.d}")
         if cell.method not in fns:
             fns[cell.method] = make_rollout_fn(
-                task, apply, cell.method, horizon, task.action_dim, rollouts, bid_samples, mesh=mesh
+                task,
+                apply,
+                cell.method,
+                horizon,
+                task.action_dim,
+                rollouts,
+                bid_samples,
+                mesh=mesh,
+                correction=head_apply,
             )
         t0 = time.perf_counter()
         stats = fns[cell.method](
-            params, weak_params, jax.random.key(cell.seed), cell.d, cell.s, cell.beta, cell.num_steps
+            params, weak_params, jax.random.key(cell.seed), cell.d, cell.s, cell.beta, cell.num_steps, head_params
         )
         stats = jax.block_until_ready(stats)
         row = summarise(cell, stats, time.perf_counter() - t0)

@@ -30,7 +30,7 @@ import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
-from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
+from rtc.runtime.execution import Corrector, ExecutionState, InferenceRecord, InferenceRequest, StepRecord
 from rtc.runtime.policy import BuiltForMethod, Policy
 from rtc.runtime.strategies import make_strategy
 
@@ -51,6 +51,9 @@ class RealTimeController:
         delay_statistic: ``"max"`` (paper) or a quantile in (0, 1].
         initial_delay: the delay predicted before any non-warm-up inference was observed.
         ensemble_decay: temporal-ensembling weight decay (``te_*`` only).
+        corrector: for a corrected method (``a2c2``, ``rtc_a2c2``), the per-step correction
+            (``rtc.correction.corrector(head)``); it runs in ``get_action``, on the robot's side
+            of any server, since it reads every step's observation.
         history: how many of the latest step and inference records ``steps`` and
             ``inferences`` keep (default 10,000: the last 200 s at 50 Hz), so that
             memory stays flat for hours; ``step_count``, ``inference_count`` and ``underruns``
@@ -70,6 +73,7 @@ class RealTimeController:
         close_timeout_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
         history: int = 10_000,
+        corrector: Corrector | None = None,
     ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {dt}")
@@ -91,6 +95,7 @@ class RealTimeController:
             s_min,
             DelayEstimator(delay_buffer_size, delay_statistic, initial_delay),
             history=history,
+            corrector=corrector,
         )
         self._clock = clock
         self._cond = threading.Condition()
@@ -146,7 +151,7 @@ class RealTimeController:
                 self.waits += 1
                 self._cond.wait_for(lambda: not self._state.paused() or self._error is not None or self._closing)
                 self._check_alive()
-            return self._state.next_action(self._clock() - self._t0).action
+            return self._state.next_action(self._clock() - self._t0, obs).action
 
     # --- records ---------------------------------------------------------------------------
     @property

@@ -30,6 +30,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -76,6 +77,10 @@ class StepRecord:
     boundary_jump: float  # at the first step of a new chunk: ||action - old chunk's plan||; else NaN
 
 
+# (latest obs, base action [A], position in its chunk, the chunk's d) -> the executed action [A]
+Corrector = Callable[[Any, np.ndarray, int, int], np.ndarray]
+
+
 class ExecutionState:
     """Chunks on a timeline, a strategy, and a delay estimator. Not thread-safe by itself."""
 
@@ -87,9 +92,16 @@ class ExecutionState:
         min_execution_horizon: int,
         estimator: DelayEstimator,
         history: int | None = None,
+        corrector: Corrector | None = None,
     ) -> None:
         """``history``: keep only the last this many step and inference records (``None``: all,
-        as the simulated clock needs); ``step`` and ``inference_count`` count every one."""
+        as the simulated clock needs); ``step`` and ``inference_count`` count every one.
+        ``corrector``: what a corrected strategy (A2C2) applies to every executed action
+        (``rtc.correction.corrector`` of a trained head); required by those, refused by others."""
+        if strategy.corrected and corrector is None:
+            raise ValueError(f"method {strategy.name!r} needs a corrector (rtc.correction.corrector of a trained head)")
+        if corrector is not None and not strategy.corrected:
+            raise ValueError(f"method {strategy.name!r} executes its chunks as they are: it takes no corrector")
         if history is not None and history < 1:
             raise ValueError(f"history must be >= 1 (or None for unbounded), got {history}")
         if horizon < 2:
@@ -103,6 +115,7 @@ class ExecutionState:
         self.strategy = strategy
         self.min_execution_horizon = min_execution_horizon
         self.estimator = estimator
+        self.corrector = corrector
         self.step = 0
         self.chunks: list[Chunk] = []
         self.in_flight: InferenceRequest | None = None
@@ -167,7 +180,7 @@ class ExecutionState:
         observed = self.step - req.start_step
         if not req.warmup:
             self.estimator.record(observed)
-        self.chunks.append(Chunk(req.chunk_id, req.start_step, actions))
+        self.chunks.append(Chunk(req.chunk_id, req.start_step, actions, req.inference_delay))
         if self.strategy.ensembles:
             self.chunks = [c for c in self.chunks if c.start_step + self.horizon > self.step]
         else:
@@ -189,8 +202,9 @@ class ExecutionState:
         self.inference_count += 1
         return record
 
-    def next_action(self, time: float = math.nan) -> StepRecord:
-        """The action for the current step; advances the step. Holds the last action on an underrun."""
+    def next_action(self, time: float = math.nan, obs: Any = None) -> StepRecord:
+        """The action for the current step; advances the step. Holds the last action on an underrun.
+        ``obs``: the latest observation, which a corrected strategy's corrector reads (required then)."""
         if not self.chunks:
             raise RuntimeError("no chunk yet: the first inference has not finished")
         picked = self.strategy.action(self.chunks, self.step)
@@ -204,6 +218,12 @@ class ExecutionState:
             action = chunk.actions[-1] if fresh or self._last_action is None else self._last_action
         else:
             action, chunk = picked
+            if self.corrector is not None:
+                if obs is None:
+                    raise ValueError(
+                        f"method {self.strategy.name!r} corrects every action from the latest obs: pass obs"
+                    )
+                action = self.corrector(obs, action, self.step - chunk.start_step, chunk.inference_delay)
         action = np.array(action, copy=True)
         jump = math.nan
         if self._last_chunk is not None and chunk.chunk_id != self._last_chunk.chunk_id:

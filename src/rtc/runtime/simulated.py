@@ -20,7 +20,7 @@ import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
-from rtc.runtime.execution import ExecutionState, InferenceRecord, StepRecord
+from rtc.runtime.execution import Corrector, ExecutionState, InferenceRecord, StepRecord
 from rtc.runtime.policy import Policy
 from rtc.runtime.strategies import make_strategy
 
@@ -46,11 +46,13 @@ def simulate(
     delay_buffer_size: int = 10,
     delay_statistic: str | float = "max",
     ensemble_decay: float = ENSEMBLE_DECAY,
+    corrector: Corrector | None = None,
 ) -> SimulatedRun:
     """Run ``num_steps`` actions of ``method`` against ``env_step(action) -> next_obs``.
 
     ``inference_delay``: steps each inference takes, fixed or ``start_step -> d``. The estimator
     starts at the first delay, so with a fixed d the prediction is always exactly d.
+    ``corrector``: the correction a corrected method (A2C2) applies at every step.
     """
     delay_of = inference_delay if callable(inference_delay) else (lambda _step: inference_delay)
     state = ExecutionState(
@@ -59,6 +61,7 @@ def simulate(
         make_strategy(method, ensemble_decay),
         min_execution_horizon,
         DelayEstimator(delay_buffer_size, delay_statistic, initial_delay=int(delay_of(0))),
+        corrector=corrector,
     )
 
     def infer(req: Any) -> np.ndarray:
@@ -84,7 +87,7 @@ def simulate(
         if state.paused():
             pauses += 1
         else:
-            obs = env_step(state.next_action(float(tick)).action)
+            obs = env_step(state.next_action(float(tick), obs).action)
         tick += 1
     actions = np.stack([r.action for r in state.steps]) if state.steps else np.zeros((0, policy.action_dim))
     return SimulatedRun(list(state.steps), list(state.inferences), actions, tick, pauses, state.underruns)

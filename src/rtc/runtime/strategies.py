@@ -8,6 +8,8 @@ branches on the method.
 
 - ``switch`` (naive and every guided method): asynchronous, execute the newest arrived chunk.
 - ``synchronous``: the same, but ``get_action`` *pauses* until the next chunk exists.
+- ``switch`` with ``corrected`` (``a2c2``, ``rtc_a2c2``): the same chunks, each executed action
+  adjusted by a correction head from the latest observation (``ExecutionState``'s ``corrector``).
 - ``ensemble`` (``te_sparse`` / ``te_dense``): temporal ensembling (ACT, Zhao et al. 2023): every
   arrived chunk that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the
   oldest; sparse infers every s steps like RTC, dense as often as it can.
@@ -32,6 +34,7 @@ class Chunk:
     chunk_id: int
     start_step: int  # control step of index 0 (the step whose observation conditioned it)
     actions: np.ndarray  # [horizon, action_dim]
+    inference_delay: int = 0  # the d it was generated under (a correction head reads it)
 
     def covers(self, step: int) -> bool:
         return 0 <= step - self.start_step < len(self.actions)
@@ -67,6 +70,7 @@ class Strategy(Protocol):
     blocking: bool  # get_action waits while inference runs (synchronous only)
     policy_method: str | None  # the VelocityPolicy method it needs, None if any works
     ensembles: bool  # several arrived chunks stay alive and vote
+    corrected: bool  # a correction head adjusts every executed action (A2C2)
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool: ...
 
@@ -82,6 +86,7 @@ class Switch:
     policy_method: str | None
     blocking: bool = False
     ensembles: bool = False
+    corrected: bool = False
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
         return steps_since_start >= min_interval(False, min_execution_horizon)
@@ -101,6 +106,7 @@ class TemporalEnsemble:
     policy_method: str | None = None
     blocking: bool = False
     ensembles: bool = True
+    corrected: bool = False
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
         return steps_since_start >= min_interval(self.dense, min_execution_horizon)
@@ -114,5 +120,11 @@ def make_strategy(method: str, ensemble_decay: float = ENSEMBLE_DECAY) -> Strate
     spec = get_method(method)
     if spec.execution == "ensemble":
         return TemporalEnsemble(spec.name, dense=spec.dense, decay=ensemble_decay)
-    policy_method = spec.policy_method if spec.uses_prev_chunk else None
-    return Switch(spec.name, spec.uses_prev_chunk, policy_method, blocking=spec.execution == "synchronous")
+    policy_method = spec.policy_method if spec.uses_prev_chunk else None  # a corrected method's: its base's
+    return Switch(
+        spec.name,
+        spec.uses_prev_chunk,
+        policy_method,
+        blocking=spec.execution == "synchronous",
+        corrected=spec.corrected,
+    )

@@ -15,7 +15,7 @@ from flax import serialization
 from rtc.models import FlowMixer, MixerConfig
 
 
-def save_checkpoint(path: Path, model: FlowMixer, meta: dict[str, Any]) -> None:
+def save_checkpoint(path: Path, model: nnx.Module, meta: dict[str, Any]) -> None:
     """The whole model state (parameters and observation statistics) as Flax msgpack (``path``),
     ``meta`` (configs, dims, losses) as JSON beside it."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -24,12 +24,16 @@ def save_checkpoint(path: Path, model: FlowMixer, meta: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerConfig) -> FlowMixer:
-    model = FlowMixer(obs_dim, action_dim, model_cfg, rngs=nnx.Rngs(0))
-    state = nnx.state(model)
+    return load_state(path, FlowMixer(obs_dim, action_dim, model_cfg, rngs=nnx.Rngs(0)))
+
+
+def load_state(path: Path, module: Any) -> Any:
+    """``module`` (an ``nnx.Module`` of the right shapes) with the state saved in ``path``."""
+    state = nnx.state(module)
     restored = serialization.from_bytes(nnx.to_pure_dict(state), path.read_bytes())
     nnx.replace_by_pure_dict(state, restored)
-    nnx.update(model, state)
-    return model
+    nnx.update(module, state)
+    return module
 
 
 def with_params(model: FlowMixer, params: Any) -> FlowMixer:

@@ -50,15 +50,12 @@ class CorrectionTrainConfig:
     batch_size: int = 512
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
-    max_delay: int = 4
     validation_fraction: float = 0.1
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError(f"steps and batch_size must be >= 1, got {self.steps} and {self.batch_size}")
-        if self.max_delay < 0:
-            raise ValueError(f"max_delay must be >= 0, got {self.max_delay}")
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
 
@@ -140,18 +137,21 @@ def train_correction(
     data: Dataset,
     base: np.ndarray,
     horizon: int,
+    max_delay: int,
     cfg: CorrectionTrainConfig,
     obs_stats: tuple[np.ndarray, np.ndarray] | None = None,
     progress: bool = True,
 ) -> CorrectionResult:
     """Fit a head to ``data`` given the base policy's chunks ``base [N, H, A]`` (one per
-    transition, ``base_chunks``); ``obs_stats``: the base policy's observation statistics (the
+    transition, ``base_chunks``), for delays ``0..max_delay`` (the sweep's); ``obs_stats``: the base policy's observation statistics (the
     training rows' own when ``None``). Deterministic under ``cfg.seed``."""
+    if max_delay < 0:
+        raise ValueError(f"max_delay must be >= 0, got {max_delay}")
     if base.shape[:2] != (len(data.obs), horizon):
         raise ValueError(f"base must be [N={len(data.obs)}, H={horizon}, A], got {base.shape}")
     train_rows, val_rows = split_episodes(data, cfg.validation_fraction, cfg.seed)
-    train = _inputs(data, base, delayed_examples(data, train_rows, horizon, cfg.max_delay, cfg.seed))
-    val = _inputs(data, base, delayed_examples(data, val_rows, horizon, cfg.max_delay, cfg.seed + 1))
+    train = _inputs(data, base, delayed_examples(data, train_rows, horizon, max_delay, cfg.seed))
+    val = _inputs(data, base, delayed_examples(data, val_rows, horizon, max_delay, cfg.seed + 1))
     n = len(train[0])
     if n < cfg.batch_size:
         raise ValueError(f"{n} training examples, fewer than batch_size={cfg.batch_size}")
