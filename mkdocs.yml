@@ -42,6 +42,7 @@ nav:
       - Torch, LeRobot and openpi policies: guides/torch.md
       - Diffusion policies: guides/diffusion.md
       - Training-time RTC: guides/training-time.md
+      - "A2C2: a per-step correction": guides/a2c2.md
       - The benchmark and your own task: guides/benchmark.md
       - Kinetix: guides/kinetix.md
       - The wall-clock protocol: guides/wall-clock.md

@@ -131,3 +131,11 @@ def test_the_bench_and_demo_pages_follow_their_files(tmp_path):
         (copy / pages.COMMANDS).unlink()
         with pytest.raises(FileNotFoundError, match="commands"):
             make(copy)
+
+
+def test_the_readmes_results_table_is_generated_from_the_rows():
+    readme = (pages.ROOT / "README.md").read_text()
+    assert pages.readme_text(readme, pages.readme_block()) == readme, "README.md's results table is stale: make results"
+    assert "| rtc |" in pages.readme_block()
+    with pytest.raises(ValueError, match="results:start"):
+        pages.readme_text("# no block", "x")

@@ -124,6 +124,22 @@ def _commands(folder: Path) -> str:
     return "\n".join(f"- `{line}`" for line in path.read_text().splitlines() if line.strip())
 
 
+def _long_horizon_section(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]) -> list[str]:
+    """Every method against RTC at the longest execution horizon, ``s = H - d`` (the cells of
+    ``--long-horizon-methods``), when the rows hold it for RTC and another method."""
+    h = max(r["s"] + r["d"] for r in rows)
+    at_long = [r for r in rows if r["s"] == h - r["d"] and r["beta"] == bench_report.DEFAULT_BETA]
+    methods = list(dict.fromkeys(r["method"] for r in at_long))
+    if "rtc" not in methods or len(methods) < 2:
+        return []
+    return [
+        f"## Every method against RTC at the longest execution horizon (s = H - d, H = {h})",
+        "Each chunk is executed as far as it can be before the next one lands: the long-horizon regime where a "
+        "per-step correction (A2C2) is meant to help most.",
+        bench_report.paired_table(rows, "rtc", [m for m in methods if m != "rtc"], groups, lambda d: h - d),
+    ]
+
+
 def bench_page(results_dir: Path = BENCH_RESULTS) -> str:
     """The fast suite's results page from the committed rows of ``rtc bench`` in ``results_dir``."""
     rows, experts = _level_rows(results_dir, BENCH_PRESET)
@@ -156,15 +172,28 @@ def bench_page(results_dir: Path = BENCH_RESULTS) -> str:
                 bench_report.paired_table(rows, "naive", [m for m in methods if m != "naive"], {"pooled": headline}),
                 "## Every method against RTC",
                 bench_report.paired_table(rows, "rtc", [m for m in methods if m != "rtc"], groups),
+                *_long_horizon_section(head_rows, groups),
                 "## Smoothness",
                 "Mean chunk-boundary jump / mean over rollouts of the max acceleration, averaged over the headline tasks.",
                 bench_report.smoothness_table(rows, headline),
                 "## Per task",
                 bench_report.per_task_table(rows),
+                "## Figures",
+                "Redrawn from the rows by `make results`.",
+                *(f"![{p.stem}]({results_dir.name}/{p.name})" for p in sorted(results_dir.glob("*.png"))),
             ]
         )
         + "\n"
     )
+
+
+def bench_figures(results_dir: Path = BENCH_RESULTS) -> list[Path]:
+    """Every figure the committed fast-suite rows allow, into ``results_dir`` (``rtc.bench.report.figures``)."""
+    from rtc.bench.presets import PRESETS
+
+    rows, experts = _level_rows(results_dir, BENCH_PRESET)
+    headline = tuple(sorted({r["task"] for r in rows} - {t for t, q in experts.items() if q.get("control")}))
+    return bench_report.figures(rows, results_dir, PRESETS[BENCH_PRESET].horizon_sweep_delay, headline)
 
 
 def _timing(name: str, timing_dir: Path) -> dict[str, Any]:
@@ -238,10 +267,12 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
 
 def serving_page(timing_dir: Path = TIMING_RESULTS) -> str:
     """Remote inference and the control loop: dynamic batching (``serve_batching.json``), the
-    transport's cost (``remote_overhead.json``) and a Python loop at 50 Hz (``control_loop_timing.json``)."""
+    transport's cost (``remote_overhead.json``), ``get_action``'s own cost with and without A2C2's
+    head (``runtime_get_action.json``) and a Python loop at 50 Hz (``control_loop_timing.json``)."""
     batching = _timing("serve_batching", timing_dir)
     remote = _timing("remote_overhead", timing_dir)
     loop = _timing("control_loop_timing", timing_dir)
+    getact = _timing("runtime_get_action", timing_dir)
     cells = {(r["setting"], r["clients"]): r for r in batching["rows"]}
     stats = ("requests_per_s", "p50_ms", "p99_ms")
     batch_rows = []
@@ -280,6 +311,28 @@ def serving_page(timing_dir: Path = TIMING_RESULTS) -> str:
                     [
                         [r["path"], r.get("p50_ms", "-"), r.get("p99_ms", "-"), r.get("requests_per_s", "-")]
                         for r in remote["rows"]
+                    ],
+                ),
+                "## `get_action` while inference runs",
+                f"`RealTimeController.get_action` every {getact['settings']['dt'] * 1e3:g} ms with the analytic obstacle policy "
+                f"(H = {getact['settings']['horizon']}) inferring in the background, against the same controller logic with "
+                "no thread (base); the A2C2 rows also run the correction head inside every call, next to the median "
+                "inference of a chunk. " + _measured(getact),
+                _table(
+                    [
+                        "method",
+                        "inferences",
+                        "p50 us",
+                        "p99 us",
+                        "max us",
+                        "base p50 us",
+                        "base p99 us",
+                        "chunk inference ms",
+                    ],
+                    [
+                        [r[k] for k in ("method", "inferences", "p50_us", "p99_us", "max_us", "base_p50_us")]
+                        + [r["base_p99_us"], r["inference_ms"]]
+                        for r in getact["rows"]
                     ],
                 ),
                 "## A Python control loop at 50 Hz",
@@ -362,6 +415,35 @@ def demo_page(results_dir: Path = DEMO_RESULTS) -> str:
     )
 
 
+README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
+README_METHODS = ("naive", "rtc", "rtc_a2c2", "synchronous")  # the headline table's rows, where the rows have them
+
+
+def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
+    """The README's one small results table: pooled solve rates of a few methods on the fast
+    suite's headline tasks, from the committed rows (the full pages are linked)."""
+    rows, experts = _level_rows(results_dir, BENCH_PRESET)
+    control = {t for t, q in experts.items() if q.get("control")}
+    head = [r for r in rows if r["task"] not in control and r["method"] in README_METHODS]
+    head.sort(key=lambda r: README_METHODS.index(r["method"]))
+    tasks = ", ".join(sorted({r["task"] for r in head}))
+    return (
+        f"{README_START}\n"
+        f"Fast suite, pooled over {tasks} (s = max(d, 1); 95% Wilson interval; generated by `make results` from "
+        f"[the committed rows](docs/results/bench.md)):\n\n"
+        f"{bench_report.summary_table(head)}\n"
+        f"{README_END}"
+    )
+
+
+def readme_text(readme: str, block: str) -> str:
+    """``readme`` with its generated block (between ``README_START`` and ``README_END``) replaced."""
+    start, end = readme.find(README_START), readme.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(f"README.md has no {README_START} ... {README_END} block")
+    return readme[:start] + block + readme[end + len(README_END) :]
+
+
 def cli_page() -> str:
     """Every subcommand's ``--help``, at a fixed width."""
     from rtc.cli import build_parser
@@ -432,6 +514,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if a page differs")
     args = parser.parse_args(argv)
     stale = []
+    if not args.check:  # figures are redrawn, not compared (their bytes depend on matplotlib's version)
+        for figure in bench_figures():
+            print(f"wrote {figure.relative_to(ROOT)}")
     for path, make in PAGES.items():
         text = make()
         if args.check:
@@ -441,6 +526,14 @@ def main(argv: list[str] | None = None) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(text)
             print(f"wrote {path.relative_to(ROOT)}")
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    wanted = readme_text(text, readme_block())
+    if args.check and wanted != text:
+        stale.append(readme)
+    elif not args.check and wanted != text:
+        readme.write_text(wanted)
+        print("wrote README.md's results table")
     for path in stale:
         print(f"{path.relative_to(ROOT)} differs from what its files give: run `make results`", file=sys.stderr)
     return 1 if stale else 0

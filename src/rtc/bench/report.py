@@ -33,11 +33,13 @@ COLORS = {
     "te_dense": "tab:olive",
     "synchronous": "tab:gray",
     "linear": "tab:cyan",
-    "ones": "tab:green",
+    "ones": "yellowgreen",
     "inpaint": "magenta",
     "training_time": "black",
     "rtc_identity": "darkred",
     "rtc_first2": "salmon",
+    "a2c2": "tab:green",
+    "rtc_a2c2": "darkgreen",
 }
 
 
@@ -130,6 +132,13 @@ def figures(
 
     written = []
     all_main = main_grid(rows)
+    h = max((r["s"] + r["d"] for r in rows), default=0)
+    longest = [r for r in rows if r["s"] == h - r["d"] and r["beta"] == DEFAULT_BETA]
+    if len({r["method"] for r in longest}) > 1 and len({r["d"] for r in longest}) > 1:
+        p = out_dir / "solve_vs_delay_longest_horizon.png"
+        title = f"Solve rate vs inference delay at the longest execution horizon (s = H - d, H = {h})"
+        _per_task_figure(longest, "d", title, p, headline)
+        written.append(p)
     if headline:
         rows = [r for r in rows if r["task"] in headline]
     main = main_grid(rows)
@@ -229,27 +238,37 @@ def per_task_table(rows: list[dict[str, Any]]) -> str:
 
 
 def paired_gains(
-    rows: list[dict[str, Any]], method: str, reference: str, tasks: Iterable[str]
+    rows: list[dict[str, Any]],
+    method: str,
+    reference: str,
+    tasks: Iterable[str],
+    horizon_of: Callable[[int], int] | None = None,
 ) -> dict[int, claims.Estimate]:
-    """``d -> (method - reference)``, paired over the same rollouts of the Figure-5 cells
-    (s = max(1, d), the default beta) and pooled over ``tasks`` (each weighs the same); a delay
-    is left out unless every task has both cells."""
+    """``d -> (method - reference)``, paired over the same rollouts and pooled over ``tasks``
+    (each weighs the same), at the default beta and ``s = horizon_of(d)`` (default: the
+    Figure-5 cells, ``s = max(1, d)``); a delay is left out unless every task has both cells."""
     out = claims.Outcomes(rows)
     tasks = tuple(tasks)
+    s_of = horizon_of or (lambda d: max(1, d))
     gains = {}
     for d in sorted({r["d"] for r in main_grid(rows)}):
-        pairs = [(out.main(t, method, d), out.main(t, reference, d)) for t in tasks]
+        key = (d, s_of(d), DEFAULT_BETA)
+        pairs = [(out.success.get((t, method, *key)), out.success.get((t, reference, *key))) for t in tasks]
         if tasks and all(a is not None and b is not None and len(a) == len(b) for a, b in pairs):
             gains[d] = claims.paired([a - b for a, b in pairs])
     return gains
 
 
 def paired_table(
-    rows: list[dict[str, Any]], reference: str, methods: Iterable[str], groups: dict[str, tuple[str, ...]]
+    rows: list[dict[str, Any]],
+    reference: str,
+    methods: Iterable[str],
+    groups: dict[str, tuple[str, ...]],
+    horizon_of: Callable[[int], int] | None = None,
 ) -> str:
     """Markdown: ``method - reference`` with its paired 95% interval per delay (columns), one row
-    per group of tasks (``{"pooled": (...), "obstacle": ("obstacle",)}``) and method; a method
-    missing a cell shows an empty one."""
+    per group of tasks (``{"pooled": (...), "obstacle": ("obstacle",)}``) and method that has the
+    cells (``horizon_of`` as in ``paired_gains``)."""
     delays = sorted({r["d"] for r in main_grid(rows)})
     lines = [
         f"| tasks | method - {reference} | " + " | ".join(f"d={d}" for d in delays) + " |",
@@ -257,7 +276,7 @@ def paired_table(
     ]
     for group, tasks in groups.items():
         for m in methods:
-            gains = paired_gains(rows, m, reference, tasks)
+            gains = paired_gains(rows, m, reference, tasks, horizon_of)
             if gains:
                 cells = [str(gains[d]) if d in gains else "" for d in delays]
                 lines.append(f"| {group} | {m} | " + " | ".join(cells) + " |")
