@@ -54,3 +54,5 @@ def test_bad_config_is_refused():
         wallclock.WallClockConfig(methods=("rtc", "fast"))
     with pytest.raises(ValueError, match="dt > 0"):
         wallclock.WallClockConfig(dt=0)
+    with pytest.raises(ValueError, match="A2C2"):
+        wallclock.WallClockConfig(methods=("rtc", "rtc_a2c2"))
