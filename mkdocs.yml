@@ -48,6 +48,7 @@ nav:
       - The wall-clock protocol: guides/wall-clock.md
       - What guidance costs: guides/cost-of-guidance.md
       - The analytic demo: guides/demo.md
+      - Past one machine: guides/scale-out.md
   - Results:
       - The fast suite: results/bench.md
       - Kinetix: results/kinetix.md

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rtc.flags import add_config_flags, config_from_args
+from rtc.workunits import Shard
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +34,8 @@ class BenchCommand:
     preset: str = "cpu"
     tasks: tuple[str, ...] | None = None
     task: tuple[str, ...] = ()
+    shard: str = ""
+    merge: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +94,10 @@ _HELP = {
     "devices": "local devices to split the sweep's rollouts (and PPO's seeds, or one seed's environments) over; 0 = all (on a CPU every core "
     "is a device unless XLA_FLAGS sets a count); results do not depend on it",
     "tasks": "a subset of the preset's tasks (control tasks stay control tasks)",
+    "shard": "I/N (0 <= I < N): sweep only the I-th of N deterministic parts of the cells, into "
+    "results-<preset>.shard-I-of-N.csv (a cluster job array: --shard $SLURM_ARRAY_TASK_ID/$N)",
+    "merge": "combine the shard CSVs in --out into results-<preset>.csv (refuses disagreeing cells, names missing "
+    "ones), then write the summary and figures",
     "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
     "or object with the rtc.tasks.Task attributes)",
     "levels_dir": "folder with the paper's level files (or $RTC_KINETIX_LEVELS)",
@@ -140,7 +147,25 @@ def _bench(args: argparse.Namespace) -> None:
         from rtc.tasks.user import load_task
 
         tasks = [load_task(spec) for spec in cmd.task]
-    run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices)
+    if cmd.merge:
+        if cmd.shard:
+            raise SystemExit("--merge combines the shards' CSVs: give it without --shard")
+        from rtc.bench.pipeline import merge_shards
+
+        merge_shards(cfg, Path(run.out), tasks=tasks)
+        return
+    shard = _shard(cmd.shard)
+    run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices, shard=shard)
+
+
+def _shard(text: str) -> Shard | None:
+    """``--shard I/N`` (empty: the whole run), or a clear exit."""
+    if not text:
+        return None
+    try:
+        return Shard.parse(text)
+    except ValueError as e:
+        raise SystemExit(f"--shard: {e}") from None
 
 
 def _levels_folder(path: str | None) -> Path:

@@ -86,3 +86,42 @@ def test_long_horizon_methods_also_run_at_s_equal_h_minus_d():
     h = cfg.horizon
     assert {("rtc", d, h - d) for d in cfg.delays} | {("rtc", d, max(1, d)) for d in cfg.delays} <= cells
     assert {c for c in cells if c[0] == "naive"} == {("naive", d, max(1, d)) for d in cfg.delays}
+
+
+@pytest.mark.slow
+def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
+    """The smoke sweep (naive and rtc at d = 0, 2) whole, then as 2 shards into another folder
+    (the cached policies copied over), merged: the same rows but the wall time; a shard missing or
+    a disagreeing cell is refused."""
+    import shutil
+
+    from rtc.bench.pipeline import merge_shards, run_bench
+    from rtc.workunits import MergeError, Shard
+
+    cfg = dataclasses.replace(
+        SMOKE,
+        methods=("naive", "rtc"),
+        horizon_sweep_methods=(),
+        schedule_methods=(),
+        betas=(5.0,),
+        control_tasks=(),
+        measure_experts=False,
+    )
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    rows_whole = list(csv.DictReader(run_bench(cfg, whole, progress=False, log=lambda *_: None).open()))
+    shutil.copytree(whole / "checkpoints", parts / "checkpoints")
+    run_bench(cfg, parts, progress=False, log=lambda *_: None, shard=Shard(0, 2))
+    with pytest.raises(MergeError, match="in no file"):
+        merge_shards(cfg, parts, log=lambda *_: None)
+    run_bench(cfg, parts, progress=False, log=lambda *_: None, shard=Shard(1, 2))
+    rows_merged = list(csv.DictReader(merge_shards(cfg, parts, log=lambda *_: None).open()))
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert drop(rows_merged) == drop(rows_whole) and len(rows_whole) == len(cfg.cells("obstacle"))
+    shard_csv = next(parts.glob("results-smoke.shard-0-of-2.csv"))
+    lines = shard_csv.read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[1].split(",")
+    cells[header.index("successes")] = "999"
+    shard_csv.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
+    with pytest.raises(MergeError, match="differs between"):
+        merge_shards(cfg, parts, log=lambda *_: None)

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from rtc.bench.presets import BenchConfig
-from rtc.bench.sweep import run_cells
+from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, read_rows, run_cells
 from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
 from rtc.methods import get_method
@@ -29,6 +29,7 @@ from rtc.tasks.base import expert_solve_rate
 from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train, with_params
 from rtc.training.checkpoints import load_state
 from rtc.training.correction import base_chunks, train_correction
+from rtc.workunits import Shard, merge_rows, select
 
 
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
@@ -174,8 +175,14 @@ def run_bench(
     log: Any = print,
     tasks: list[Task] | None = None,
     devices: int = 1,
+    shard: Shard | None = None,
 ) -> Path:
     """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
+
+    ``shard``: sweep only the cells this shard owns (``rtc.workunits``), into
+    ``results-<preset>.shard-I-of-N.csv``, with no summary (``merge_shards`` writes it once every
+    shard has run); the policies are trained or loaded as in a whole run (deterministic, so every
+    shard that trains one trains the same).
 
     ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` and ``cfg.control_tasks``
     (the Kinetix levels, a user's own task); they form the headline.
@@ -187,7 +194,7 @@ def run_bench(
     if tasks is not None:
         cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
     out_dir.mkdir(parents=True, exist_ok=True)
-    csv_path = out_dir / f"results-{cfg.name}.csv"
+    csv_path = out_dir / (f"results-{cfg.name}.csv" if shard is None else f"results-{cfg.name}.{shard.suffix}.csv")
     (out_dir / f"config-{cfg.name}.json").write_text(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
@@ -199,7 +206,9 @@ def run_bench(
             expert_quality(cfg, task, out_dir, log)
         apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
         _, weak_params = as_velocity_fn(weak)
-        cells = cfg.cells(name)
+        cells = select(cfg.cells(name), shard, Cell.key)
+        if not cells:
+            continue
         correction = None
         if any(get_method(c.method).corrected for c in cells):
             correction = as_correction_fn(correction_for(cfg, task, out_dir, strong, progress, log))
@@ -230,6 +239,36 @@ def run_bench(
         log(
             f"[{name}] swept {len(rows)} new cells ({len(cells) - len(rows)} already in the CSV) in {time.perf_counter() - t0:.1f}s"
         )
+    if shard is None:
+        report.write_all(csv_path, out_dir, cfg, log)
+    else:
+        log(
+            f"wrote {csv_path}: shard {shard.index} of {shard.count}; once every shard has run, `--merge` combines them"
+        )
+    return csv_path
+
+
+def merge_shards(cfg: BenchConfig, out_dir: Path, log: Any = print, tasks: list[Task] | None = None) -> Path:
+    """Combine every shard CSV in ``out_dir`` (and the whole-run CSV, if any) into
+    ``results-<preset>.csv`` in the configuration's cell order, then write the summary and figures.
+    Refuses a cell two files report differently, and names the cells no file has."""
+    from rtc.bench import report
+
+    if tasks is not None:
+        cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
+    csv_path = out_dir / f"results-{cfg.name}.csv"
+    files = sorted(out_dir.glob(f"results-{cfg.name}.shard-*-of-*.csv"))
+    if not files:
+        raise FileNotFoundError(f"no results-{cfg.name}.shard-I-of-N.csv in {out_dir}: run the shards first")
+    parts = {p.name: read_rows(p) for p in [csv_path, *files] if p.exists()}
+    expected = [c.key() for t in (*cfg.tasks, *cfg.control_tasks) for c in cfg.cells(t)]
+    rows = merge_rows(parts, lambda r: tuple(r[c] for c in KEY_FIELDS), expected)
+    tmp = csv_path.with_suffix(".csv.tmp")
+    tmp.unlink(missing_ok=True)
+    for row in rows:
+        append_row(tmp, row)
+    tmp.replace(csv_path)
+    log(f"merged {len(rows)} cells from {len(files)} shard files into {csv_path}")
     report.write_all(csv_path, out_dir, cfg, log)
     return csv_path
 

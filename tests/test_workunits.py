@@ -1,0 +1,38 @@
+"""Work units for a cluster: a deterministic partition, and a merge that refuses what disagrees."""
+
+import pytest
+
+from rtc.bench.presets import CPU
+from rtc.bench.sweep import Cell
+from rtc.workunits import MergeError, Shard, merge_rows, select
+
+
+def test_shards_partition_the_cells_exactly_once_whatever_their_order():
+    cells = [c for t in ("obstacle", "catch", "swingup") for c in CPU.cells(t)]
+    parts = [select(cells, Shard(i, 4), Cell.key) for i in range(4)]
+    assert sorted(c.key() for p in parts for c in p) == sorted(c.key() for c in cells)  # every cell, none twice
+    assert all(len(p) > len(cells) / 8 for p in parts)  # and roughly balanced
+    assert select(list(reversed(cells)), Shard(2, 4), Cell.key) == list(reversed(parts[2]))  # order-free
+    assert select(cells, None, Cell.key) == cells
+
+
+def test_shard_text_is_checked():
+    assert Shard.parse("3/8") == Shard(3, 8) and Shard.parse(" 0 / 1 ").suffix == "shard-0-of-1"
+    for bad in ("8/8", "-1/4", "1", "a/b", "0/0"):
+        with pytest.raises(ValueError, match="I/N"):
+            Shard.parse(bad)
+
+
+def _row(k: str, rate: str, seconds: str = "1.0") -> dict:
+    return {"k": k, "solve_rate": rate, "seconds": seconds}
+
+
+def test_merge_refuses_disagreement_and_names_what_is_missing():
+    key = lambda r: (r["k"],)  # noqa: E731
+    parts = {"a.csv": [_row("x", "0.5"), _row("y", "0.1")], "b.csv": [_row("y", "0.1", seconds="9.0"), _row("z", "1")]}
+    merged = merge_rows(parts, key, [("z",), ("x",), ("y",)])
+    assert [r["k"] for r in merged] == ["z", "x", "y"]  # the expected order; a rerun of y on another machine is fine
+    with pytest.raises(MergeError, match=r"unit y differs between a\.csv and c\.csv in \['solve_rate'\]"):
+        merge_rows({**parts, "c.csv": [_row("y", "0.2")]}, key)
+    with pytest.raises(MergeError, match=r"1 of 4 units are in no file, e\.g\. w"):
+        merge_rows(parts, key, [("x",), ("y",), ("z",), ("w",)])
