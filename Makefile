@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e ".[bench,torch,dev,kinetix,diffusion,docs]"
+	$(PY) -m pip install -q -c constraints.txt -e ".[bench,torch,dev,kinetix,diffusion,docs,ray]"
 	# the real openpi client, for the wire-compatibility test (its numpy<2 pin is stale: no deps)
 	$(PY) -m pip install -q --no-deps openpi-client==0.1.2
 	touch $(STAMP)

@@ -10,6 +10,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 from rtc.flags import add_config_flags, config_from_args
 from rtc.workunits import Shard
@@ -36,6 +37,10 @@ class BenchCommand:
     task: tuple[str, ...] = ()
     shard: str = ""
     merge: bool = False
+    executor: Literal["local", "ray"] = "local"
+    ray_address: str = ""
+    ray_units: int = 8
+    ray_cpus_per_unit: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +101,10 @@ _HELP = {
     "tasks": "a subset of the preset's tasks (control tasks stay control tasks)",
     "shard": "I/N (0 <= I < N): sweep only the I-th of N deterministic parts of the cells, into "
     "results-<preset>.shard-I-of-N.csv (a cluster job array: --shard $SLURM_ARRAY_TASK_ID/$N)",
+    "executor": "local: this process; ray: the sweep as --ray-units shards, each a Ray task (rtc[ray]), merged at the end",
+    "ray_address": "the Ray cluster to join ('auto': the running one); empty: start Ray on this machine",
+    "ray_units": "how many shards (Ray tasks) the sweep is split into",
+    "ray_cpus_per_unit": "CPUs Ray reserves for each unit",
     "merge": "combine the shard CSVs in --out into results-<preset>.csv (refuses disagreeing cells, names missing "
     "ones), then write the summary and figures",
     "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
@@ -147,6 +156,21 @@ def _bench(args: argparse.Namespace) -> None:
         from rtc.tasks.user import load_task
 
         tasks = [load_task(spec) for spec in cmd.task]
+    if cmd.executor == "ray":
+        if cmd.shard or cmd.merge:
+            raise SystemExit("--executor ray shards and merges by itself: give it without --shard or --merge")
+        from rtc.bench.ray_executor import run_on_ray
+
+        run_on_ray(
+            cfg,
+            Path(run.out),
+            cmd.ray_units,
+            cmd.ray_address,
+            cmd.ray_cpus_per_unit,
+            tasks=tasks,
+            progress=run.progress,
+        )
+        return
     if cmd.merge:
         if cmd.shard:
             raise SystemExit("--merge combines the shards' CSVs: give it without --shard")

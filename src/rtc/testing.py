@@ -3,6 +3,7 @@ make an untrained model do something."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, NamedTuple
 
 import jax
@@ -61,3 +62,19 @@ class Reach:
         err = jnp.sum((action - state.goal) ** 2)
         done = state.t >= 7
         return ReachState(state.t + 1, state.goal), jnp.zeros(2), -err, done, done & (err < 0.05)
+
+
+def small_sweep() -> Any:
+    """The smoke preset's sweep cut to naive and rtc at its delays, one task, no extras: a whole
+    ``rtc bench`` run in about a minute, for the tests that run it several ways (shards, Ray)."""
+    from rtc.bench.presets import SMOKE
+
+    return dataclasses.replace(
+        SMOKE,
+        methods=("naive", "rtc"),
+        horizon_sweep_methods=(),
+        schedule_methods=(),
+        betas=(5.0,),
+        control_tasks=(),
+        measure_experts=False,
+    )

@@ -9,6 +9,7 @@ import pytest
 
 from rtc import cli
 from rtc.bench.presets import CPU, PAPER, SMOKE
+from rtc.testing import small_sweep
 
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
@@ -98,15 +99,7 @@ def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
     from rtc.bench.pipeline import merge_shards, run_bench
     from rtc.workunits import MergeError, Shard
 
-    cfg = dataclasses.replace(
-        SMOKE,
-        methods=("naive", "rtc"),
-        horizon_sweep_methods=(),
-        schedule_methods=(),
-        betas=(5.0,),
-        control_tasks=(),
-        measure_experts=False,
-    )
+    cfg = small_sweep()
     whole, parts = tmp_path / "whole", tmp_path / "parts"
     rows_whole = list(csv.DictReader(run_bench(cfg, whole, progress=False, log=lambda *_: None).open()))
     shutil.copytree(whole / "checkpoints", parts / "checkpoints")
