@@ -63,7 +63,7 @@ def test_delayed_examples_stay_inside_their_episode_and_executed_positions():
 
 def test_the_head_learns_what_a_stale_chunk_misses_on_held_out_episodes():
     data, base = _stale_chunks()
-    cfg = CorrectionTrainConfig(head=CorrectionConfig(64, 2), steps=600, batch_size=128, learning_rate=3e-3)
+    cfg = CorrectionTrainConfig(head=CorrectionConfig(64, 2), steps=300, batch_size=128, learning_rate=3e-3)
     result = train_correction(data, base, H, 4, cfg, progress=False)
     assert result.best_epoch > 0 and len(result.val_losses) > 2
     assert min(result.val_losses) < 0.3 * result.base_val_loss, result.val_losses  # most of the staleness corrected
