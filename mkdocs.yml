@@ -65,3 +65,4 @@ nav:
       - Numbers moved out of the code: notes/2026-12-18-numbers-from-the-code.md
       - Two test tiers: notes/2026-12-18-test-tiers.md
       - Measurements moved out of the guides: notes/2026-12-18-guide-measurements.md
+      - Background runs on a shared machine: notes/2026-12-18-background-runs.md
