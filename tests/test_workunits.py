@@ -36,3 +36,25 @@ def test_merge_refuses_disagreement_and_names_what_is_missing():
         merge_rows({**parts, "c.csv": [_row("y", "0.2")]}, key)
     with pytest.raises(MergeError, match=r"1 of 4 units are in no file, e\.g\. w"):
         merge_rows(parts, key, [("x",), ("y",), ("z",), ("w",)])
+
+
+def test_the_cli_hands_the_shard_to_the_sweep_and_refuses_bad_combinations(monkeypatch, tmp_path):
+    from rtc import cli
+    from rtc.kinetix import pipeline
+
+    seen = {}
+    monkeypatch.setattr(pipeline, "run", lambda *a, **kw: seen.update(kw) or tmp_path)
+    monkeypatch.setattr(cli, "_levels_folder", lambda _dir: tmp_path)  # no level is read: run is replaced
+    cli.main(
+        ["kinetix", "run", "--preset", "smoke", "--levels-dir", str(tmp_path), "--shard", "1/3", "--out", str(tmp_path)]
+    )
+    assert seen["shard"] == Shard(1, 3)
+    for argv in (
+        ["bench", "--shard", "3/3"],
+        ["bench", "--shard", "0/2", "--merge"],
+        ["bench", "--executor", "ray", "--merge"],
+    ):
+        with pytest.raises(SystemExit, match=r"shard|merge"):
+            cli.main([*argv, "--out", str(tmp_path)])
+    with pytest.raises(FileNotFoundError, match="run the shards first"):
+        cli.main(["bench", "--preset", "smoke", "--merge", "--out", str(tmp_path)])

@@ -31,12 +31,18 @@ class RunOptions:
 
 
 @dataclasses.dataclass(frozen=True)
+class ShardOptions:
+    """The sweep as work units on a cluster (``rtc.workunits``)."""
+
+    shard: str = ""
+    merge: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
 class BenchCommand:
     preset: str = "cpu"
     tasks: tuple[str, ...] | None = None
     task: tuple[str, ...] = ()
-    shard: str = ""
-    merge: bool = False
     executor: Literal["local", "ray"] = "local"
     ray_address: str = ""
     ray_units: int = 8
@@ -72,7 +78,7 @@ _PRESET_SKIP = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "ben
 _PPO_ONLY = (*_PRESET_SKIP, "bench", "data")  # stages that read only the levels and PPO's config
 KINETIX_STAGES = {
     "run": KinetixStage(
-        "every stage, cached and resumable (a shipped expert replaces PPO)", (RetrainOption, RunOptions)
+        "every stage, cached and resumable (a shipped expert replaces PPO)", (RetrainOption, ShardOptions, RunOptions)
     ),
     "train-expert": KinetixStage("PPO only", (RunOptions,), _PPO_ONLY),
     "ship-expert": KinetixStage(
@@ -144,6 +150,7 @@ def _bench(args: argparse.Namespace) -> None:
     from rtc.bench.presets import PRESETS
 
     cmd, run = config_from_args(BenchCommand(), args), config_from_args(RunOptions(), args)
+    units = config_from_args(ShardOptions(), args)
     preset = _preset(PRESETS, cmd.preset)
     cfg = config_from_args(preset, args)
     if cmd.tasks is not None:  # headline and control tasks in one flag: each goes where the preset puts it
@@ -157,7 +164,7 @@ def _bench(args: argparse.Namespace) -> None:
 
         tasks = [load_task(spec) for spec in cmd.task]
     if cmd.executor == "ray":
-        if cmd.shard or cmd.merge:
+        if units.shard or units.merge:
             raise SystemExit("--executor ray shards and merges by itself: give it without --shard or --merge")
         from rtc.bench.ray_executor import run_on_ray
 
@@ -171,15 +178,19 @@ def _bench(args: argparse.Namespace) -> None:
             progress=run.progress,
         )
         return
-    if cmd.merge:
-        if cmd.shard:
-            raise SystemExit("--merge combines the shards' CSVs: give it without --shard")
+    if _merging(units):
         from rtc.bench.pipeline import merge_shards
 
         merge_shards(cfg, Path(run.out), tasks=tasks)
         return
-    shard = _shard(cmd.shard)
+    shard = _shard(units.shard)
     run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices, shard=shard)
+
+
+def _merging(units: ShardOptions) -> bool:
+    if units.merge and units.shard:
+        raise SystemExit("--merge combines the shards' CSVs: give it without --shard")
+    return units.merge
 
 
 def _shard(text: str) -> Shard | None:
@@ -244,9 +255,21 @@ def _kinetix(args: argparse.Namespace) -> None:
                     raise SystemExit(f"rtc kinetix ship-expert: {exc}") from exc
             else:
                 pipeline.experts_for(level, preset, folder, out, run.progress, devices=run.devices, retrain=True)
+    elif _merging(units := config_from_args(ShardOptions(), args)):
+        from rtc.bench.pipeline import merge_shards
+
+        names = tuple(f"kinetix-{level}" for level in preset.levels)
+        merge_shards(dataclasses.replace(preset.bench, tasks=names, control_tasks=()), out)
     elif (
         pipeline.run(
-            preset, folder, out, preset.levels, run.progress, devices=run.devices, retrain=retrain.retrain_experts
+            preset,
+            folder,
+            out,
+            preset.levels,
+            run.progress,
+            devices=run.devices,
+            retrain=retrain.retrain_experts,
+            shard=_shard(units.shard),
         )
         is None
     ):
@@ -324,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"presets: {', '.join(sorted(PRESETS))}; methods: {', '.join(METHODS)}.",
     )
     add_config_flags(bench, BenchCommand, help_of=_HELP)
+    add_config_flags(bench, ShardOptions, help_of=_HELP)
     add_config_flags(
         bench, type(PRESETS["cpu"]), shown=PRESETS["cpu"], shown_as="cpu preset", skip=("name", "tasks", "command")
     )

@@ -372,10 +372,12 @@ def run(
     log: Any = print,
     devices: int = 1,
     retrain: bool = False,
+    shard: Any = None,
 ) -> Path | None:
     """Every stage for every level; returns the CSV (None when no level reached an expert).
     ``devices`` (0: all local ones) split PPO's seeds (or environments) and the sweep's rollouts; ``retrain``: PPO
-    even where an expert is shipped."""
+    even where an expert is shipped; ``shard`` (``rtc.workunits.Shard``): sweep only its cells (the levels'
+    experts, data and policies are made or loaded as in a whole run)."""
     from rtc.bench.pipeline import run_bench
     from rtc.kinetix.levels import levels_dir as resolve
 
@@ -398,4 +400,4 @@ def run(
         tasks.append(task)
     if not tasks:
         return None
-    return run_bench(preset.bench, out_dir, progress, log, tasks=tasks, devices=devices)
+    return run_bench(preset.bench, out_dir, progress, log, tasks=tasks, devices=devices, shard=shard)
