@@ -54,6 +54,7 @@ nav:
       - Kinetix: results/kinetix.md
       - What guidance costs: results/cost.md
       - Serving and the control loop: results/serving.md
+      - "Cost model: the paper preset": results/cost-model.md
       - The analytic demo: results/demo.md
   - Reference:
       - CLI: reference/cli.md

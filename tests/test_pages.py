@@ -139,3 +139,14 @@ def test_the_readmes_results_table_is_generated_from_the_rows():
     assert "| rtc |" in pages.readme_block()
     with pytest.raises(ValueError, match="results:start"):
         pages.readme_text("# no block", "x")
+
+
+def test_the_cost_model_multiplies_the_papers_units_by_the_measured_costs():
+    from rtc.kinetix.shipped import shipped_meta
+
+    page = pages.cost_model_page()
+    meta = shipped_meta("hard_lunar_lander")
+    rate = meta["env_steps"] / meta["seconds"]  # one seed
+    hours = 8 * 65_000_000 / rate / 3600  # the paper preset's steps for one level
+    assert f"| hard_lunar_lander | {rate:.0f} | {hours:.0f} |" in page
+    assert ": the median, not measured)" in page  # levels with no shipped expert are marked, not invented

@@ -415,6 +415,82 @@ def demo_page(results_dir: Path = DEMO_RESULTS) -> str:
     )
 
 
+MACHINE_CORES = 16  # the cost model's example machine (a common cloud CPU size)
+DEADLINE_HOURS = 24.0  # ... and the wall time it sizes a cluster for
+SWEEP_CORES = 2  # the committed Kinetix sweeps split their rollouts over both cores of their machine (--devices 0)
+
+
+def cost_model_page(results_dir: Path = KINETIX_RESULTS) -> str:
+    """What the Kinetix paper preset costs on CPUs: its units counted from its config, times
+    per-unit costs measured in the committed CPU runs (the shipped experts' PPO time, the sweep
+    rows' seconds per cell), with the scaling assumptions written next to each number."""
+    import statistics
+
+    from rtc.kinetix.levels import LEVELS
+    from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
+    from rtc.kinetix.shipped import shipped_meta
+
+    paper, cpu = KINETIX_PRESETS["paper"], KINETIX_PRESETS["cpu"]
+    ppo_steps = paper.ppo.seeds * paper.ppo.total_steps  # per level, without the early stop
+    ppo_rows, rates = [], {}
+    for level in LEVELS:
+        meta = shipped_meta(level)
+        if meta and meta.get("seconds"):
+            rates[level] = meta["env_steps"] * len(meta["best_solve_rate"]) / meta["seconds"]
+    typical = statistics.median(rates.values())
+    for level in LEVELS:
+        rate = rates.get(level)
+        hours = ppo_steps / (rate or typical) / 3600
+        shown = f"{rate:.0f}" if rate else f"({typical:.0f}: the median, not measured)"
+        ppo_rows.append([level, shown, f"{hours:.0f}"])
+    ppo_total = sum(ppo_steps / rates.get(level, typical) / 3600 for level in LEVELS)
+    cells = [len(paper.bench.cells(f"kinetix-{level}")) for level in LEVELS]
+    per_cell = []
+    for folder in sorted(p for p in results_dir.iterdir() if p.name in LEVELS):
+        rows, _ = _level_rows(folder)
+        per_cell += [SWEEP_CORES * r["seconds"] / r["rollouts"] for r in rows if r.get("seconds")]
+    per_rollout = statistics.median(per_cell)
+    sweep_total = sum(cells) * paper.bench.rollouts * per_rollout / 3600
+    total = ppo_total + sweep_total
+    machines = total / (MACHINE_CORES * DEADLINE_HOURS)
+    return (
+        "\n\n".join(
+            [
+                "# What the Kinetix paper preset costs (a cost model)",
+                GENERATED,
+                "The paper preset's work counted from its config (`rtc kinetix run --preset paper`: "
+                f"{len(LEVELS)} levels, {paper.ppo.seeds} PPO seeds x {paper.ppo.total_steps:,} steps, "
+                f"{paper.bench.transitions:,} transitions, {paper.bench.rollouts} rollouts per cell), times per-unit "
+                "costs measured on this project's 2-core CPU machines and committed: the shipped experts' PPO time "
+                "(`src/rtc/kinetix/experts/<level>.json`) and the Kinetix sweep rows' seconds per cell "
+                "(`docs/results/kinetix-cpu/`). CPU core-hours; a GPU runs the same units far faster (measure one "
+                "with `scripts/kinetix_experts_gpu.py` before renting many).",
+                "## PPO",
+                f"Environment steps per second of one PPO process at the cpu preset ({cpu.ppo.seeds} seed x "
+                f"{cpu.ppo.num_envs} environments, each run beside one other on a 2-core machine), and the paper "
+                f"preset's {ppo_steps:,} steps per level at that rate (an upper bound: the early stop ends most runs "
+                "sooner; a core vectorising 2048 environments steps faster than one with 32, which this does not "
+                "credit).",
+                _table(["level", "env steps / s per process", "core-hours"], ppo_rows),
+                f"Total: {ppo_total:,.0f} core-hours.",
+                "## The sweep",
+                f"{sum(cells):,} cells over the {len(LEVELS)} levels ({cells[0]} per level: every method, d, s and the "
+                f"beta and mask ablations), {paper.bench.rollouts} rollouts each. Measured: a median "
+                f"{per_rollout * 1e3:.1f} core-ms per rollout per cell over {len(per_cell)} committed cpu-preset "
+                f"cells (wall seconds x the {SWEEP_CORES} cores they ran on; the cpu preset's smaller Mixer, 256 "
+                "rollouts, compilation included); scaled linearly in rollouts, at the "
+                f"cpu preset's model: {sweep_total:,.0f} core-hours (the paper's Mixer is larger: more). Data "
+                "collection and the flow policy's training (64k steps of 512 per level) are not measured here.",
+                "## Sizing",
+                f"PPO and the sweep together: {total:,.0f} core-hours, about {machines:,.1f} machines of "
+                f"{MACHINE_CORES} cores for a {DEADLINE_HOURS:.0f}-hour run (work units: "
+                "[past one machine](../guides/scale-out.md)).",
+            ]
+        )
+        + "\n"
+    )
+
+
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 README_METHODS = ("naive", "rtc", "rtc_a2c2", "synchronous")  # the headline table's rows, where the rows have them
 
@@ -501,6 +577,7 @@ def api_page() -> str:
 PAGES: dict[Path, Callable[[], str]] = {
     DOCS / "results" / "bench.md": bench_page,
     DOCS / "results" / "cost.md": cost_page,
+    DOCS / "results" / "cost-model.md": cost_model_page,
     DOCS / "results" / "demo.md": demo_page,
     DOCS / "results" / "serving.md": serving_page,
     DOCS / "results" / "kinetix.md": kinetix_page,
