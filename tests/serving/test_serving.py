@@ -374,3 +374,25 @@ def test_client_times_out_on_a_frozen_server():
         assert time.monotonic() - t0 < 2
     finally:
         rude.stop()
+
+
+def test_a2c2_corrects_a_served_policys_chunks_on_the_robots_side(server):
+    """rtc_a2c2 through rtc serve: the server computes RTC chunks (the method's policy_method), the
+    robot's controller adds the correction to every executed action from the step's observation."""
+    from rtc.runtime import simulate
+
+    policy = RemotePolicy(_url(server), method="rtc", request_timeout_s=FIRST_REPLY_TIMEOUT_S)
+    calls = []
+
+    def corrector(obs, base, index, delay):
+        calls.append((float(obs), base.copy(), index, delay))
+        return base + 1.0
+
+    with pytest.raises(ValueError, match="needs a corrector"):
+        RealTimeController(policy, method="rtc_a2c2")
+    run = simulate(policy, "rtc_a2c2", np.float32(0.0), lambda a: np.float32(a[0]), 20, 3, 5, corrector=corrector)
+    policy.close()
+    assert len(calls) == 20
+    np.testing.assert_allclose(run.actions, np.stack([c[1] for c in calls]) + 1.0)  # every action corrected
+    assert [c[0] for c in calls[1:]] == pytest.approx(run.actions[:-1, 0])  # from the latest observation
+    assert all(index >= delay for _, _, index, delay in calls) and {c[3] for c in calls} == {0, 3}
