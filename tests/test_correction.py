@@ -6,7 +6,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct, features, time_features
+from rtc.correction import (
+    CorrectionConfig,
+    CorrectionHead,
+    as_correction_fn,
+    correct,
+    corrector,
+    features,
+    time_features,
+)
 from rtc.training import Dataset
 from rtc.training.correction import CorrectionTrainConfig, delayed_examples, train_correction
 
@@ -78,3 +86,21 @@ def test_bad_settings_are_named():
         CorrectionConfig(0, 2)
     with pytest.raises(ValueError, match="validation_fraction"):
         CorrectionTrainConfig(validation_fraction=0.0)
+
+
+def test_the_numpy_forward_pass_equals_the_flax_head():
+    """The runtime's corrector runs the head in NumPy (no JAX dispatch per control step)."""
+    from rtc.correction import apply_weights, head_weights
+    from rtc.testing import perturb
+
+    head = CorrectionHead(3, 2, H, CorrectionConfig(16, 2), rngs=nnx.Rngs(0))
+    nnx.update(head, perturb(nnx.state(head, nnx.Param), seed=2, scale=0.5))
+    head.obs_mean.set_value(jnp.array([1.0, -2.0, 0.5]))
+    rng = np.random.default_rng(1)
+    obs, base = rng.normal(size=(32, 3)).astype(np.float32), rng.normal(size=(32, 2)).astype(np.float32)
+    index, delay = rng.integers(0, H, 32), rng.integers(0, 5, 32)
+    want = np.asarray(head(jnp.asarray(obs), jnp.asarray(base), jnp.asarray(index), jnp.asarray(delay)))
+    assert np.abs(want).max() > 0.1
+    np.testing.assert_allclose(apply_weights(head_weights(head), obs, base, index, delay), want, rtol=1e-5, atol=1e-5)
+    step = corrector(head)
+    np.testing.assert_allclose(step(obs[3], base[3], int(index[3]), int(delay[3])), base[3] + want[3], atol=1e-5)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import flax.nnx as nnx
 import jax
@@ -109,19 +109,52 @@ def correct(
     return base + apply(params, obs, base, index, delay)
 
 
+class HeadWeights(NamedTuple):
+    """A trained head's arrays, for a forward pass outside Flax (``apply_weights``)."""
+
+    hidden: tuple[tuple[Any, Any], ...]  # (kernel [in, out], bias [out]) per hidden layer
+    out: tuple[Any, Any]
+    obs_mean: Any
+    obs_std: Any
+    horizon: int
+
+
+def head_weights(head: CorrectionHead, to: Any = np.asarray) -> HeadWeights:
+    """The head's arrays converted by ``to`` (NumPy by default; e.g. a torch tensor maker)."""
+    state = nnx.to_pure_dict(nnx.state(head))
+    layer = lambda v: (to(np.asarray(v["kernel"], np.float32)), to(np.asarray(v["bias"], np.float32)))  # noqa: E731
+    hidden = tuple(layer(v) for _, v in sorted(state["hidden"].items()))
+    stats = (to(np.asarray(state[k], np.float32)) for k in ("obs_mean", "obs_std"))
+    return HeadWeights(hidden, layer(state["out"]), *stats, head.horizon)
+
+
+def gelu(x: Any, *, xp: Any = np) -> Any:
+    """``jax.nn.gelu``'s default (the tanh approximation), in any array library."""
+    return 0.5 * x * (1.0 + xp.tanh(math.sqrt(2.0 / math.pi) * (x + 0.044715 * x**3)))
+
+
+def apply_weights(w: HeadWeights, obs: Any, base: Any, index: Any, delay: Any, *, xp: Any = np) -> Any:
+    """The head's residual from its arrays, equal to ``CorrectionHead.__call__`` (tested)."""
+    x = features((obs - w.obs_mean) / w.obs_std, base, index, delay, w.horizon, xp=xp)
+    for kernel, bias in w.hidden:
+        x = gelu(x @ kernel + bias, xp=xp)
+    kernel, bias = w.out
+    return x @ kernel + bias
+
+
 def corrector(head: CorrectionHead) -> Any:
     """The runtime's per-step correction (``rtc.runtime.execution.Corrector``) of a head:
-    ``(obs, base action [A], position, d) -> executed action [A]``, one jitted call per
-    ``get_action``; the observation is read as a flat ``[O]`` vector (a scalar is ``[1]``). It runs
-    where the control loop runs: robot-side of any server, since it reads every step's
-    observation and must answer within the control period."""
-    apply, params = as_correction_fn(head)
-    step = jax.jit(lambda p, o, a, k, d: correct(apply, p, o, a, k, d))
+    ``(obs, base action [A], position, d) -> executed action [A]`` in NumPy (one small MLP per
+    ``get_action``: a JAX call would cost more in dispatch than the whole forward pass). The
+    observation is read as a flat ``[O]`` vector (a scalar is ``[1]``). It runs where the control
+    loop runs: robot-side of any server, since it reads every step's observation and must answer
+    within the control period."""
+    w = head_weights(head)
 
     def run(obs: Any, base: np.ndarray, index: int, delay: int) -> np.ndarray:
-        out = step(
-            params, jnp.asarray(obs, jnp.float32), jnp.asarray(base, jnp.float32), jnp.int32(index), jnp.int32(delay)
-        )
-        return np.asarray(out, dtype=np.asarray(base).dtype)
+        flat = np.ravel(np.asarray(obs, np.float32))
+        b = np.asarray(base, np.float32)
+        out = b + apply_weights(w, flat, b, np.asarray(index), np.asarray(delay))
+        return out.astype(np.asarray(base).dtype)
 
     return run

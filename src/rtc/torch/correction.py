@@ -1,40 +1,27 @@
 """A2C2's correction head in torch: a trained ``rtc.correction.CorrectionHead`` for a torch
 control stack, equal to the JAX head to float precision (tested). Inference only: the head is
-trained in JAX (``rtc.training.correction``), then read here."""
+trained in JAX (``rtc.training.correction``), then read here; the forward pass is
+``rtc.correction.apply_weights``, the same one the NumPy runtime corrector runs."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import flax.nnx as nnx
 import numpy as np
 import torch
 
-from rtc.correction import CorrectionHead, features
+from rtc.correction import CorrectionHead, apply_weights, head_weights
 
 
 class TorchCorrection:
     """``head(obs [..., O], base [..., A], index [...], delay [...]) -> residual [..., A]`` in torch."""
 
     def __init__(self, head: CorrectionHead, device: str | torch.device = "cpu") -> None:
-        state = nnx.to_pure_dict(nnx.state(head))
-
-        def tensor(x: Any) -> torch.Tensor:
-            return torch.tensor(np.array(x, np.float32), device=device)  # a copy: JAX arrays are read-only
-
-        self.horizon = head.horizon
-        self.hidden = [(tensor(v["kernel"]), tensor(v["bias"])) for _, v in sorted(state["hidden"].items())]
-        self.out = (tensor(state["out"]["kernel"]), tensor(state["out"]["bias"]))
-        self.obs_mean, self.obs_std = tensor(state["obs_mean"]), tensor(state["obs_std"])
+        self.weights = head_weights(head, lambda a: torch.tensor(a, device=device))  # copies: JAX arrays are read-only
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor, base: torch.Tensor, index: torch.Tensor, delay: torch.Tensor) -> torch.Tensor:
-        norm = (obs - self.obs_mean) / self.obs_std
-        x = features(norm, base, index, delay, self.horizon, xp=torch)
-        for kernel, bias in self.hidden:
-            x = torch.nn.functional.gelu(x @ kernel + bias, approximate="tanh")  # jax.nn.gelu's default
-        kernel, bias = self.out
-        return x @ kernel + bias
+        return apply_weights(self.weights, obs, base, index, delay, xp=torch)
 
     def corrector(self) -> Any:
         """The runtime's per-step correction (``rtc.runtime.execution.Corrector``), NumPy in and out."""
