@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from rtc.bench.engine import make_rollout_fn, shift_chunk
-from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, corrector
+from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct
 from rtc.jax import sample_chunk
 from rtc.methods import METHODS, get_method
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.runtime import simulate
 from rtc.tasks import Obstacle
-from rtc.testing import perturb
+from rtc.testing import chunk_atol, perturb
 from rtc.timeline import first_start, inference_interval
 
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
@@ -93,10 +93,16 @@ def test_engine_matches_runtime_simulated_clock(policy, head, method, d, s):
 
     every = int(inference_interval(get_method(method).dense, d, s))
     rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
-    fix = corrector(head) if corrected else None
+    # the head through XLA as in the engine (the NumPy corrector equals it to float precision:
+    # tests/test_correction.py), so that the closed loop compares the protocol, not two float paths
+    jitted = jax.jit(lambda o, a, k, dd: correct(head_apply, head_params, jnp.ravel(o), a, k, dd))
+    fix = (lambda o, a, k, dd: np.asarray(jitted(jnp.asarray(o), a, k, dd))) if corrected else None
     run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s, corrector=fix)
-    # same executed actions up to float32 rounding (one is compiled batched, the other per call)
-    np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=1e-4)
+    # same executed actions up to float32 rounding (one is compiled batched, the other per call); a
+    # corrected method feeds every action's rounding back through the head and the world at every
+    # step, so its tolerance grows with the steps and the actions' size (rtc.testing.chunk_atol)
+    atol = chunk_atol(engine_actions, len(engine_actions), per_step=1e-5) if corrected else 1e-4
+    np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=atol)
     assert len(engine_actions) >= 10
 
 
