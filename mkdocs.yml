@@ -67,3 +67,4 @@ nav:
       - Two test tiers: notes/2026-12-18-test-tiers.md
       - Measurements moved out of the guides: notes/2026-12-18-guide-measurements.md
       - Background runs on a shared machine: notes/2026-12-18-background-runs.md
+      - "A2C2: first comparison": notes/2026-12-18-a2c2-first-comparison.md

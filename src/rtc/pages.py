@@ -129,7 +129,11 @@ def _long_horizon_section(rows: list[dict[str, Any]], groups: dict[str, tuple[st
     ``--long-horizon-methods``), when the rows hold it for RTC and another method."""
     h = max(r["s"] + r["d"] for r in rows)
     at_long = [r for r in rows if r["s"] == h - r["d"] and r["beta"] == bench_report.DEFAULT_BETA]
-    methods = list(dict.fromkeys(r["method"] for r in at_long))
+    delays: dict[str, set[int]] = {}
+    for r in at_long:
+        delays.setdefault(r["method"], set()).add(r["d"])
+    # a method run at s = max(d, 1) only meets s = H - d at one d: that is not a long-horizon row
+    methods = [m for m, ds in delays.items() if len(ds) > 1]
     if "rtc" not in methods or len(methods) < 2:
         return []
     return [
@@ -492,7 +496,7 @@ def cost_model_page(results_dir: Path = KINETIX_RESULTS) -> str:
 
 
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
-README_METHODS = ("naive", "rtc", "rtc_a2c2", "synchronous")  # the headline table's rows, where the rows have them
+README_METHODS = ("naive", "rtc", "training_time", "synchronous")  # the headline table's rows, where the rows have them
 
 
 def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
