@@ -203,7 +203,8 @@ def bench_figures(results_dir: Path = BENCH_RESULTS) -> list[Path]:
 def _timing(name: str, timing_dir: Path) -> dict[str, Any]:
     path = timing_dir / f"{name}.json"
     if not path.exists():
-        raise FileNotFoundError(f"{path} is missing: run `python benchmarks/{name}.py --json {path.relative_to(ROOT)}`")
+        target = (TIMING_RESULTS / f"{name}.json").relative_to(ROOT)
+        raise FileNotFoundError(f"{path} is missing: run `python benchmarks/{name}.py --json {target}`")
     return json.loads(path.read_text())
 
 
