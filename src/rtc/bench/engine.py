@@ -240,9 +240,10 @@ def make_rollout_fn(
             at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
             action, newest_live = executed_action(at_t, live, sched.starts, ensemble, ensemble_decay, xp=jnp)
             if spec.corrected:  # A2C2: the latest observation adjusts the base action
-                index, first = t - sched.starts[newest_live], sched.starts[newest_live] == 0
+                position, first = t - sched.starts[newest_live], sched.starts[newest_live] == 0
                 full = lambda x: jnp.full((n,), x, jnp.int32)  # noqa: E731
-                action = correct(correction, head_params, world.obs, action, full(index), full(jnp.where(first, 0, d)))
+                delay = full(jnp.where(first, 0, d))  # the episode's first chunk had no delay
+                action = correct(correction, head_params, world.obs, action, full(position), delay)
             any_live = jnp.any(live)
             action = jnp.where(any_live, action, world.last)
             shown = jnp.where(any_live, newest_live, sched.shown)
