@@ -144,11 +144,16 @@ def _long_horizon_section(rows: list[dict[str, Any]], groups: dict[str, tuple[st
     ]
 
 
+def _roles(rows: list[dict[str, Any]], experts: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(headline, control)`` task names of a fast-suite folder: its experts JSON marks the control ones."""
+    control = tuple(sorted(t for t, q in experts.items() if q.get("control")))
+    return tuple(sorted({r["task"] for r in rows} - set(control))), control
+
+
 def bench_page(results_dir: Path = BENCH_RESULTS) -> str:
     """The fast suite's results page from the committed rows of ``rtc bench`` in ``results_dir``."""
     rows, experts = _level_rows(results_dir, BENCH_PRESET)
-    control = tuple(sorted(t for t, q in experts.items() if q.get("control")))
-    headline = tuple(sorted({r["task"] for r in rows} - set(control)))
+    headline, control = _roles(rows, experts)
     head_rows = [r for r in rows if r["task"] in headline]
     methods = list(dict.fromkeys(r["method"] for r in bench_report.main_grid(head_rows)))
     groups = {"pooled": headline, **{t: (t,) for t in headline}}
@@ -196,7 +201,7 @@ def bench_figures(results_dir: Path = BENCH_RESULTS) -> list[Path]:
     from rtc.bench.presets import PRESETS
 
     rows, experts = _level_rows(results_dir, BENCH_PRESET)
-    headline = tuple(sorted({r["task"] for r in rows} - {t for t, q in experts.items() if q.get("control")}))
+    headline, _ = _roles(rows, experts)
     return bench_report.figures(rows, results_dir, PRESETS[BENCH_PRESET].horizon_sweep_delay, headline)
 
 
@@ -228,7 +233,7 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
     latency = _timing("sampler_latency", timing_dir)
     frontier = _timing("guidance_frontier", timing_dir)
     rows, experts = _level_rows(bench_dir, BENCH_PRESET)
-    headline = tuple(sorted({r["task"] for r in rows} - {t for t, q in experts.items() if q.get("control")}))
+    headline, _ = _roles(rows, experts)
     ratios = {(r["method"], r["shape"], r["batch"]): r.get("x_flow", r.get("ms")) for r in frontier["rows"]}
     columns = list(dict.fromkeys((r["shape"], r["batch"]) for r in frontier["rows"]))
     methods = list(dict.fromkeys(r["method"] for r in frontier["rows"] if r["method"] != "flow"))
@@ -504,8 +509,8 @@ def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
     """The README's one small results table: pooled solve rates of a few methods on the fast
     suite's headline tasks, from the committed rows (the full pages are linked)."""
     rows, experts = _level_rows(results_dir, BENCH_PRESET)
-    control = {t for t, q in experts.items() if q.get("control")}
-    head = [r for r in rows if r["task"] not in control and r["method"] in README_METHODS]
+    headline, _ = _roles(rows, experts)
+    head = [r for r in rows if r["task"] in headline and r["method"] in README_METHODS]
     head.sort(key=lambda r: README_METHODS.index(r["method"]))
     tasks = ", ".join(sorted({r["task"] for r in head}))
     return (
