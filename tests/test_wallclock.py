@@ -54,5 +54,30 @@ def test_bad_config_is_refused():
         wallclock.WallClockConfig(methods=("rtc", "fast"))
     with pytest.raises(ValueError, match="dt > 0"):
         wallclock.WallClockConfig(dt=0)
-    with pytest.raises(ValueError, match="A2C2"):
-        wallclock.WallClockConfig(methods=("rtc", "rtc_a2c2"))
+    models = wallclock.Models(task=None, bench_cfg=None, policy=None, obs0=None)
+    assert models.corrector_for("rtc") is None
+    with pytest.raises(ValueError, match="needs the correction head"):
+        models.corrector_for("rtc_a2c2")
+
+
+@pytest.mark.slow
+def test_a2c2_corrects_every_executed_action_on_the_wall_clock(tmp_path, monkeypatch):
+    """The head is trained (rtc bench's cache) and runs in the controller at every tick; the
+    simulated clock then sweeps the same corrected method for the agreement check."""
+    cfg = wallclock.WallClockConfig(
+        task="obstacle", methods=("a2c2",), latencies_ms=(20.0,), dt=0.01, episodes=1, preset="smoke"
+    )
+    models = wallclock.load_models(cfg, tmp_path, log=lambda *_: None)
+    assert models.correction is not None and models.training_time is None
+    calls = []
+    head = models.corrector_for("a2c2")
+
+    def counted(obs, base, index, delay):
+        calls.append(index)
+        return head(obs, base, index, delay)
+
+    monkeypatch.setattr(models, "corrector_for", lambda method: counted)
+    (e,) = wallclock.run(cfg, tmp_path, log=lambda *_: None, models=models)
+    assert len(calls) == e.steps - e.pauses > 0  # one correction per executed action
+    (row,) = wallclock.agreement(cfg, [e], tmp_path, models)
+    assert 0.0 <= row["sim"] <= 1.0

@@ -4,7 +4,7 @@ Stages and their caches (under ``out/``):
 1. experts: the shipped expert of the level (``rtc.kinetix.shipped``) when there is one for the
    preset's PPO config (``retrain`` skips it), else ``kinetix-experts/<level>-<hash>/experts.msgpack`` (the survivors' best actor params,
    stacked) and ``experts.json`` (solve rate per seed, the training curve, config, versions); while
-   PPO runs, ``ppo-checkpoint.msgpack`` there (every 25 updates), from which a killed run resumes,
+   PPO runs, ``ppo-checkpoint.msgpack`` there (every 5 updates), from which a killed run resumes,
    renamed ``ppo-final.msgpack`` when the run ends (its last parameters, for ``survey --outcomes``);
 2. data + flow policy: the benchmark's own cache (``checkpoints/kinetix-<level>-<hash>/``), whose
    hash includes the experts' hash;
@@ -152,7 +152,7 @@ def _hash(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
-CHECKPOINT = "ppo-checkpoint.msgpack"  # an unfinished run's state, every 25 updates
+CHECKPOINT = "ppo-checkpoint.msgpack"  # an unfinished run's state, every 5 updates (a few minutes of a CPU core)
 FINAL = "ppo-final.msgpack"  # the same at the end of a run: its last (not best) parameters
 SNAPSHOTS = "snapshots.msgpack"  # every seed's acting parameters every 25 updates, with solve rates
 

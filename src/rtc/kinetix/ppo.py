@@ -503,7 +503,7 @@ def train_experts(
     cfg: PPOConfig,
     progress: bool = True,
     checkpoint: Path | None = None,
-    checkpoint_every: int = 25,
+    checkpoint_every: int = 5,
     until: int | None = None,
     mesh: Mesh | None = None,
     snapshot_every: int = 25,

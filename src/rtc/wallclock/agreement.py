@@ -28,10 +28,13 @@ def agreement(
     the robot holds its last action, so the two are different experiments."""
     from rtc.bench.engine import make_rollout_fn
     from rtc.bench.stats import wilson_interval
+    from rtc.correction import as_correction_fn
+    from rtc.methods import GUIDANCE_LIMIT, get_method
     from rtc.models import as_velocity_fn
 
     models = models if models is not None else load_models(cfg, out_dir, lambda *_: None)
     task, h = models.task, models.horizon
+    head_apply, head_params = as_correction_fn(models.correction) if models.correction is not None else (None, None)
     rows, fns = [], {}
     for r in summary(episodes):
         if r["method"] == "synchronous":
@@ -44,10 +47,15 @@ def agreement(
             continue
         s = min(max(d, cfg.min_execution_horizon, 1), h - d)
         apply, params = as_velocity_fn(models.model_for(r["method"]))
+        corrected = get_method(r["method"]).corrected
         if r["method"] not in fns:
-            fns[r["method"]] = make_rollout_fn(task, apply, r["method"], h, task.action_dim, SIM_ROLLOUTS)
+            fns[r["method"]] = make_rollout_fn(
+                task, apply, r["method"], h, task.action_dim, SIM_ROLLOUTS, correction=head_apply if corrected else None
+            )
         key = jax.random.key(cfg.seed + 1)
-        success = np.asarray(fns[r["method"]](params, params, key, d, s, 5.0, models.bench_cfg.num_flow_steps).success)
+        n_steps = models.bench_cfg.num_flow_steps
+        stats = fns[r["method"]](params, params, key, d, s, GUIDANCE_LIMIT, n_steps, head_params if corrected else None)
+        success = np.asarray(stats.success)
         k, n = int(np.sum(success)), len(success)
         lo, hi = wilson_interval(k, n)
         overlap = wall_ci[0] <= hi and lo <= wall_ci[1]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from rtc.methods import METHODS, get_method
+from rtc.methods import METHODS
 
 # acceleration (2nd difference of commanded actions) beyond which a real arm would protective-stop
 ACC_LIMITS = {"obstacle": 1.5, "catch": 1.5, "swingup": 1.5}
@@ -27,11 +27,6 @@ class WallClockConfig:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise ValueError(f"methods must be among {METHODS}, got {unknown}")
-        corrected = [m for m in self.methods if get_method(m).corrected]
-        if corrected:  # the head would have to be trained for the wall-clock policy first
-            raise ValueError(
-                f"methods {corrected} (A2C2) do not run in rtc wallclock yet: use rtc bench or the runtime"
-            )
         if self.dt <= 0 or self.episodes < 1 or any(x < 0 for x in self.latencies_ms):
             raise ValueError(
                 f"need dt > 0, episodes >= 1 and latencies >= 0 ms; got dt={self.dt}, "

@@ -17,14 +17,16 @@ from rtc.wallclock.config import WallClockConfig
 @dataclasses.dataclass
 class Models:
     """What a run needs: the task, the bench configuration its policy was trained with, the
-    policy, and the training-time twin when a method needs it. ``compiled`` keeps one compiled
-    in-process ``VelocityPolicy`` per method, reused across latencies."""
+    policy, the training-time twin when a method needs it, and A2C2's correction head when a
+    corrected method runs. ``compiled`` keeps one compiled in-process ``VelocityPolicy`` per
+    method, reused across latencies."""
 
     task: Any
     bench_cfg: Any  # rtc.bench.presets.BenchConfig
     policy: Any  # the flow model (rtc.models.FlowMixer)
     obs0: np.ndarray  # a first observation: the server's observation spec, the compile warm-up
     training_time: Any = None
+    correction: Any = None  # rtc.correction.CorrectionHead, trained for ``policy`` (rtc bench's cache)
     compiled: dict[str, VelocityPolicy] = dataclasses.field(default_factory=dict, repr=False)
 
     @property
@@ -37,6 +39,18 @@ class Models:
         if self.training_time is None:
             raise ValueError(f"method {method!r} needs the training-time model: load_models with it in cfg.methods")
         return self.training_time
+
+    def corrector_for(self, method: str) -> Any:
+        """The per-step correction a corrected method adds in ``get_action`` (None for the others).
+        It runs in the controller, robot-side, with ``remote`` too: it needs the observation of
+        every step, which the server never sees between chunks."""
+        from rtc.correction import corrector
+
+        if not get_method(method).corrected:
+            return None
+        if self.correction is None:
+            raise ValueError(f"method {method!r} needs the correction head: load_models with it in cfg.methods")
+        return corrector(self.correction)
 
 
 def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any, Any]:
@@ -60,8 +74,8 @@ def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any,
 
 def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models:
     """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
-    training-time twin only when a method in ``cfg.methods`` needs it."""
-    from rtc.bench.pipeline import policy_for
+    training-time twin and the correction head only when a method in ``cfg.methods`` needs them."""
+    from rtc.bench.pipeline import correction_for, policy_for
 
     task, bench_cfg = _task_and_bench(cfg, out_dir, log)
     policy = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
@@ -69,8 +83,11 @@ def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models
     if any(get_method(m).needs_training_time for m in cfg.methods):
         tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
         training_time = policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=tt)[0]
+    correction = None
+    if any(get_method(m).corrected for m in cfg.methods):
+        correction = correction_for(bench_cfg, task, out_dir, policy, progress=True, log=log)
     obs0 = np.asarray(task.reset(jax.random.key(0))[1])
-    return Models(task, bench_cfg, policy, obs0, training_time)
+    return Models(task, bench_cfg, policy, obs0, training_time, correction)
 
 
 def local_policy(models: Models, method: str, latency_ms: float) -> LatencyInjected:
