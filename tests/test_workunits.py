@@ -58,3 +58,24 @@ def test_the_cli_hands_the_shard_to_the_sweep_and_refuses_bad_combinations(monke
             cli.main([*argv, "--out", str(tmp_path)])
     with pytest.raises(FileNotFoundError, match="run the shards first"):
         cli.main(["bench", "--preset", "smoke", "--merge", "--out", str(tmp_path)])
+
+
+def test_ppo_units_are_levels_and_train_expert_runs_only_its_shard(monkeypatch, tmp_path):
+    from rtc import cli
+    from rtc.kinetix import LEVELS, pipeline
+
+    levels = pipeline.PRESETS["cpu"].levels  # what train-expert trains without --levels
+    parts = [pipeline.expert_units(levels, Shard(i, 3)) for i in range(3)]
+    assert sorted(level for p in parts for level in p) == sorted(levels)  # every level once, none twice
+    assert pipeline.expert_units(LEVELS, None) == LEVELS
+    trained = []
+    monkeypatch.setattr(pipeline, "experts_for", lambda level, *a, **kw: trained.append(level))
+    monkeypatch.setattr(cli, "_levels_folder", lambda _dir: tmp_path)
+    for i in range(3):
+        argv = ["kinetix", "train-expert", "--levels-dir", str(tmp_path), "--shard", f"{i}/3", "--out", str(tmp_path)]
+        before = len(trained)
+        cli.main(argv)
+        assert tuple(trained[before:]) == parts[i]
+    assert sorted(trained) == sorted(levels)  # the three shards trained every level exactly once
+    with pytest.raises(SystemExit, match="shard"):
+        cli.main(["kinetix", "train-expert", "--levels-dir", str(tmp_path), "--shard", "3/3"])

@@ -39,6 +39,19 @@ class ShardOptions:
 
 
 @dataclasses.dataclass(frozen=True)
+class ExpertShard:
+    """PPO's work units on a cluster: one per level (``expert_units``); each writes its own cache folder."""
+
+    shard: str = ""
+
+
+_EXPERT_SHARD_HELP = {
+    "shard": "I/N (0 <= I < N): train only the levels of the I-th of N deterministic parts (one unit per level, "
+    "its own folder in --out, so nothing to merge): --shard $SLURM_ARRAY_TASK_ID/$N"
+}
+
+
+@dataclasses.dataclass(frozen=True)
 class BenchCommand:
     preset: str = "cpu"
     tasks: tuple[str, ...] | None = None
@@ -80,7 +93,7 @@ KINETIX_STAGES = {
     "run": KinetixStage(
         "every stage, cached and resumable (a shipped expert replaces PPO)", (RetrainOption, ShardOptions, RunOptions)
     ),
-    "train-expert": KinetixStage("PPO only", (RunOptions,), _PPO_ONLY),
+    "train-expert": KinetixStage("PPO only", (ExpertShard, RunOptions), _PPO_ONLY),
     "ship-expert": KinetixStage(
         "copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
         (OutDir,),
@@ -247,7 +260,12 @@ def _kinetix(args: argparse.Namespace) -> None:
         return
     folder = _levels_folder(cmd.levels_dir)
     if args.stage in ("train-expert", "ship-expert"):
-        for level in preset.levels:
+        levels = preset.levels
+        if args.stage == "train-expert":
+            levels = pipeline.expert_units(levels, _shard(config_from_args(ExpertShard(), args).shard))
+            if not levels:
+                print("this shard owns none of the levels: nothing to train")
+        for level in levels:
             if args.stage == "ship-expert":
                 try:
                     pipeline.ship(level, preset, folder, out)
@@ -367,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_config_flags(p, KinetixCommand, help_of=_HELP)
         add_config_flags(p, KinetixPreset, shown=KINETIX_PRESETS["cpu"], shown_as="cpu preset", skip=stage.skip)
         for options in stage.options:
-            add_config_flags(p, options, help_of=_HELP)
+            add_config_flags(p, options, help_of=_EXPERT_SHARD_HELP if options is ExpertShard else _HELP)
         p.set_defaults(func=_kinetix)
 
     serve = sub.add_parser("serve", help="serve a policy over WebSocket (openpi-wire-compatible, with RTC fields)")

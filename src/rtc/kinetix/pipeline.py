@@ -45,6 +45,7 @@ from rtc.kinetix.ppo import (
 from rtc.kinetix.protocol import DataProtocol, demonstrators
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
+from rtc.workunits import Shard, select
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,6 +254,14 @@ def experts_for(
     else:
         params = None
     return params, with_protocol(fingerprint, preset.data), meta
+
+
+def expert_units(levels: tuple[str, ...], shard: Shard | None) -> tuple[str, ...]:
+    """The levels whose PPO run ``shard`` owns (all for ``None``): PPO's work unit is a level with
+    all its seeds, vmapped in one process as the official code does (a seed block of its own
+    would need per-seed update keys, which would change every run's numbers); its result is the
+    level's cache folder, keyed by the level and the PPO config, so shards need no merge."""
+    return tuple(select(levels, shard, lambda level: ("ppo", level)))
 
 
 def with_protocol(fingerprint: str, data: DataProtocol) -> str:

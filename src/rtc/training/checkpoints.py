@@ -4,6 +4,7 @@ statistics) plus a JSON sidecar."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +18,18 @@ from rtc.models import FlowMixer, MixerConfig
 
 def save_checkpoint(path: Path, model: nnx.Module, meta: dict[str, Any]) -> None:
     """The whole model state (parameters and observation statistics) as Flax msgpack (``path``),
-    ``meta`` (configs, dims, losses) as JSON beside it."""
+    ``meta`` (configs, dims, losses) as JSON beside it. Each file is written whole or not at all
+    (a temporary name per process, then a rename): shards on a shared filesystem that train the
+    same deterministic policy at once never read a half-written one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+    _write_atomically(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True).encode())
+    _write_atomically(path, serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
 
 
 def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerConfig) -> FlowMixer:
