@@ -79,3 +79,22 @@ def test_ppo_units_are_levels_and_train_expert_runs_only_its_shard(monkeypatch, 
     assert sorted(trained) == sorted(levels)  # the three shards trained every level exactly once
     with pytest.raises(SystemExit, match="shard"):
         cli.main(["kinetix", "train-expert", "--levels-dir", str(tmp_path), "--shard", "3/3"])
+
+
+def test_the_policy_stage_is_one_unit_per_task_with_every_model_its_cells_need(monkeypatch, tmp_path):
+    from rtc import cli
+    from rtc.bench import pipeline
+    from rtc.bench.presets import SMOKE
+
+    made = {}
+    monkeypatch.setattr(pipeline, "policies_for", lambda cfg, task, out, methods, *a: made.update({task.name: methods}))
+    owned = [pipeline.train_policies(SMOKE, tmp_path, False, lambda *_: None, shard=Shard(i, 2)) for i in range(2)]
+    assert sorted(owned[0] + owned[1]) == sorted((*SMOKE.tasks, *SMOKE.control_tasks))  # each task once
+    assert made["obstacle"] == {c.method for c in SMOKE.cells("obstacle")}  # training-time and A2C2 included
+    assert {"training_time", "rtc_a2c2"} <= made["obstacle"]
+    seen = {}
+    monkeypatch.setattr(pipeline, "train_policies", lambda cfg, out, **kw: seen.update(kw))
+    cli.main(["bench", "--preset", "smoke", "--policies-only", "--shard", "1/2", "--out", str(tmp_path)])
+    assert seen["shard"] == Shard(1, 2)
+    with pytest.raises(SystemExit, match="policies-only"):
+        cli.main(["bench", "--preset", "smoke", "--policies-only", "--merge", "--out", str(tmp_path)])

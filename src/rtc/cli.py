@@ -36,6 +36,7 @@ class ShardOptions:
 
     shard: str = ""
     merge: bool = False
+    policies_only: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +125,8 @@ _HELP = {
     "ray_address": "the Ray cluster to join ('auto': the running one); empty: start Ray on this machine",
     "ray_units": "how many shards (Ray tasks) the sweep is split into",
     "ray_cpus_per_unit": "CPUs Ray reserves for each unit",
+    "policies_only": "train (or load) only the models of the tasks this --shard owns (one unit per task), no sweep: "
+    "run it as a first job array so that the sweep's shards only load them",
     "merge": "combine the shard CSVs in --out into results-<preset>.csv (refuses disagreeing cells, names missing "
     "ones), then write the summary and figures",
     "task": "your own tasks instead of the suite: package.module:Name or path/to/file.py:Name (a class, factory "
@@ -177,8 +180,10 @@ def _bench(args: argparse.Namespace) -> None:
 
         tasks = [load_task(spec) for spec in cmd.task]
     if cmd.executor == "ray":
-        if units.shard or units.merge:
-            raise SystemExit("--executor ray shards and merges by itself: give it without --shard or --merge")
+        if units.shard or units.merge or units.policies_only:
+            raise SystemExit(
+                "--executor ray shards and merges by itself: give it without --shard, --merge or --policies-only"
+            )
         from rtc.bench.ray_executor import run_on_ray
 
         run_on_ray(
@@ -197,12 +202,19 @@ def _bench(args: argparse.Namespace) -> None:
         merge_shards(cfg, Path(run.out), tasks=tasks)
         return
     shard = _shard(units.shard)
+    if units.policies_only:
+        from rtc.bench.pipeline import train_policies
+
+        train_policies(cfg, Path(run.out), progress=run.progress, tasks=tasks, shard=shard)
+        return
     run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices, shard=shard)
 
 
 def _merging(units: ShardOptions) -> bool:
     if units.merge and units.shard:
         raise SystemExit("--merge combines the shards' CSVs: give it without --shard")
+    if units.merge and units.policies_only:
+        raise SystemExit("--merge combines the shards' CSVs: give it without --policies-only")
     return units.merge
 
 
@@ -288,6 +300,7 @@ def _kinetix(args: argparse.Namespace) -> None:
             devices=run.devices,
             retrain=retrain.retrain_experts,
             shard=_shard(units.shard),
+            policies_only=units.policies_only,
         )
         is None
     ):

@@ -18,6 +18,7 @@ import flax.nnx as nnx
 import jax
 import numpy as np
 
+from rtc.bench.budget import HELD_OUT_KEY, choose_steps
 from rtc.bench.presets import BenchConfig
 from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, read_rows, run_cells
 from rtc.correction import CorrectionHead, as_correction_fn
@@ -107,6 +108,56 @@ def policy_for(
     return result.model, weak
 
 
+def budgeted(cfg: BenchConfig, task: Task, out_dir: Path, progress: bool, log: Any = print) -> BenchConfig:
+    """``cfg`` with the training steps ``cfg.budget`` chooses for ``task`` (``rtc.bench.budget``);
+    ``cfg`` itself when the budget is fixed. The choice is cached in ``budget-<preset>.json``
+    under the base policy's fingerprint, and every policy tried stays in the checkpoint cache."""
+    from rtc.bench.engine import make_rollout_fn
+
+    if not cfg.budget.max_steps:
+        return cfg
+    path = out_dir / f"budget-{cfg.name}.json"
+    known = json.loads(path.read_text()) if path.exists() else {}
+    fingerprint = _fingerprint(cfg, task, cfg.train)
+    entry = known.get(task.name, {})
+    if entry.get("fingerprint") == fingerprint and entry.get("budget") == dataclasses.asdict(cfg.budget):
+        return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=entry["steps"]))
+    key = jax.random.key(cfg.seed + HELD_OUT_KEY)
+    expert = expert_solve_rate(task, key, cfg.budget.rollouts, 1)
+    rollout = None
+
+    def ratio_at(steps: int) -> float:
+        nonlocal rollout
+        strong = policy_for(cfg, task, out_dir, progress, log, dataclasses.replace(cfg.train, steps=steps))[0]
+        apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
+        if rollout is None:  # one compile for every budget: the parameters are an argument
+            rollout = make_rollout_fn(task, apply, "naive", cfg.horizon, task.action_dim, cfg.budget.rollouts)
+        solved = float(np.mean(rollout(params, params, key, 0, 1, 0.0, cfg.num_flow_steps).success))
+        ratio = solved / expert if expert > 0 else 1.0  # an expert that never solves sets no bar
+        log(
+            f"[{task.name}] budget check at {steps} steps: policy at d = 0 {solved:.3f}, expert {expert:.3f} ({ratio:.3f}x)"
+        )
+        return ratio
+
+    steps, ratios = choose_steps(cfg.budget, cfg.train.steps, ratio_at)
+    if ratios[steps] < cfg.budget.target:
+        log(
+            f"[{task.name}] warning: no budget up to {cfg.budget.max_steps} steps reached {cfg.budget.target}x the "
+            f"expert; keeping {steps} steps ({ratios[steps]:.3f}x)"
+        )
+    else:
+        log(f"[{task.name}] training budget: {steps} steps ({ratios[steps]:.3f}x the expert at d = 0)")
+    known[task.name] = {
+        "fingerprint": fingerprint,
+        "budget": dataclasses.asdict(cfg.budget),
+        "expert": expert,
+        "ratios": {str(k): v for k, v in ratios.items()},
+        "steps": steps,
+    }
+    path.write_text(json.dumps(known, indent=2, sort_keys=True))
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=steps))
+
+
 def correction_for(
     cfg: BenchConfig, task: Task, out_dir: Path, strong: FlowMixer, progress: bool, log: Any = print
 ) -> CorrectionHead:
@@ -168,6 +219,61 @@ def expert_quality(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print
     return q
 
 
+@dataclasses.dataclass
+class TaskPolicies:
+    """What a task's cells run on: the policy (at the steps ``cfg.budget`` chose), BID's weak
+    snapshot, and the training-time twin and A2C2's head when a method needs them."""
+
+    cfg: BenchConfig  # the preset with this task's training steps
+    strong: FlowMixer
+    weak: FlowMixer
+    training_time: FlowMixer | None = None
+    correction: CorrectionHead | None = None
+
+
+def policies_for(
+    cfg: BenchConfig, task: Task, out_dir: Path, methods: set[str], progress: bool, log: Any = print
+) -> TaskPolicies:
+    """Every model ``methods`` need on ``task``, trained now or loaded from the cache (and the
+    expert measured for the quality table, as a whole run does)."""
+    task_cfg = budgeted(cfg, task, out_dir, progress, log)  # the task's training steps (cfg.budget)
+    strong, weak = policy_for(task_cfg, task, out_dir, progress, log)
+    if cfg.measure_experts:
+        expert_quality(task_cfg, task, out_dir, log)
+    models = TaskPolicies(task_cfg, strong, weak)
+    if any(get_method(m).corrected for m in methods):
+        models.correction = correction_for(task_cfg, task, out_dir, strong, progress, log)
+    if any(get_method(m).needs_training_time for m in methods):
+        tt_cfg = dataclasses.replace(task_cfg.train, training_time_max_delay=max(cfg.delays))
+        models.training_time = policy_for(task_cfg, task, out_dir, progress, log, tt_cfg)[0]
+    return models
+
+
+def _suite(cfg: BenchConfig) -> list[Task]:
+    return [get_task(n) for n in (*cfg.tasks, *cfg.control_tasks)]
+
+
+def train_policies(
+    cfg: BenchConfig,
+    out_dir: Path,
+    progress: bool = True,
+    log: Any = print,
+    tasks: list[Task] | None = None,
+    shard: Shard | None = None,
+) -> list[str]:
+    """The policy stage alone, as work units: one per task (``("policy", task)``), each training
+    (or loading) every model the task's cells need into the shared checkpoint cache, so that the
+    sweep's shards afterwards only load them. Returns the names of the tasks this shard owns."""
+    owned = select(tasks if tasks is not None else _suite(cfg), shard, lambda t: ("policy", t.name))
+    if tasks is not None:
+        cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for task in owned:
+        policies_for(cfg, task, out_dir, {c.method for c in cfg.cells(task.name)}, progress, log)
+    log(f"policies ready for {[t.name for t in owned] or 'no task (this shard owns none)'} in {out_dir}")
+    return [t.name for t in owned]
+
+
 def run_bench(
     cfg: BenchConfig,
     out_dir: Path,
@@ -199,23 +305,18 @@ def run_bench(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
     mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
-    for task in tasks if tasks is not None else [get_task(n) for n in (*cfg.tasks, *cfg.control_tasks)]:
+    for task in tasks if tasks is not None else _suite(cfg):
         name = task.name
-        strong, weak = policy_for(cfg, task, out_dir, progress, log)
-        if cfg.measure_experts:
-            expert_quality(cfg, task, out_dir, log)
-        apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
-        _, weak_params = as_velocity_fn(weak)
         cells = select(cfg.cells(name), shard, Cell.key)
+        models = policies_for(cfg, task, out_dir, {c.method for c in cells}, progress, log)
         if not cells:
             continue
-        correction = None
-        if any(get_method(c.method).corrected for c in cells):
-            correction = as_correction_fn(correction_for(cfg, task, out_dir, strong, progress, log))
+        apply, params = as_velocity_fn(models.strong, cfg.train.noise_schedule())
+        _, weak_params = as_velocity_fn(models.weak)
+        correction = None if models.correction is None else as_correction_fn(models.correction)
         groups = [([c for c in cells if c.method != "training_time"], params)]
-        if any(c.method == "training_time" for c in cells):
-            tt_cfg = dataclasses.replace(cfg.train, training_time_max_delay=max(cfg.delays))
-            tt_params = as_velocity_fn(policy_for(cfg, task, out_dir, progress, log, tt_cfg)[0])[1]
+        if models.training_time is not None:
+            tt_params = as_velocity_fn(models.training_time)[1]
             groups.append(([c for c in cells if c.method == "training_time"], tt_params))
         bar = _bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
 from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT
 from rtc.models import MixerConfig
@@ -22,6 +23,7 @@ class BenchConfig:
     horizon: int = 8  # H (paper: 8)
     model: MixerConfig = dataclasses.field(default_factory=MixerConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    budget: TrainBudget = dataclasses.field(default_factory=TrainBudget)  # train.steps doubled until near the expert
     correction: CorrectionTrainConfig = dataclasses.field(default_factory=CorrectionTrainConfig)  # A2C2's head
     transitions: int = 250_000  # expert (observation, chunk) pairs collected per task
     rollouts: int = 2048  # evaluation rollouts per cell (paper: 2048)
@@ -83,6 +85,7 @@ CPU = BenchConfig(
     name="cpu",
     model=MixerConfig(channel_dim=64, channel_hidden_dim=128, token_hidden_dim=32),
     train=TrainConfig(steps=2000, batch_size=256, learning_rate=2e-3),
+    budget=TrainBudget(max_steps=16_000),  # up to 8x for a task whose policy stays under 0.9x its expert
     transitions=50_000,
     rollouts=512,
     methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous"),

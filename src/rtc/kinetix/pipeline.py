@@ -382,12 +382,14 @@ def run(
     devices: int = 1,
     retrain: bool = False,
     shard: Any = None,
+    policies_only: bool = False,
 ) -> Path | None:
-    """Every stage for every level; returns the CSV (None when no level reached an expert).
+    """Every stage for every level; returns the CSV (None when no level reached an expert;
+    ``out_dir`` with ``policies_only``: the flow policies of the levels ``shard`` owns, no sweep).
     ``devices`` (0: all local ones) split PPO's seeds (or environments) and the sweep's rollouts; ``retrain``: PPO
     even where an expert is shipped; ``shard`` (``rtc.workunits.Shard``): sweep only its cells (the levels'
     experts, data and policies are made or loaded as in a whole run)."""
-    from rtc.bench.pipeline import run_bench
+    from rtc.bench.pipeline import run_bench, train_policies
     from rtc.kinetix.levels import levels_dir as resolve
 
     check_levels(levels or preset.levels)
@@ -409,4 +411,7 @@ def run(
         tasks.append(task)
     if not tasks:
         return None
+    if policies_only:
+        train_policies(preset.bench, out_dir, progress, log, tasks=tasks, shard=shard)
+        return out_dir
     return run_bench(preset.bench, out_dir, progress, log, tasks=tasks, devices=devices, shard=shard)

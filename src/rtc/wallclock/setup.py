@@ -75,9 +75,10 @@ def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any,
 def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models:
     """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
     training-time twin and the correction head only when a method in ``cfg.methods`` needs them."""
-    from rtc.bench.pipeline import correction_for, policy_for
+    from rtc.bench.pipeline import budgeted, correction_for, policy_for
 
     task, bench_cfg = _task_and_bench(cfg, out_dir, log)
+    bench_cfg = budgeted(bench_cfg, task, out_dir, progress=True, log=log)  # the steps rtc bench chose for it
     policy = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
     training_time = None
     if any(get_method(m).needs_training_time for m in cfg.methods):
