@@ -14,7 +14,7 @@ def test_budgets_double_from_the_base_up_to_the_cap():
     assert TrainBudget(max_steps=16_000).candidates(2000) == [2000, 4000, 8000, 16_000]
     assert TrainBudget(max_steps=15_999).candidates(2000) == [2000, 4000, 8000]
     assert TrainBudget().candidates(2000) == [2000]  # fixed
-    with pytest.raises(ValueError, match="max_steps must be 0 or >= train.steps"):
+    with pytest.raises(ValueError, match=r"max_steps must be 0 or >= train\.steps"):
         TrainBudget(max_steps=1000).candidates(2000)
     for bad in ({"target": 0.0}, {"target": 1.5}, {"max_steps": -1}, {"rollouts": 0}):
         with pytest.raises(ValueError, match="budget"):

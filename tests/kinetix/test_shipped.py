@@ -73,13 +73,44 @@ def test_a_shipped_expert_is_refused_against_a_modified_level_file(tmp_path):
 def test_a_damaged_or_oversized_expert_is_refused(tmp_path, monkeypatch):
     level_file = tmp_path / "level.json"
     level_file.write_text("{}")
-    path = shipped.save_expert("catapult", acting_params(_trained_like()), {}, level_file, tmp_path)
-    path.write_bytes(path.read_bytes()[:-1] + b"\x00")
-    with pytest.raises(ValueError, match="does not match"):
-        shipped.load_expert("catapult", level_file, tmp_path)
+    for seeds, name in ((1, "catapult.msgpack"), (2, "catapult.seed-1.msgpack")):
+        shipped.save_expert("catapult", acting_params(_trained_like(seeds=seeds)), {}, level_file, tmp_path)
+        path = tmp_path / name
+        path.write_bytes(path.read_bytes()[:-1] + b"\x00")
+        with pytest.raises(ValueError, match=f"{name} does not match"):
+            shipped.load_expert("catapult", level_file, tmp_path)
     monkeypatch.setattr(shipped, "MAX_BYTES", 1000)
     with pytest.raises(ValueError, match="over the 1,000"):
         shipped.save_expert("catapult", acting_params(_trained_like()), {}, level_file, tmp_path)
+
+
+def test_several_seeds_ship_one_file_each_and_load_back_stacked(tmp_path, monkeypatch):
+    level_file = tmp_path / "level.json"
+    level_file.write_text("{}")
+    params = acting_params(_trained_like(seeds=3))
+    one = len(serialization.to_bytes(jax.tree.map(lambda p: p[:1], params)))
+    monkeypatch.setattr(shipped, "MAX_BYTES", one + 100)  # three seeds in one file would be refused
+    shipped.save_expert("catapult", params, {}, level_file, tmp_path)
+    files = sorted(p.name for p in tmp_path.glob("catapult*.msgpack"))
+    assert files == [f"catapult.seed-{k}.msgpack" for k in range(3)]
+    loaded, meta = shipped.load_expert("catapult", level_file, tmp_path)
+    assert len(meta["params_sha256"]) == 3
+    for got, want in zip(jax.tree.leaves(loaded), jax.tree.leaves(shipped.as_float32(params)), strict=True):
+        np.testing.assert_array_equal(got, want)
+    shipped.save_expert("catapult", acting_params(_trained_like(seeds=1)), {}, level_file, tmp_path)  # reshipped
+    assert sorted(p.name for p in tmp_path.glob("catapult*.msgpack")) == ["catapult.msgpack"]  # no stale seeds
+
+
+def test_an_expert_serves_only_the_protocol_that_chose_its_parameters():
+    from rtc.kinetix.protocol import DataProtocol
+
+    paper, default = DataProtocol.paper(), DataProtocol()
+    chosen = shipped.protocol_record(paper)
+    assert chosen == {"checkpoints": "eligible", "eligible_solve_rate": 0.65, "protocol_seed": 0}
+    assert shipped.serves({}, default) and not shipped.serves({}, paper)  # older experts: each seed's best
+    assert shipped.serves(chosen, paper) and not shipped.serves(chosen, default)
+    assert shipped.serves(chosen, DataProtocol.paper(action_sample_std=0.3))  # how actions are drawn: the data's
+    assert not shipped.serves(chosen, dataclasses.replace(paper, seed=1))  # another draw of the snapshots
 
 
 class FakeTask:
@@ -91,12 +122,13 @@ class FakeTask:
         self.level, self.expert_params = level, expert_params
 
 
-def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo) -> None:
+def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo, extra=None) -> None:
     meta = {
         "ppo": config_record(ppo),
         "survivors": [0],
         "env_steps": 4096,
         "mean_action_solve_rate": {"float16": 0.7},
+        **(extra or {}),
     }
     shipped.save_expert(level, acting_params(_trained_like()), meta, levels_dir / f"{level}.json", folder)
 
@@ -125,6 +157,24 @@ def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch
             pipeline.experts_for(
                 "cartpole_thrust", preset, LEVELS_DIR, tmp_path, retrain=retrain, shipped_dir=tmp_path / "experts"
             )
+
+
+@needs_levels
+def test_a_paper_protocol_expert_is_shipped_with_its_choice_and_serves_that_protocol_only(tmp_path, monkeypatch):
+    from rtc.kinetix.protocol import DataProtocol
+
+    monkeypatch.setattr(pipeline, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
+    paper = dataclasses.replace(SMOKE, data=DataProtocol.paper())
+    choice = {"kept": [0, 1], "chosen_update": [25, 50], "eligible": [True, True]}
+    extra = shipped.protocol_record(paper.data) | {"demonstrators": choice}
+    _ship_fake("cartpole_thrust", LEVELS_DIR, tmp_path / "experts", extra=extra)
+    params, fingerprint, meta = pipeline.experts_for(
+        "cartpole_thrust", paper, LEVELS_DIR, tmp_path, log=lambda *_: None, shipped_dir=tmp_path / "experts"
+    )
+    assert fingerprint.startswith("shipped-") and meta["demonstrators"] == choice
+    assert params["actor"][0]["w"].shape[0] == 2  # each seed's chosen snapshot, one file each
+    with pytest.raises(ValueError, match="another data protocol"):  # the default wants each seed's best
+        pipeline.experts_for("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, shipped_dir=tmp_path / "experts")
 
 
 @needs_levels

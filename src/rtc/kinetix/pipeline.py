@@ -193,19 +193,24 @@ def experts_for(
     from rtc.bench.pipeline import versions
     from rtc.kinetix.env import KinetixTask
 
-    known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir)
-    if known is not None and preset.data.checkpoints == "eligible":
+    known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data)
+    other = None if retrain or known is not None else shipped.shipped_meta(level, shipped_dir)
+    if other is not None and other.get("ppo") == config_record(preset.ppo):
         raise ValueError(
-            f"{level}: the shipped expert keeps only each seed's best parameters, not the snapshots that "
-            "--data-checkpoints eligible draws from: pass --retrain-experts (PPO keeps them), or use best"
+            f"{level}: the shipped expert for this PPO config holds the parameters another data protocol "
+            f"chose ({shipped.protocol_record(DataProtocol(**_choice(other)))}), not those of "
+            f"{shipped.protocol_record(preset.data)} (a 'best' expert keeps no snapshots to draw from): pass "
+            "--retrain-experts (PPO keeps the snapshots), or the shipped expert's --data-checkpoints"
         )
     if known is not None:
         params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
         log(
-            f"[{level}] using the shipped expert ({len(meta['survivors'])} seed(s), {meta['env_steps']:,} PPO steps, "
-            f"mean-action solve rate {meta['mean_action_solve_rate']['float16']:.3f}); --retrain-experts runs PPO"
+            f"[{level}] using the shipped expert ({len(jax.tree.leaves(params)[0])} seed(s), {meta['env_steps']:,} "
+            f"PPO steps, mean-action solve rate {meta['mean_action_solve_rate']['float16']:.3f}); --retrain-experts "
+            "runs PPO"
         )
-        return params, "shipped-" + meta["params_sha256"][:10], meta
+        digests = meta["params_sha256"]
+        return params, "shipped-" + (digests if isinstance(digests, str) else "".join(digests))[:10], meta
     folder, fingerprint = cache_folder(level, preset, out_dir)
     meta_path, params_path = folder / "experts.json", folder / "experts.msgpack"
     task = KinetixTask(level, levels_dir)
@@ -262,6 +267,17 @@ def expert_units(levels: tuple[str, ...], shard: Shard | None) -> tuple[str, ...
     would need per-seed update keys, which would change every run's numbers); its result is the
     level's cache folder, keyed by the level and the PPO config, so shards need no merge."""
     return tuple(select(levels, shard, lambda level: ("ppo", level)))
+
+
+def _choice(meta: dict[str, Any]) -> dict[str, Any]:
+    """A shipped expert's checkpoint choice as ``DataProtocol`` fields (``shipped.protocol_record``)."""
+    if meta.get("checkpoints", "best") == "best":
+        return {}
+    return {
+        "checkpoints": "eligible",
+        "eligible_solve_rate": meta["eligible_solve_rate"],
+        "seed": meta["protocol_seed"],
+    }
 
 
 def with_protocol(fingerprint: str, data: DataProtocol) -> str:
@@ -348,8 +364,11 @@ def ship(
     kept = ("ppo", "best_solve_rate", "survivors", "updates", "env_steps", "stopped_early", "seconds", "versions")
     summary = {k: meta[k] for k in kept}
     summary |= {"mean_action_solve_rate": rates, "episodes": episodes, "trained_as": fingerprint}
+    if preset.data.checkpoints == "eligible":  # the chosen snapshots act, not the best: say which and how
+        summary |= shipped.protocol_record(preset.data) | {"demonstrators": meta["demonstrators"]}
     path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder)
-    log(f"[{level}] shipped {path} ({path.stat().st_size:,} bytes)")
+    files = sorted(folder.glob(f"{level}*.msgpack"))
+    log(f"[{level}] shipped {path} and {', '.join(f'{f.name} ({f.stat().st_size:,} bytes)' for f in files)}")
     return path
 
 

@@ -1,12 +1,20 @@
 """PPO experts shipped with the package, so ``rtc kinetix run`` skips the hours of PPO on a CPU.
 
-A shipped expert is two files in ``rtc/kinetix/experts/``: ``<level>.msgpack`` (what acting needs:
+A shipped expert is files in ``rtc/kinetix/experts/``: ``<level>.msgpack`` (what acting needs:
 the surviving seeds' actor MLPs, stacked on axis 0, in float16, and their observation statistics,
 exploration ``log_std`` (for sampled demonstrations; experts shipped before it was kept lack it)
 and, for an expert trained with ``squash``, action bounds in float32; the critic stays behind:
 ``rtc.kinetix.ppo.acting_params``) and ``<level>.json`` (the PPO
 config it was trained with, the sha256 of the level file, the training curve's summary and the
-mean-action solve rate in float32 and float16, paired on the same noise).
+mean-action solve rate in float32 and float16, paired on the same noise). Several seeds are one
+file each, ``<level>.seed-<k>.msgpack`` (k = 0, 1, ... in the stacked order), so that every file
+stays under ``MAX_BYTES`` whatever the number of seeds; ``params_sha256`` is then their list.
+
+An expert shipped under the paper's data protocol (``checkpoints="eligible"``) holds each kept
+seed's *chosen* snapshot, not its best parameters, and its JSON the choice (``demonstrators``:
+the updates drawn, their solve rates, which seeds were masked) and the protocol that drew it
+(``checkpoints``, ``eligible_solve_rate``, ``protocol_seed``); it serves only that protocol, and
+an expert of the default protocol serves only the default (``serves``).
 
 It is used only for the PPO config it was trained with (a preset or a ``--ppo-*`` flag that changes
 the config trains anew, as the cache does) and only against the level file it was trained on: a
@@ -27,9 +35,10 @@ import numpy as np
 from flax import serialization
 
 from rtc.kinetix.ppo import PPOConfig, config_record, restore_tree
+from rtc.kinetix.protocol import DataProtocol
 
 SHIPPED_DIR = Path(__file__).with_name("experts")
-MAX_BYTES = 2_000_000  # per level
+MAX_BYTES = 2_000_000  # per file
 FLOAT16_TOLERANCE = 0.02  # largest change of the mean-action solve rate that float16 may cause
 MIN_SOLVE_RATE = 0.5  # an expert is shipped only if its mean action solves this often (float32)
 
@@ -46,27 +55,40 @@ def _paths(level: str, folder: Path) -> tuple[Path, Path]:
     return folder / f"{level}.msgpack", folder / f"{level}.json"
 
 
+def _seed_path(level: str, folder: Path, seed: int) -> Path:
+    return folder / f"{level}.seed-{seed}.msgpack"
+
+
 def save_expert(
     level: str, params: dict[str, Any], meta: dict[str, Any], level_file: Path, folder: Path = SHIPPED_DIR
 ) -> Path:
-    """Write ``params`` (already ``acting_params``) and ``meta`` plus the level file's sha256;
-    refuses a file over ``MAX_BYTES``. Returns the parameter file."""
-    blob = serialization.to_bytes(params)
-    if len(blob) > MAX_BYTES:
-        raise ValueError(
-            f"{level}: the expert is {len(blob):,} bytes, over the {MAX_BYTES:,} a shipped expert may take"
-        )
+    """Write ``params`` (already ``acting_params``, seeds stacked on axis 0) and ``meta`` plus the
+    level file's sha256: one file for one seed, one per seed for several (module doc); refuses a
+    file over ``MAX_BYTES``. Returns the JSON file."""
+    seeds = len(jax.tree.leaves(params)[0])
+    parts = [params] if seeds == 1 else [jax.tree.map(lambda p, k=k: p[k : k + 1], params) for k in range(seeds)]
+    blobs = [serialization.to_bytes(part) for part in parts]
+    for blob in blobs:
+        if len(blob) > MAX_BYTES:
+            raise ValueError(
+                f"{level}: an expert file is {len(blob):,} bytes, over the {MAX_BYTES:,} a shipped file may take"
+            )
     folder.mkdir(parents=True, exist_ok=True)
     params_path, meta_path = _paths(level, folder)
-    params_path.write_bytes(blob)
+    for stale in (params_path, *folder.glob(f"{level}.seed-*.msgpack")):  # a reshipped expert replaces the old
+        stale.unlink(missing_ok=True)
+    paths = [params_path] if seeds == 1 else [_seed_path(level, folder, k) for k in range(seeds)]
+    for path, blob in zip(paths, blobs, strict=True):
+        path.write_bytes(blob)
+    digests = [hashlib.sha256(blob).hexdigest() for blob in blobs]
     full = {
         **meta,
         "level": level,
         "level_sha256": file_sha256(level_file),
-        "params_sha256": hashlib.sha256(blob).hexdigest(),
+        "params_sha256": digests[0] if seeds == 1 else digests,
     }
     meta_path.write_text(json.dumps(full, indent=1, sort_keys=True) + "\n")
-    return params_path
+    return meta_path
 
 
 def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
@@ -74,11 +96,31 @@ def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | Non
     return json.loads(meta_path.read_text()) if meta_path.exists() else None
 
 
-def shipped_for(level: str, ppo: PPOConfig, folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
-    """The shipped expert's metadata if one exists for ``level`` and was trained with this PPO
-    config (compared by ``config_record``); ``None`` means: train (or read PPO's cache) instead."""
+def protocol_record(data: DataProtocol) -> dict[str, Any]:
+    """What decides which parameters act, as a shipped expert records it (how actions are drawn
+    does not: that is the data's business, not the expert's)."""
+    if data.checkpoints == "best":
+        return {"checkpoints": "best"}
+    return {"checkpoints": "eligible", "eligible_solve_rate": data.eligible_solve_rate, "protocol_seed": data.seed}
+
+
+def serves(meta: dict[str, Any], data: DataProtocol) -> bool:
+    """Whether a shipped expert's parameters are the ones ``data`` would choose (experts shipped
+    before the protocol existed hold each seed's best: the default)."""
+    shipped = {k: meta[k] for k in ("checkpoints", "eligible_solve_rate", "protocol_seed") if k in meta}
+    return (shipped or {"checkpoints": "best"}) == protocol_record(data)
+
+
+def shipped_for(
+    level: str, ppo: PPOConfig, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None
+) -> dict[str, Any] | None:
+    """The shipped expert's metadata if one exists for ``level``, was trained with this PPO config
+    (compared by ``config_record``) and holds the parameters ``data`` chooses (``serves``; None:
+    the default protocol); ``None`` means: train (or read PPO's cache) instead."""
     known = shipped_meta(level, folder)
-    return known if known is not None and known.get("ppo") == config_record(ppo) else None
+    if known is None or known.get("ppo") != config_record(ppo):
+        return None
+    return known if serves(known, data or DataProtocol()) else None
 
 
 def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -94,7 +136,16 @@ def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tup
             f"but {level_file} has sha256 {found}: an expert of another world would make wrong demonstrations. "
             "Use the paper's level file, or pass --retrain-experts to train one with PPO on this file"
         )
-    blob = _paths(level, folder)[0].read_bytes()
-    if hashlib.sha256(blob).hexdigest() != meta["params_sha256"]:
-        raise ValueError(f"{folder / (level + '.msgpack')} does not match its {level}.json (damaged or replaced)")
-    return as_float32(restore_tree(serialization.msgpack_restore(blob))), meta
+    digests = meta["params_sha256"]
+    if isinstance(digests, str):
+        paths, digests = [_paths(level, folder)[0]], [digests]
+    else:
+        paths = [_seed_path(level, folder, k) for k in range(len(digests))]
+    parts = []
+    for path, digest in zip(paths, digests, strict=True):
+        blob = path.read_bytes()
+        if hashlib.sha256(blob).hexdigest() != digest:
+            raise ValueError(f"{path} does not match its {level}.json (damaged or replaced)")
+        parts.append(restore_tree(serialization.msgpack_restore(blob)))
+    stacked = jax.tree.map(lambda *p: np.concatenate(p), *parts) if len(parts) > 1 else parts[0]
+    return as_float32(stacked), meta

@@ -58,7 +58,7 @@ def survey_rows(preset: KinetixPreset, out_dir: Path, shipped_dir: Path = shippe
             result = ExpertResult(None, np.zeros(preset.ppo.seeds), history, returns)
             title = f"PPO on {level} ({preset.name} preset), in progress"
             row["curve"] = str(write_learning_curve(result, preset.ppo, folder, title)[1])
-        known = shipped.shipped_for(level, preset.ppo, shipped_dir)
+        known = shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data)
         if known is not None:
             row["mean_action"] = known["mean_action_solve_rate"]["float16"]
             row["state"] = "shipped"
@@ -81,7 +81,7 @@ def policy_to_probe(
     best latest training solve rate; ``None`` if PPO never ran there. ``task``: any level's, for
     the parameter shapes."""
     folder = cache_folder(level, preset, out_dir)[0]
-    if shipped.shipped_for(level, preset.ppo, shipped_dir) is not None:
+    if shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data) is not None:
         params = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)[0]
         return "shipped", _seed(params, 0)
     if (folder / "experts.msgpack").exists():
