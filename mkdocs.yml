@@ -68,3 +68,4 @@ nav:
       - Measurements moved out of the guides: notes/2026-12-18-guide-measurements.md
       - Background runs on a shared machine: notes/2026-12-18-background-runs.md
       - "A2C2: first comparison": notes/2026-12-18-a2c2-first-comparison.md
+      - "Training budget and PPO cost": notes/2026-12-18-budget-and-ppo-cost.md

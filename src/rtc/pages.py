@@ -480,7 +480,9 @@ def cost_model_page(results_dir: Path = KINETIX_RESULTS) -> str:
                 f"{cpu.ppo.num_envs} environments, each run beside one other on a 2-core machine), and the paper "
                 f"preset's {ppo_steps:,} steps per level at that rate (an upper bound: the early stop ends most runs "
                 "sooner; a core vectorising 2048 environments steps faster than one with 32, which this does not "
-                "credit).",
+                "credit). But the recorded seconds may themselves be short: one Kinetix step cost 2.7-3 ms on a "
+                "core of a later session's machine, against the 0.36-1.9 ms these rates imply (1.4 ms at the median) "
+                "([the note](../notes/2026-12-18-budget-and-ppo-cost.md)).",
                 _table(["level", "env steps / s per process", "core-hours"], ppo_rows),
                 f"Total: {ppo_total:,.0f} core-hours.",
                 "## The sweep",
