@@ -28,7 +28,7 @@ from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import expert_solve_rate
 from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train, with_params
-from rtc.training.checkpoints import load_state
+from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.correction import base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
@@ -154,7 +154,7 @@ def budgeted(cfg: BenchConfig, task: Task, out_dir: Path, progress: bool, log: A
         "ratios": {str(k): v for k, v in ratios.items()},
         "steps": steps,
     }
-    path.write_text(json.dumps(known, indent=2, sort_keys=True))
+    write_atomically(path, json.dumps(known, indent=2, sort_keys=True).encode())  # shards may read it meanwhile
     return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=steps))
 
 

@@ -22,11 +22,12 @@ def save_checkpoint(path: Path, model: nnx.Module, meta: dict[str, Any]) -> None
     (a temporary name per process, then a rename): shards on a shared filesystem that train the
     same deterministic policy at once never read a half-written one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomically(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True).encode())
-    _write_atomically(path, serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
+    write_atomically(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True).encode())
+    write_atomically(path, serialization.to_bytes(nnx.to_pure_dict(nnx.state(model))))
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
+def write_atomically(path: Path, data: bytes) -> None:
+    """``path`` holds ``data`` whole or keeps what it had: a reader never sees half a file."""
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
