@@ -198,7 +198,7 @@ def experts_for(
     if other is not None and other.get("ppo") == config_record(preset.ppo):
         raise ValueError(
             f"{level}: the shipped expert for this PPO config holds the parameters another data protocol "
-            f"chose ({shipped.protocol_record(DataProtocol(**_choice(other)))}), not those of "
+            f"chose ({shipped.recorded_protocol(other)}), not those of "
             f"{shipped.protocol_record(preset.data)} (a 'best' expert keeps no snapshots to draw from): pass "
             "--retrain-experts (PPO keeps the snapshots), or the shipped expert's --data-checkpoints"
         )
@@ -267,17 +267,6 @@ def expert_units(levels: tuple[str, ...], shard: Shard | None) -> tuple[str, ...
     would need per-seed update keys, which would change every run's numbers); its result is the
     level's cache folder, keyed by the level and the PPO config, so shards need no merge."""
     return tuple(select(levels, shard, lambda level: ("ppo", level)))
-
-
-def _choice(meta: dict[str, Any]) -> dict[str, Any]:
-    """A shipped expert's checkpoint choice as ``DataProtocol`` fields (``shipped.protocol_record``)."""
-    if meta.get("checkpoints", "best") == "best":
-        return {}
-    return {
-        "checkpoints": "eligible",
-        "eligible_solve_rate": meta["eligible_solve_rate"],
-        "seed": meta["protocol_seed"],
-    }
 
 
 def with_protocol(fingerprint: str, data: DataProtocol) -> str:

@@ -104,11 +104,16 @@ def protocol_record(data: DataProtocol) -> dict[str, Any]:
     return {"checkpoints": "eligible", "eligible_solve_rate": data.eligible_solve_rate, "protocol_seed": data.seed}
 
 
-def serves(meta: dict[str, Any], data: DataProtocol) -> bool:
-    """Whether a shipped expert's parameters are the ones ``data`` would choose (experts shipped
-    before the protocol existed hold each seed's best: the default)."""
+def recorded_protocol(meta: dict[str, Any]) -> dict[str, Any]:
+    """A shipped expert's ``protocol_record`` (experts shipped before the protocol existed hold
+    each seed's best: the default's)."""
     shipped = {k: meta[k] for k in ("checkpoints", "eligible_solve_rate", "protocol_seed") if k in meta}
-    return (shipped or {"checkpoints": "best"}) == protocol_record(data)
+    return shipped or {"checkpoints": "best"}
+
+
+def serves(meta: dict[str, Any], data: DataProtocol) -> bool:
+    """Whether a shipped expert's parameters are the ones ``data`` would choose."""
+    return recorded_protocol(meta) == protocol_record(data)
 
 
 def shipped_for(
