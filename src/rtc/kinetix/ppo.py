@@ -64,6 +64,7 @@ from jax.sharding import Mesh
 
 from rtc.sharding import batch_mesh, check_divisible, put_leading, replicate, split_leading
 from rtc.tasks.base import hold
+from rtc.training.checkpoints import write_atomically
 
 
 class PPOTask(Protocol):
@@ -470,13 +471,6 @@ def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str,
     return kept
 
 
-def _save(path: Path, tree: Any) -> None:
-    """Atomically: a run killed while writing keeps its previous checkpoint."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(serialization.to_bytes(tree))
-    tmp.replace(path)
-
-
 def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
     """Per seed: has the solve rate been ``>= rate`` in each of the last ``window`` updates?
     ``history`` ``[updates, seeds]`` (NaN never counts); ``window`` 0 is never."""
@@ -584,7 +578,8 @@ def train_experts(
                 "returns": returns,
                 "snapshots": snapshots.to_state(),
             }
-            _save(checkpoint, jax.device_get(tree))
+            # atomically: a run killed while writing keeps its previous checkpoint
+            write_atomically(checkpoint, serialization.to_bytes(jax.device_get(tree)))
 
     bar = tqdm(
         range(start, last),
