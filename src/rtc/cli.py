@@ -90,27 +90,39 @@ class KinetixStage:
 
 _PRESET_SKIP = ("name", "bench.name", "bench.tasks", "bench.control_tasks", "bench.command")
 _PPO_ONLY = (*_PRESET_SKIP, "bench", "data")  # stages that read only the levels and PPO's config
-KINETIX_STAGES = {
-    "run": KinetixStage(
-        "every stage, cached and resumable (a shipped expert replaces PPO)", (RetrainOption, ShardOptions, RunOptions)
-    ),
-    "train-expert": KinetixStage("PPO only", (ExpertShard, RunOptions), _PPO_ONLY),
-    "ship-expert": KinetixStage(
-        "copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
-        (OutDir,),
-        _PPO_ONLY,
-    ),
-    "survey": KinetixStage(
-        "where PPO stands on all 12 levels in --out (learning curves of unfinished runs too)",
-        (SurveyOptions, RunOptions),
-        _PPO_ONLY,
-    ),
-    "report": KinetixStage(
-        "the summary and figures of --levels from the results CSV in --out alone (merged or committed rows); "
-        "the sweep's flags name the command that made them",
-        (OutDir,),
-    ),
-}
+
+
+def kinetix_stages() -> dict[str, KinetixStage]:
+    """``rtc kinetix``'s stages (a function: a stage's options may live in a module that imports JAX)."""
+    from rtc.kinetix.modes import ModesConfig
+
+    return {
+        "run": KinetixStage(
+            "every stage, cached and resumable (a shipped expert replaces PPO)",
+            (RetrainOption, ShardOptions, RunOptions),
+        ),
+        "train-expert": KinetixStage("PPO only", (ExpertShard, RunOptions), _PPO_ONLY),
+        "ship-expert": KinetixStage(
+            "copy the experts PPO trained in --out into the package (float16, with the level's sha256)",
+            (OutDir,),
+            _PPO_ONLY,
+        ),
+        "survey": KinetixStage(
+            "where PPO stands on all 12 levels in --out (learning curves of unfinished runs too)",
+            (SurveyOptions, RunOptions),
+            _PPO_ONLY,
+        ),
+        "report": KinetixStage(
+            "the summary and figures of --levels from the results CSV in --out alone (merged or committed rows); "
+            "the sweep's flags name the command that made them",
+            (OutDir,),
+        ),
+        "modes": KinetixStage(
+            "how many ways of acting the demonstrators and the flow policy have, at the states the demonstrators "
+            "visit (rtc.kinetix.modes), into modes-<bench name>.json in --out (the policy is trained or loaded as by run)",
+            (ModesConfig, RunOptions),
+        ),
+    }
 
 
 _HELP = {
@@ -271,6 +283,19 @@ def _kinetix(args: argparse.Namespace) -> None:
             raise SystemExit(f"rtc kinetix report: {exc}") from exc
         return
     folder = _levels_folder(cmd.levels_dir)
+    if args.stage == "modes":
+        from rtc.kinetix.modes import ModesConfig
+
+        try:
+            modes_cfg = config_from_args(ModesConfig(), args)
+        except ValueError as exc:
+            raise SystemExit(f"rtc kinetix modes: {exc}") from exc
+        for level in preset.levels:
+            try:
+                pipeline.measure_modes(level, preset, folder, out, modes_cfg, run.progress)
+            except ValueError as exc:
+                raise SystemExit(f"rtc kinetix modes: {exc}") from exc
+        return
     if args.stage in ("train-expert", "ship-expert"):
         levels = preset.levels
         if args.stage == "train-expert":
@@ -393,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"{', '.join(sorted(KINETIX_PRESETS))} (docs/guides/kinetix.md; measured costs in docs/notes/).",
     )
     stages = kin.add_subparsers(dest="stage", required=True, metavar="STAGE")
-    for name, stage in KINETIX_STAGES.items():
+    for name, stage in kinetix_stages().items():
         p = stages.add_parser(name, help=stage.help, description=stage.help)
         add_config_flags(p, KinetixCommand, help_of=_HELP)
         add_config_flags(p, KinetixPreset, shown=KINETIX_PRESETS["cpu"], shown_as="cpu preset", skip=stage.skip)

@@ -37,6 +37,14 @@ def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
     rows = (tmp_path / "results-kinetix-smoke.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 and all("kinetix-cartpole_thrust" in r for r in rows[1:])
     assert "rtc kinetix run --preset smoke" in (tmp_path / "summary-kinetix-smoke.md").read_text()
+    # how many modes the demonstrators and the policy have, on the cached experts and policy
+    cli.main(["kinetix", "modes", *argv[2:], "--episodes", "2", "--observations", "4", "--draws", "4"])
+    assert "reusing policy checkpoints" in capsys.readouterr().out
+    modes = json.loads((tmp_path / "modes-kinetix-smoke.json").read_text())["kinetix-cartpole_thrust"]
+    assert modes["seeds"] == 2 and modes["seed_disagreement"]["mean_pair_distance"] > 0
+    assert modes["train_steps"] == 4 and modes["config"]["draws"] == 4 and 0 <= modes["chunk_modes"]["gap"] <= 1
+    with pytest.raises(SystemExit, match="draws must be >= 3"):
+        cli.main(["kinetix", "modes", *argv[2:], "--draws", "2"])
     cli.main(argv)
     again = capsys.readouterr().out
     assert "reusing experts" in again and "reusing policy checkpoints" in again and "swept 0 new cells" in again

@@ -13,11 +13,14 @@ inconsistent about. So before reading a Kinetix sweep, measure:
   unimodal cloud pairwise distances concentrate near that scale and few pairs are that far, while
   two separated, equally likely modes put about half the pairs across the gap.
 
-Pure functions of arrays; the CLI and the notes call them on a level's experts and policy.
+``measure`` takes both on a level's demonstrators and flow policy at the states the
+demonstrators visit (``rtc kinetix modes`` writes them beside the sweep's rows). The two
+functions are pure functions of arrays; ``measure`` also rolls the experts to find the states.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -63,3 +66,66 @@ def chunk_modes(chunks: jax.Array, far: float = 2.0) -> dict[str, float]:
     scale = np.median(nearest, axis=1, keepdims=True)
     gap = np.mean(pairs > far * np.maximum(scale, 1e-12))
     return {"mean_distance": float(pairs.mean()), "median_distance": float(np.median(pairs)), "gap": float(gap)}
+
+
+@dataclasses.dataclass(frozen=True)
+class ModesConfig:
+    """How ``measure`` samples: ``episodes`` expert episodes give the states, ``observations`` of
+    them (evenly spaced) get ``draws`` chunks each from fresh noise; ``far`` as in ``chunk_modes``."""
+
+    episodes: int = 16
+    observations: int = 64
+    draws: int = 16
+    far: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "observations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.draws < 3:
+            raise ValueError(f"draws must be >= 3 (chunk_modes needs 3 chunks per observation), got {self.draws}")
+        if self.far <= 1:
+            raise ValueError(f"far must be > 1 (a multiple of the median distance), got {self.far}")
+
+
+def measure(
+    task: Any, sample: Any, horizon: int, cfg: ModesConfig = ModesConfig(), key: jax.Array | None = None
+) -> dict[str, Any]:
+    """Both measurements on a Kinetix ``task`` (its ``expert_params`` are the demonstrators) and
+    a policy's ``sample(obs [N, O], noise [N, H, A]) -> chunks [N, H, A]``, at the states of
+    ``cfg.episodes`` closed-loop episodes of the demonstrator mixture (``modes_at``)."""
+    from rtc.training.data import expert_visits
+
+    key = jax.random.key(0) if key is None else key
+    k_states, k_noise = jax.random.split(key)
+    obs, features = expert_visits(task, k_states, cfg.episodes, task.features)
+    return modes_at(task.expert_params, obs, features, sample, (horizon, task.action_dim), cfg, k_noise)
+
+
+def modes_at(
+    expert_params: Any,
+    obs: np.ndarray,
+    features: np.ndarray,
+    sample: Any,
+    chunk_shape: tuple[int, int],
+    cfg: ModesConfig,
+    key: jax.Array,
+) -> dict[str, Any]:
+    """``seed_disagreement`` of ``expert_params`` (stacked over seeds) at all ``features``
+    ``[N, F]`` (None with one seed: there is nothing to disagree with), and ``chunk_modes`` of
+    ``sample`` at ``cfg.observations`` of ``obs`` ``[N, O]`` (evenly spaced), ``cfg.draws``
+    chunks ``[H, A]`` (``chunk_shape``) each from fresh noise."""
+    picked = np.linspace(0, len(obs) - 1, min(cfg.observations, len(obs))).round().astype(int)
+    n = len(picked)
+    noise = jax.random.normal(key, (n * cfg.draws, *chunk_shape))
+    repeated = jnp.repeat(jnp.asarray(obs[picked]), cfg.draws, axis=0)  # [n * draws, O]
+    chunks = jnp.reshape(sample(repeated, noise), (n, cfg.draws, *chunk_shape))
+    seeds = int(jax.tree.leaves(expert_params)[0].shape[0])
+    disagreement = seed_disagreement(expert_params, jnp.asarray(features)) if seeds >= 2 else None
+    return {
+        "seeds": seeds,
+        "states": len(obs),
+        "seed_disagreement": disagreement,
+        "chunk_modes": chunk_modes(chunks, cfg.far),
+        "config": dataclasses.asdict(cfg),
+    }

@@ -31,6 +31,7 @@ from rtc.bench.presets import BenchConfig
 from rtc.kinetix import shipped
 from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, check_levels, level_path, task_name
+from rtc.kinetix.modes import ModesConfig, measure
 from rtc.kinetix.ppo import (
     PPOConfig,
     Snapshots,
@@ -359,6 +360,58 @@ def ship(
     files = sorted(folder.glob(f"{level}*.msgpack"))
     log(f"[{level}] shipped {path} and {', '.join(f'{f.name} ({f.stat().st_size:,} bytes)' for f in files)}")
     return path
+
+
+def measure_modes(
+    level: str,
+    preset: KinetixPreset,
+    levels_dir: Any,
+    out_dir: Path,
+    cfg: ModesConfig | None = None,
+    progress: bool = True,
+    log: Any = print,
+) -> dict[str, Any]:
+    """``rtc.kinetix.modes.measure`` on ``level``'s demonstrators and the flow policy the sweep
+    uses (trained now or loaded from ``out_dir``'s cache), recorded under the level's task in
+    ``out_dir/modes-<bench name>.json`` with the protocol and the policy's training steps."""
+    from rtc.bench.pipeline import policies_for
+    from rtc.jax import sample_flow
+    from rtc.models import as_velocity_fn, bind
+    from rtc.training.checkpoints import write_atomically
+
+    task, meta = demonstrator_task(level, preset, levels_dir, out_dir, progress, log)
+    if task is None:
+        raise ValueError(
+            f"{level}: no demonstrators at the '{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})"
+        )
+    models = policies_for(
+        dataclasses.replace(preset.bench, measure_experts=False), task, out_dir, {"naive"}, progress, log
+    )
+    bench = models.cfg
+    apply, params = as_velocity_fn(models.strong, bench.train.noise_schedule())
+    sample = jax.jit(lambda obs, noise: sample_flow(bind(apply, params), obs, noise, bench.num_flow_steps))
+    result = measure(task, sample, bench.horizon, cfg or ModesConfig()) | {
+        "protocol": dataclasses.asdict(preset.data),
+        "train_steps": bench.train.steps,
+        "experts": task.fingerprint,
+    }
+    disagreement = result["seed_disagreement"]
+    log(
+        f"[{level}] {result['seeds']} seed(s) over {result['states']} states: "
+        + (
+            f"seeds' mean actions {disagreement['mean_pair_distance']:.3f} apart (one seed's sampling std "
+            f"{disagreement.get('sampling_std_norm', float('nan')):.3f}); "
+            if disagreement
+            else ""
+        )
+        + f"policy chunks {result['chunk_modes']['median_distance']:.3f} apart (median), "
+        f"{result['chunk_modes']['gap']:.3f} of pairs across a gap"
+    )
+    path = out_dir / f"modes-{bench.name}.json"
+    known = json.loads(path.read_text()) if path.exists() else {}
+    known[task.name] = result
+    write_atomically(path, json.dumps(known, indent=2, sort_keys=True).encode())
+    return result
 
 
 def report(preset: KinetixPreset, out_dir: Path, levels: tuple[str, ...] | None = None, log: Any = print) -> Path:

@@ -25,8 +25,11 @@ class Dataset:
     episodes: int = 0  # expert episodes collected
 
 
-def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
-    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted.
+def _expert_episodes(
+    task: Task, record: Callable[[Any], jax.Array] | None = None
+) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
+    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted;
+    with ``record`` (a task state -> array), ``record(state) [E, T, ...]`` at every step as a fifth.
 
     The episodes step together (``lax.scan`` over time, the task ``vmap``ped over episodes), so
     once every one of them has ended the rest of the time limit is skipped behind a ``lax.cond``
@@ -38,7 +41,10 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
         state, obs = jax.vmap(task.reset)(reset_keys)
         n = keys.shape[0]
 
-        def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+        def recorded(state: Any) -> tuple[jax.Array, ...]:
+            return () if record is None else (jax.vmap(record)(state),)
+
+        def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
             state, obs, done, success = carry
             action = jax.vmap(task.expert)(kk, state)
             new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
@@ -48,19 +54,19 @@ def _expert_episodes(task: Task) -> Callable[[jax.Array], tuple[jax.Array, ...]]
                 done | new_done,
                 success | (new_success & ~done),
             )
-            return carry, (obs, action, ~done)
+            return carry, (obs, action, ~done, *recorded(state))
 
-        def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
-            _, obs, done, _ = carry
-            return carry, (obs, jnp.zeros((n, task.action_dim)), ~done)
+        def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
+            state, obs, done, _ = carry
+            return carry, (obs, jnp.zeros((n, task.action_dim)), ~done, *recorded(state))
 
-        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array, jax.Array]]:
+        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
             return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
 
         init = (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool))
         (_, _, _, success), trace = jax.lax.scan(body, init, step_keys)
-        obs_seq, act_seq, valid = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
-        return obs_seq, act_seq, valid, success
+        obs_seq, act_seq, valid, *extra = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
+        return obs_seq, act_seq, valid, success, *extra
 
     return jax.jit(run)
 
@@ -92,3 +98,14 @@ def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_ep
         rounds += 1
     obs, chunks, episode, success = (np.concatenate(p) for p in zip(*parts, strict=True))
     return Dataset(obs, chunks, float(success.mean()), episode, rounds * round_episodes)
+
+
+def expert_visits(
+    task: Task, key: jax.Array, episodes: int, record: Callable[[Any], jax.Array]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(obs [N, obs_dim], record(state) [N, ...])`` at every step of ``episodes`` closed-loop
+    expert episodes (the states the demonstrations come from; ``collect`` keeps the same ones)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    obs, _, valid, _, extra = (np.asarray(x) for x in _expert_episodes(task, record)(jax.random.split(key, episodes)))
+    return obs[valid], extra[valid]
