@@ -40,6 +40,27 @@ def test_the_kinetix_page_follows_its_rows(tmp_path):
     assert pages.kinetix_page(tmp_path) != before
 
 
+def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp_path):
+    single, paper = tmp_path / "single", tmp_path / "paper"
+    shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", single / "mjc_swimmer")
+    assert "No level has paper-protocol rows yet" in pages.protocol_section(single, paper)
+    (paper / "mjc_swimmer").mkdir(parents=True)  # the same rows, as if the paper's protocol had made them
+    rows = (single / "mjc_swimmer" / "results-kinetix-cpu.csv").read_text()
+    (paper / "mjc_swimmer" / f"results-{pages.PROTOCOL_PRESET}.csv").write_text(rows)
+    measured = {"seeds": 3, "train_steps": 4000, "states": 900, "config": {}}
+    measured |= {
+        "seed_disagreement": {"mean_pair_distance": 0.4321, "max_pair_distance": 0.5, "sampling_std_norm": 0.25}
+    }
+    measured |= {"chunk_modes": {"mean_distance": 0.3, "median_distance": 0.2876, "gap": 0.4567}}
+    modes = {"kinetix-mjc_swimmer": measured}
+    (paper / "mjc_swimmer" / f"modes-{pages.PROTOCOL_PRESET}.json").write_text(json.dumps(modes))
+    text = pages.protocol_section(single, paper)
+    assert "Levels with both: mjc_swimmer" in text
+    assert "| kinetix-mjc_swimmer (paper protocol) | rtc | -0.312 [" in text  # the committed d = 0 gap, paired
+    assert "| kinetix-mjc_swimmer | does not hold |" in text and "pooled, paper protocol: kinetix-mjc_swimmer" in text
+    assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |" in text
+
+
 def _row(task: str, rate: float) -> dict:
     return {"task": task, "beta": report.DEFAULT_BETA, "solve_rate": rate}
 

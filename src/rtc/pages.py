@@ -30,6 +30,10 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 KINETIX_RESULTS = DOCS / "results" / "kinetix-cpu"
 KINETIX_PRESET = "kinetix-cpu"
+# the same levels with the paper's data protocol (``rtc kinetix run --preset cpu-paper-data``, issue 33)
+PROTOCOL_RESULTS = DOCS / "results" / "kinetix-cpu-paper-data"
+PROTOCOL_PRESET = "kinetix-cpu-paper-data"
+PROTOCOL_SUFFIX = " (paper protocol)"  # the paper-protocol rows' task names beside the single-seed ones
 BENCH_RESULTS = DOCS / "results" / "bench-cpu"
 BENCH_PRESET = "cpu"
 DEMO_RESULTS = DOCS / "results" / "demo"
@@ -71,8 +75,120 @@ def _reproduce_line(folder: Path) -> str:
     return "Reproduce: not recorded."
 
 
-def kinetix_page(results_dir: Path = KINETIX_RESULTS) -> str:
-    """The Kinetix results page from the committed rows in ``results_dir``."""
+def _modes(folder: Path, preset: str) -> dict[str, Any]:
+    """A results folder's mode measurements (``rtc kinetix modes``), by task; empty when not measured."""
+    path = folder / f"modes-{preset}.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _modes_table(measured: list[tuple[str, str, dict[str, Any]]]) -> str:
+    """One row per (task, protocol, measurement): the seeds' disagreement against their own
+    sampling spread, and the policy's chunks from fresh noise (``rtc.kinetix.modes``)."""
+    head = [
+        "task",
+        "demonstrations",
+        "seeds",
+        "policy steps",
+        "seeds' mean actions apart",
+        "one seed's sampling std",
+        "policy chunks apart (median)",
+        "pairs across a gap",
+    ]
+    rows = []
+    for task, protocol, m in measured:
+        dis = m["seed_disagreement"] or {}
+        rows.append(
+            [
+                task,
+                protocol,
+                m["seeds"],
+                m["train_steps"],
+                f"{dis['mean_pair_distance']:.3f}" if dis else "(one seed)",
+                f"{dis['sampling_std_norm']:.3f}" if "sampling_std_norm" in dis else "",
+                f"{m['chunk_modes']['median_distance']:.3f}",
+                f"{m['chunk_modes']['gap']:.3f}",
+            ]
+        )
+    return _table(head, rows)
+
+
+def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
+    """Single-seed (mean-action) against paper-protocol demonstrations, level by level: RTC, hard
+    and BID against naive with paired intervals in both, claim (a) per level and pooled over
+    the levels that rank in each, and the mode measurements of both."""
+    from rtc.kinetix.levels import LEVELS
+
+    def folders(root: Path, preset: str) -> dict[str, Path]:
+        found = root.iterdir() if root.is_dir() else ()
+        return {p.name: p for p in found if p.name in LEVELS and (p / f"results-{preset}.csv").exists()}
+
+    single, paper = folders(single_dir, KINETIX_PRESET), folders(paper_dir, PROTOCOL_PRESET)
+    both = sorted(set(single) & set(paper))
+    measured = [
+        (task, label, m)
+        for level in sorted(set(single) | set(paper))
+        for label, found, preset in (
+            ("single seed", single, KINETIX_PRESET),
+            ("paper protocol", paper, PROTOCOL_PRESET),
+        )
+        if level in found
+        for task, m in sorted(_modes(found[level], preset).items())
+    ]
+    parts = [
+        "## Single-seed against paper-protocol demonstrations",
+        "Issue 33's experiment: the same level, policy recipe and sweep, with demonstrations from one PPO seed's "
+        "mean action (the rows above) or made the paper's way (several seeds, each episode drawing one, a random "
+        "snapshot at or above a training solve rate of 0.65 per seed, sampled actions: "
+        f"`rtc kinetix run --preset cpu-paper-data`, rows in `docs/results/{paper_dir.name}/<level>/`).",
+    ]
+    if not both:
+        parts.append(
+            "No level has paper-protocol rows yet: the several-seed PPO runs they need are still training "
+            "(the commands: the Kinetix guide, 'Running the data-protocol experiment')."
+        )
+    else:
+        rows: list[dict[str, Any]] = []
+        groups: dict[str, tuple[str, ...]] = {}
+        pooled: dict[str, list[dict[str, Any]]] = {"single seed": [], "paper protocol": []}
+        for level in both:
+            ones = _level_rows(single[level])[0]
+            theirs = [r | {"task": r["task"] + PROTOCOL_SUFFIX} for r in _level_rows(paper[level], PROTOCOL_PRESET)[0]]
+            rows += ones + theirs
+            pooled["single seed"] += ones
+            pooled["paper protocol"] += theirs
+            groups[ones[0]["task"]] = (ones[0]["task"],)
+            groups[theirs[0]["task"]] = (theirs[0]["task"],)
+        verdicts = []
+        for label, group_rows in pooled.items():
+            ranking = bench_report.ranking_tasks(group_rows)
+            if ranking:
+                groups[f"pooled, {label} ({len(ranking)} levels that rank)"] = ranking
+            out = claims.Outcomes(group_rows)
+            for task in sorted({r["task"] for r in group_rows}):
+                verdicts.append([task, claims.claim_a(out, (task,)).verdict])
+            verdicts.append(
+                [
+                    f"pooled, {label}: {', '.join(ranking) or 'none ranks'}",
+                    claims.claim_a(out, ranking).verdict if ranking else "not run",
+                ]
+            )
+        parts += [
+            f"Levels with both: {', '.join(both)}. Method - naive, paired over the same episodes, 95% intervals "
+            "(s = max(d, 1)):",
+            bench_report.paired_table(rows, "naive", ("rtc", "hard", "bid"), groups),
+            "Claim (a), RTC >= naive at every d and ahead at d >= 1:",
+            _table(["task", "(a)"], verdicts),
+        ]
+    parts.append(
+        "Modes (`rtc kinetix modes`; the policy's chunks drawn from fresh noise at states the demonstrators visit):"
+    )
+    parts.append(_modes_table(measured) if measured else "No mode measurement is committed yet.")
+    return "\n\n".join(parts)
+
+
+def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTOCOL_RESULTS) -> str:
+    """The Kinetix results page from the committed rows in ``results_dir`` (and the
+    paper-protocol ones in ``protocol_dir``)."""
     from rtc.kinetix.levels import LEVELS
 
     folders = sorted(p for p in results_dir.iterdir() if (p / f"results-{KINETIX_PRESET}.csv").exists())
@@ -108,6 +224,7 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS) -> str:
         _sweep_section(rows, ranking) if ranking else "No level ranks a method.",
         "## Per level",
         bench_report.per_task_table(rows),
+        protocol_section(results_dir, protocol_dir),
     ]
     for folder in ablations:
         ab_rows, _ = _level_rows(folder)
