@@ -112,6 +112,22 @@ def _modes_table(measured: list[tuple[str, str, dict[str, Any]]]) -> str:
     return _table(head, rows)
 
 
+def _horizon_table(rows: list[dict[str, Any]], tasks: list[str], d: int = 1) -> str:
+    """RTC - naive at delay ``d`` over every execution horizon both were swept at (the horizon
+    sweep's cells), paired over the same episodes, one row per task."""
+    out = claims.Outcomes(rows)
+    beta = bench_report.DEFAULT_BETA
+    horizons = sorted({r["s"] for r in rows if r["d"] == d and r["method"] == "rtc" and r["beta"] == beta})
+    body = []
+    for task in tasks:
+        cells = []
+        for s in horizons:
+            a, b = out.success.get((task, "rtc", d, s, beta)), out.success.get((task, "naive", d, s, beta))
+            cells.append(str(claims.paired([a - b])) if a is not None and b is not None else "")
+        body.append([task, *cells])
+    return _table(["task", *(f"s={s}" for s in horizons)], body)
+
+
 def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
     """Single-seed (mean-action) against paper-protocol demonstrations, level by level: RTC, hard
     and BID against naive with paired intervals in both, claim (a) per level and pooled over
@@ -176,6 +192,8 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
             f"Levels with both: {', '.join(both)}. Method - naive, paired over the same episodes, 95% intervals "
             "(s = max(d, 1)):",
             bench_report.paired_table(rows, "naive", ("rtc", "hard", "bid"), groups),
+            "RTC - naive at d = 1 over the execution horizon s (paired, 95% intervals):",
+            _horizon_table(rows, sorted({r["task"] for r in rows})),
             "Claim (a), RTC >= naive at every d and ahead at d >= 1:",
             _table(["task", "(a)"], verdicts),
         ]
