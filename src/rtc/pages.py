@@ -209,9 +209,11 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
     paper-protocol ones in ``protocol_dir``)."""
     from rtc.kinetix.levels import LEVELS
 
-    folders = sorted(p for p in results_dir.iterdir() if (p / f"results-{KINETIX_PRESET}.csv").exists())
-    levels = [p for p in folders if p.name in LEVELS]
-    ablations = [p for p in folders if p.name not in LEVELS]
+    levels = sorted(
+        p for p in results_dir.iterdir() if (p / f"results-{KINETIX_PRESET}.csv").exists() and p.name in LEVELS
+    )
+    # an ablation's folder holds one sweep, named for its own preset (e.g. results-kinetix-cpu-steps16000.csv)
+    ablations = sorted(p for p in results_dir.iterdir() if p.name not in LEVELS and any(p.glob("results-*.csv")))
     if not levels:
         raise FileNotFoundError(f"no level folder with results-{KINETIX_PRESET}.csv in {results_dir}")
     rows: list[dict[str, Any]] = []
@@ -245,7 +247,8 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         protocol_section(results_dir, protocol_dir),
     ]
     for folder in ablations:
-        ab_rows, _ = _level_rows(folder)
+        (csv_path,) = folder.glob("results-*.csv")
+        ab_rows, _ = _level_rows(folder, csv_path.stem.removeprefix("results-"))
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
         parts += [f"## Ablation: {folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
     return "\n\n".join(parts) + "\n"
