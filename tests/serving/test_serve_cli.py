@@ -1,6 +1,5 @@
 """`rtc serve` as a user runs it: the token comes from the environment, Ctrl-C and SIGTERM stop it quietly."""
 
-import contextlib
 import os
 import signal
 import socket
@@ -32,7 +31,11 @@ def _start(
     while True:
         try:
             token = env.get("RTC_SERVE_TOKEN")
-            return proc, RemotePolicy(f"ws://127.0.0.1:{port}", method=method, token=token, reconnect_timeout_s=1)
+            # the first reply compiles the policy: tens of seconds on a loaded 2-core machine
+            client = RemotePolicy(
+                f"ws://127.0.0.1:{port}", method=method, token=token, reconnect_timeout_s=1, request_timeout_s=120
+            )
+            return proc, client
         except OSError:
             if time.monotonic() > deadline or proc.poll() is not None:
                 proc.kill()
@@ -109,18 +112,20 @@ def test_sigterm_stops_the_server_quietly_in_the_middle_of_replies():
     connection's task and left a traceback): the server must still close every connection itself."""
     env = os.environ | {"JAX_PLATFORMS": "cpu"}
     proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
-    answered = threading.Event()
+    answered, ended = threading.Event(), []
 
     def hammer() -> None:
-        with contextlib.suppress(Exception):  # the server going away ends the loop
+        try:
             while True:
                 policy.infer(np.float32(1.0), None, 0, 16)
                 answered.set()
+        except Exception as exc:  # the server going away ends the loop (and so may a slow first reply)
+            ended.append(exc)
 
     client = threading.Thread(target=hammer, daemon=True)
     client.start()
     try:
-        assert answered.wait(60)
+        assert answered.wait(300), f"no reply within 300 s; the client ended with {ended}"
     finally:
         out, err = _stop_with(proc, signal.SIGTERM)
     client.join(30)
