@@ -72,6 +72,31 @@ def test_bad_protocols_are_refused_by_field():
     assert DataProtocol().tag() == "" and DataProtocol.paper().tag() != DataProtocol.paper(0.3).tag()
 
 
+def test_clipping_is_a_protocol_of_its_own_and_older_protocols_keep_their_cache_keys():
+    # the tags the paper's protocol had before clip_actions existed (its caches must stay found)
+    assert (DataProtocol.paper().tag(), DataProtocol.paper(0.3).tag()) == ("0ba3cc17", "57b2a751")
+    clipped = DataProtocol(clip_actions=True)
+    assert not clipped.is_default and clipped.tag() not in ("", DataProtocol.paper().tag())
+
+
+@needs_levels
+def test_a_clipped_expert_records_only_what_the_engine_executes():
+    from rtc.kinetix.env import KinetixTask
+
+    bare = KinetixTask("mjc_swimmer", LEVELS_DIR)
+    one = init_params(jax.random.key(0), bare.feature_dim, bare.action_dim, 16)
+    one["actor"][-1]["b"] = one["actor"][-1]["b"] + jnp.array([8.0, -8.0, 0.0, 0.5, 3.0, -3.0])  # far outside
+    stacked = jax.tree.map(lambda p: p[None], one)
+    state, _ = bare.reset(jax.random.key(0))
+    raw = KinetixTask("mjc_swimmer", LEVELS_DIR, expert_params=stacked).expert(jax.random.key(1), state)
+    clipped = KinetixTask("mjc_swimmer", LEVELS_DIR, expert_params=stacked, expert_clip=True)
+    action = clipped.expert(jax.random.key(1), state)
+    low, high = (np.asarray(b) for b in bare.action_bounds)
+    assert np.abs(np.asarray(raw)).max() > 2  # the unbounded mean
+    np.testing.assert_array_equal(np.asarray(action), np.clip(np.asarray(raw), low, high))
+    assert np.all(np.asarray(action) >= low) and np.all(np.asarray(action) <= high)
+
+
 @pytest.mark.parametrize("std", [None, 0.3])
 def test_sampled_actions_spread_as_the_experts_gaussian(std):
     params = init_params(jax.random.key(0), 4, 2, 8)

@@ -126,7 +126,8 @@ class KinetixTask:
     ``expert_params``: the surviving PPO experts' actor parameters stacked on axis 0 (see
     ``rtc.kinetix.ppo``); each episode draws one of them at reset, so demonstrations are a mixture.
     ``expert_actions``: "mean" (the expert's mean action) or "sampled" (a draw of its Gaussian,
-    with ``expert_std`` in place of the learned std where given: ``rtc.kinetix.protocol``).
+    with ``expert_std`` in place of the learned std where given: ``rtc.kinetix.protocol``);
+    ``expert_clip``: that action clipped into ``action_bounds`` before anyone sees it.
     The flow policy sees only the current observation; the experts read their history from the
     state, as the scripted experts of the fast suite read their hidden decision.
     """
@@ -149,12 +150,13 @@ class KinetixTask:
         shaping: str = "progress",
         expert_actions: str = "mean",
         expert_std: float | None = None,
+        expert_clip: bool = False,
     ):
         if action_noise < 0:
             raise ValueError(f"action_noise must be >= 0, got {action_noise}")
         if expert_actions not in ("mean", "sampled"):
             raise ValueError(f"expert_actions must be 'mean' or 'sampled', got {expert_actions!r}")
-        self.expert_actions, self.expert_std = expert_actions, expert_std
+        self.expert_actions, self.expert_std, self.expert_clip = expert_actions, expert_std, expert_clip
         self.shaping = _checked_shaping(shaping)
         self.level, self.name, self.action_noise = level, task_name(level), action_noise
         self.expert_params = None if expert_params is None else jax.tree.map(jnp.asarray, expert_params)
@@ -229,5 +231,14 @@ class KinetixTask:
 
         params = jax.tree.map(lambda p: p[state.expert], self.expert_params)
         if self.expert_actions == "sampled":
-            return sample_action(params, self.features(state), jax.random.fold_in(key, EXPERT_STREAM), self.expert_std)
-        return actor_mean(params, self.features(state))
+            action = sample_action(
+                params, self.features(state), jax.random.fold_in(key, EXPERT_STREAM), self.expert_std
+            )
+        else:
+            action = actor_mean(params, self.features(state))
+        return self.clip(action) if self.expert_clip else action
+
+    def clip(self, action: jax.Array) -> jax.Array:
+        """``action`` ``[..., 6]`` inside ``action_bounds``: the part of it the engine executes."""
+        low, high = (jnp.asarray(b) for b in self.action_bounds)
+        return jnp.clip(action, low, high)

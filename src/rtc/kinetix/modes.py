@@ -99,7 +99,9 @@ def measure(
     key = jax.random.key(0) if key is None else key
     k_states, k_noise = jax.random.split(key)
     obs, features = expert_visits(task, k_states, cfg.episodes, task.features)
-    return modes_at(task.expert_params, obs, features, sample, (horizon, task.action_dim), cfg, k_noise)
+    return modes_at(
+        task.expert_params, obs, features, sample, (horizon, task.action_dim), cfg, k_noise, getattr(task, "clip", None)
+    )
 
 
 def modes_at(
@@ -110,11 +112,14 @@ def modes_at(
     chunk_shape: tuple[int, int],
     cfg: ModesConfig,
     key: jax.Array,
+    clip: Any = None,
 ) -> dict[str, Any]:
     """``seed_disagreement`` of ``expert_params`` (stacked over seeds) at all ``features``
     ``[N, F]`` (None with one seed: there is nothing to disagree with), and ``chunk_modes`` of
     ``sample`` at ``cfg.observations`` of ``obs`` ``[N, O]`` (evenly spaced), ``cfg.draws``
-    chunks ``[H, A]`` (``chunk_shape``) each from fresh noise."""
+    chunks ``[H, A]`` (``chunk_shape``) each from fresh noise; with ``clip`` (chunks -> what the
+    engine executes of them) also ``chunk_modes`` of the clipped chunks, ``executed``: a policy
+    trained on unbounded expert actions differs in units the engine never executes."""
     picked = np.linspace(0, len(obs) - 1, min(cfg.observations, len(obs))).round().astype(int)
     n = len(picked)
     noise = jax.random.normal(key, (n * cfg.draws, *chunk_shape))
@@ -122,10 +127,13 @@ def modes_at(
     chunks = jnp.reshape(sample(repeated, noise), (n, cfg.draws, *chunk_shape))
     seeds = int(jax.tree.leaves(expert_params)[0].shape[0])
     disagreement = seed_disagreement(expert_params, jnp.asarray(features)) if seeds >= 2 else None
-    return {
+    out = {
         "seeds": seeds,
         "states": len(obs),
         "seed_disagreement": disagreement,
         "chunk_modes": chunk_modes(chunks, cfg.far),
         "config": dataclasses.asdict(cfg),
     }
+    if clip is not None:
+        out["executed"] = chunk_modes(clip(chunks), cfg.far)
+    return out

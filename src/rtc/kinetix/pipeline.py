@@ -300,6 +300,7 @@ def demonstrator_task(
         fingerprint=fingerprint,
         expert_actions=preset.data.actions,
         expert_std=preset.data.action_sample_std,
+        expert_clip=preset.data.clip_actions,
     )
     return task, meta
 

@@ -10,6 +10,7 @@ The choices side by side with the paper's pipeline (``src/generate_data.py`` and
 | actions in the data | the Gaussian's mean, squashed (``actions="mean"``) | a draw of the Gaussian with the learned std, squashed (``"sampled"``); ``action_sample_std`` replaces the std |
 | which seed drives an episode | drawn uniformly at every reset, among the kept seeds | the same, among the unmasked seeds |
 | execution noise | N(0, 0.1) on the executed action | the same |
+| actions outside the engine's bounds | recorded as the expert gives them: the shipped experts were trained without PPO's ``squash``, so their means are unbounded and the engine clips what it executes; ``clip_actions=True`` records the clipped action | none: the official experts are squashed into the bounds |
 
 Where the official README and code disagree, the code is followed: its README speaks of the
 "best" checkpoints, its data script draws at random among the eligible ones.
@@ -49,6 +50,11 @@ class DataProtocol:
     checkpoints: Checkpoints = "best"  # "best": each seed's best; "eligible": random among snapshots >= the rate
     eligible_solve_rate: float = PAPER_ELIGIBLE_SOLVE_RATE  # with "eligible": the training solve rate needed
     seed: int = 0  # draws the eligible snapshots
+    # the recorded action clipped into the task's action bounds (what the engine executes of it): an
+    # expert trained without PPO's ``squash`` (every shipped one) has an unbounded mean, e.g. 8 on a
+    # motor whose engine limit is 1, and the flow policy would learn (and RTC guide) those excess units;
+    # the official experts are squashed, so their data is inside the bounds by construction
+    clip_actions: bool = False
 
     def __post_init__(self) -> None:
         if self.actions not in ("mean", "sampled"):
@@ -76,7 +82,10 @@ class DataProtocol:
         """A short fingerprint for cache keys: empty for the default, so older caches keep theirs."""
         if self.is_default:
             return ""
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:8]
+        record = dataclasses.asdict(self)
+        if not self.clip_actions:  # a later switch: protocols from before it keep their tags
+            del record["clip_actions"]
+        return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:8]
 
 
 def choose_checkpoints(
