@@ -59,7 +59,7 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     assert "| kinetix-mjc_swimmer (paper protocol) | rtc | -0.312 [" in text  # the committed d = 0 gap, paired
     assert "| task | s=1 | s=2 | s=3 | s=4 | s=5 | s=6 | s=7 |" in text  # the horizon sweep at d = 1
     assert "| kinetix-mjc_swimmer | does not hold |" in text and "pooled, paper protocol: kinetix-mjc_swimmer" in text
-    assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |" in text
+    assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |  |  |" in text
 
 
 def _row(task: str, rate: float) -> dict:

@@ -93,6 +93,8 @@ def _modes_table(measured: list[tuple[str, str, dict[str, Any]]]) -> str:
         "one seed's sampling std",
         "policy chunks apart (median)",
         "pairs across a gap",
+        "clipped to the engine's bounds: apart",
+        "across a gap",
     ]
     rows = []
     for task, protocol, m in measured:
@@ -107,6 +109,8 @@ def _modes_table(measured: list[tuple[str, str, dict[str, Any]]]) -> str:
                 f"{dis['sampling_std_norm']:.3f}" if "sampling_std_norm" in dis else "",
                 f"{m['chunk_modes']['median_distance']:.3f}",
                 f"{m['chunk_modes']['gap']:.3f}",
+                f"{m['executed']['median_distance']:.3f}" if "executed" in m else "",
+                f"{m['executed']['gap']:.3f}" if "executed" in m else "",
             ]
         )
     return _table(head, rows)
@@ -198,7 +202,9 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
             _table(["task", "(a)"], verdicts),
         ]
     parts.append(
-        "Modes (`rtc kinetix modes`; the policy's chunks drawn from fresh noise at states the demonstrators visit):"
+        "Modes, from `modes-<preset>.json` beside each level's rows (reproduce: `rtc kinetix modes` with the "
+        "flags and --out of the rows' run; the same cached policy): the policy's chunks drawn from fresh noise "
+        "at states the demonstrators visit, as recorded and clipped to what the engine executes:"
     )
     parts.append(_modes_table(measured) if measured else "No mode measurement is committed yet.")
     return "\n\n".join(parts)
