@@ -172,3 +172,19 @@ def test_the_cost_model_multiplies_the_papers_units_by_the_measured_costs():
     hours = 8 * 65_000_000 / rate / 3600  # the paper preset's steps for one level
     assert f"| hard_lunar_lander | {rate:.0f} | {hours:.0f} |" in page
     assert ": the median, not measured)" in page  # levels with no shipped expert are marked, not invented
+
+
+def test_an_ablation_folder_reads_its_own_preset_and_modes(tmp_path):
+    shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", tmp_path / "mjc_swimmer")
+    ablation = tmp_path / "mjc_swimmer-longer"
+    ablation.mkdir()
+    rows = (tmp_path / "mjc_swimmer" / "results-kinetix-cpu.csv").read_text()
+    (ablation / "results-kinetix-cpu-longer.csv").write_text(rows)
+    modes = json.loads((tmp_path / "mjc_swimmer" / "modes-kinetix-cpu.json").read_text())
+    (ablation / "modes-kinetix-cpu-longer.json").write_text(json.dumps(modes))
+    text = pages.kinetix_page(tmp_path, tmp_path / "none")
+    section = text.split("## Ablation: mjc_swimmer-longer")[1]
+    assert (
+        "(a) RTC >= naive at every d" in section
+        and "| kinetix-mjc_swimmer | mjc_swimmer-longer | 1 | 4000 |" in section
+    )

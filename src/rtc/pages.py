@@ -254,9 +254,12 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
     ]
     for folder in ablations:
         (csv_path,) = folder.glob("results-*.csv")
-        ab_rows, _ = _level_rows(folder, csv_path.stem.removeprefix("results-"))
+        preset = csv_path.stem.removeprefix("results-")
+        ab_rows, _ = _level_rows(folder, preset)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
         parts += [f"## Ablation: {folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
+        if modes := _modes(folder, preset):
+            parts += ["Modes (as above):", _modes_table([(task, folder.name, m) for task, m in sorted(modes.items())])]
     return "\n\n".join(parts) + "\n"
 
 
