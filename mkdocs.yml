@@ -69,3 +69,4 @@ nav:
       - Background runs on a shared machine: notes/2026-12-18-background-runs.md
       - "A2C2: first comparison": notes/2026-12-18-a2c2-first-comparison.md
       - "Training budget and PPO cost": notes/2026-12-18-budget-and-ppo-cost.md
+      - "Action bounds and modes": notes/2026-12-18-action-bounds-and-modes.md
