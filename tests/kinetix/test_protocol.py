@@ -37,6 +37,25 @@ def test_a_random_eligible_snapshot_per_seed_and_the_argmax_masked_where_none_is
         choose_checkpoints(np.zeros((0, 3)), 0.65, np.random.default_rng(0))
 
 
+def test_the_cpu_paper_data_presets_early_stop_leaves_every_seed_an_eligible_snapshot():
+    """PPO stops once every seed held the eligibility rate for ``stop_window`` updates; whatever
+    the update at which each seed's streak began, a snapshot falls inside it."""
+    from rtc.kinetix.ppo import SNAPSHOT_EVERY, held_above
+
+    ppo = pipeline.PRESETS["cpu-paper-data"].ppo
+    rng = np.random.default_rng(0)
+    for trial in range(50):
+        # per seed: under the rate, then a noisy rise that crosses it at a random update
+        onset = rng.integers(1, 200, ppo.seeds)
+        updates = np.arange(1, 400)[:, None]
+        history = np.where(updates < onset, rng.uniform(0, 0.6, (399, ppo.seeds)), ppo.stop_solve_rate)
+        history[(updates < onset) & (rng.random(history.shape) < 0.1)] = np.nan  # updates where no episode ended
+        stop = next(u for u in range(1, 400) if held_above(history[:u], ppo.stop_solve_rate, ppo.stop_window).all())
+        kept = np.arange(SNAPSHOT_EVERY, stop + 1, SNAPSHOT_EVERY)  # what train_experts keeps up to the stop
+        _, eligible = choose_checkpoints(history[kept - 1], 0.65, np.random.default_rng(trial))
+        assert eligible.all(), (trial, onset, stop)
+
+
 def _snapshots(rates: np.ndarray) -> Snapshots:
     """Snapshots whose actor bias encodes (snapshot, seed) as 10 * snapshot + seed."""
     n, seeds = rates.shape

@@ -122,15 +122,16 @@ class FakeTask:
         self.level, self.expert_params = level, expert_params
 
 
-def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo, extra=None) -> None:
+def _ship_fake(level: str, levels_dir, folder, ppo=SMOKE.ppo, extra=None, data=None, seeds=2) -> None:
     meta = {
         "ppo": config_record(ppo),
-        "survivors": [0],
+        "survivors": list(range(seeds)),
         "env_steps": 4096,
         "mean_action_solve_rate": {"float16": 0.7},
         **(extra or {}),
     }
-    shipped.save_expert(level, acting_params(_trained_like()), meta, levels_dir / f"{level}.json", folder)
+    params = acting_params(_trained_like(seeds=seeds))
+    shipped.save_expert(level, params, meta, levels_dir / f"{level}.json", folder, data)
 
 
 @needs_levels
@@ -167,14 +168,34 @@ def test_a_paper_protocol_expert_is_shipped_with_its_choice_and_serves_that_prot
     paper = dataclasses.replace(SMOKE, data=DataProtocol.paper())
     choice = {"kept": [0, 1], "chosen_update": [25, 50], "eligible": [True, True]}
     extra = shipped.protocol_record(paper.data) | {"demonstrators": choice}
-    _ship_fake("cartpole_thrust", LEVELS_DIR, tmp_path / "experts", extra=extra)
+    folder = tmp_path / "experts"
+    _ship_fake("cartpole_thrust", LEVELS_DIR, folder, extra=extra, data=paper.data, seeds=3)
+    _ship_fake("cartpole_thrust", LEVELS_DIR, folder, seeds=1)  # the default protocol's, beside it
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "cartpole_thrust.eligible.json",
+        *(f"cartpole_thrust.eligible.seed-{k}.msgpack" for k in range(3)),
+        "cartpole_thrust.json",
+        "cartpole_thrust.msgpack",
+    ]
     params, fingerprint, meta = pipeline.experts_for(
-        "cartpole_thrust", paper, LEVELS_DIR, tmp_path, log=lambda *_: None, shipped_dir=tmp_path / "experts"
+        "cartpole_thrust", paper, LEVELS_DIR, tmp_path, log=lambda *_: None, shipped_dir=folder
     )
     assert fingerprint.startswith("shipped-") and meta["demonstrators"] == choice
-    assert params["actor"][0]["w"].shape[0] == 2  # each seed's chosen snapshot, one file each
+    assert params["actor"][0]["w"].shape[0] == 3  # each seed's chosen snapshot, one file each
+    params, _, meta = pipeline.experts_for(
+        "cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, log=print, shipped_dir=folder
+    )
+    assert params["actor"][0]["w"].shape[0] == 1 and "demonstrators" not in meta  # each its own
+    # a file under the default's name that holds another protocol's choice is refused, not used
+    shipped.save_expert(
+        "cartpole_thrust",
+        acting_params(_trained_like()),
+        {"ppo": config_record(SMOKE.ppo), **extra},
+        LEVELS_DIR / "cartpole_thrust.json",
+        folder,
+    )
     with pytest.raises(ValueError, match="another data protocol"):  # the default wants each seed's best
-        pipeline.experts_for("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, shipped_dir=tmp_path / "experts")
+        pipeline.experts_for("cartpole_thrust", SMOKE, LEVELS_DIR, tmp_path, shipped_dir=folder)
 
 
 @needs_levels
@@ -227,10 +248,13 @@ def test_the_cli_says_why_it_refuses_to_ship_in_one_line(tmp_path):
 @needs_levels
 def test_the_shipped_experts_match_the_papers_level_files():
     for meta_path in sorted(shipped.SHIPPED_DIR.glob("*.json")):
-        level = meta_path.stem
-        params, meta = shipped.load_expert(level, LEVELS_DIR / f"{level}.json")
+        level = meta_path.stem.split(".")[0]
+        # run --preset cpu uses an expert named for its level; cpu-paper-data the one named <level>.eligible
+        preset = pipeline.PRESETS["cpu" if meta_path.stem == level else "cpu-paper-data"]
+        assert meta_path.stem == shipped.stem(level, preset.data)
+        params, meta = shipped.load_expert(level, LEVELS_DIR / f"{level}.json", data=preset.data)
         assert meta["mean_action_solve_rate"]["float16"] >= 0.5
-        assert meta["ppo"] == config_record(pipeline.PRESETS["cpu"].ppo)  # run --preset cpu uses it
+        assert meta["ppo"] == config_record(preset.ppo) and shipped.serves(meta, preset.data)
         n, _, width = params["actor"][0]["w"].shape  # [seeds, features, width]
         assert n == len(meta["survivors"]) and width == meta["ppo"]["width"]
 

@@ -33,6 +33,7 @@ from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, check_levels, level_path, task_name
 from rtc.kinetix.modes import ModesConfig, measure
 from rtc.kinetix.ppo import (
+    SNAPSHOT_EVERY,
     PPOConfig,
     Snapshots,
     acting_params,
@@ -43,7 +44,7 @@ from rtc.kinetix.ppo import (
     survivors,
     train_experts,
 )
-from rtc.kinetix.protocol import DataProtocol, demonstrators
+from rtc.kinetix.protocol import PAPER_ELIGIBLE_SOLVE_RATE, DataProtocol, demonstrators
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.workunits import Shard, select
@@ -91,10 +92,14 @@ _CPU = KinetixPreset(
 
 # The cpu preset with the paper's data protocol (rtc.kinetix.protocol): 3 PPO seeds, each
 # demonstrating with a snapshot drawn among its eligible ones, actions sampled from its Gaussian.
+# PPO stops once every seed has held the eligibility rate for one snapshot interval: from then on
+# every seed has an eligible snapshot (one falls inside any such window), which is all the protocol
+# needs; holding 0.9 (the cpu preset's rule) costs hours more per level on a CPU, and mjc_swimmer's
+# single seed never held it at all in 5M steps.
 _CPU_PAPER_DATA = dataclasses.replace(
     _CPU,
     name="cpu-paper-data",
-    ppo=dataclasses.replace(_CPU.ppo, seeds=3),
+    ppo=dataclasses.replace(_CPU.ppo, seeds=3, stop_solve_rate=PAPER_ELIGIBLE_SOLVE_RATE, stop_window=SNAPSHOT_EVERY),
     bench=dataclasses.replace(
         _CPU.bench, name="kinetix-cpu-paper-data", command="rtc kinetix run --preset cpu-paper-data"
     ),
@@ -195,7 +200,7 @@ def experts_for(
     from rtc.kinetix.env import KinetixTask
 
     known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data)
-    other = None if retrain or known is not None else shipped.shipped_meta(level, shipped_dir)
+    other = None if retrain or known is not None else shipped.shipped_meta(level, shipped_dir, preset.data)
     if other is not None and other.get("ppo") == config_record(preset.ppo):
         raise ValueError(
             f"{level}: the shipped expert for this PPO config holds the parameters another data protocol "
@@ -204,7 +209,7 @@ def experts_for(
             "--retrain-experts (PPO keeps the snapshots), or the shipped expert's --data-checkpoints"
         )
     if known is not None:
-        params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)
+        params, meta = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir, preset.data)
         log(
             f"[{level}] using the shipped expert ({len(jax.tree.leaves(params)[0])} seed(s), {meta['env_steps']:,} "
             f"PPO steps, mean-action solve rate {meta['mean_action_solve_rate']['float16']:.3f}); --retrain-experts "
@@ -357,8 +362,9 @@ def ship(
     summary |= {"mean_action_solve_rate": rates, "episodes": episodes, "trained_as": fingerprint}
     if preset.data.checkpoints == "eligible":  # the chosen snapshots act, not the best: say which and how
         summary |= shipped.protocol_record(preset.data) | {"demonstrators": meta["demonstrators"]}
-    path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder)
-    files = sorted(folder.glob(f"{level}*.msgpack"))
+    path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder, preset.data)
+    name = shipped.stem(level, preset.data)
+    files = sorted((*folder.glob(f"{name}.msgpack"), *folder.glob(f"{name}.seed-*.msgpack")))
     log(f"[{level}] shipped {path} and {', '.join(f'{f.name} ({f.stat().st_size:,} bytes)' for f in files)}")
     return path
 

@@ -471,6 +471,11 @@ def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str,
     return kept
 
 
+# PPO keeps every seed's acting parameters every this many updates (the official code: every 20
+# of its updates); the paper's protocol draws demonstrators among them
+SNAPSHOT_EVERY = 25
+
+
 def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
     """Per seed: has the solve rate been ``>= rate`` in each of the last ``window`` updates?
     ``history`` ``[updates, seeds]`` (NaN never counts); ``window`` 0 is never."""
@@ -500,7 +505,7 @@ def train_experts(
     checkpoint_every: int = 5,
     until: int | None = None,
     mesh: Mesh | None = None,
-    snapshot_every: int = 25,
+    snapshot_every: int = SNAPSHOT_EVERY,
 ) -> ExpertResult:
     """Train ``cfg.seeds`` experts at once (vmapped) and keep each one's best parameters.
 

@@ -51,20 +51,34 @@ def as_float32(params: dict[str, Any]) -> dict[str, Any]:
     return jax.tree.map(lambda p: np.asarray(p, np.float32), params)
 
 
-def _paths(level: str, folder: Path) -> tuple[Path, Path]:
-    return folder / f"{level}.msgpack", folder / f"{level}.json"
+def stem(level: str, data: DataProtocol | None = None) -> str:
+    """A shipped expert's file name: the level's for the experts of the default protocol (each
+    seed's best), ``<level>.eligible`` for the paper protocol's chosen snapshots (``None``: the
+    default), so that a level can ship both side by side."""
+    return level if data is None or data.checkpoints == "best" else f"{level}.{data.checkpoints}"
 
 
-def _seed_path(level: str, folder: Path, seed: int) -> Path:
-    return folder / f"{level}.seed-{seed}.msgpack"
+def _paths(level: str, folder: Path, data: DataProtocol | None = None) -> tuple[Path, Path]:
+    name = stem(level, data)
+    return folder / f"{name}.msgpack", folder / f"{name}.json"
+
+
+def _seed_path(level: str, folder: Path, seed: int, data: DataProtocol | None = None) -> Path:
+    return folder / f"{stem(level, data)}.seed-{seed}.msgpack"
 
 
 def save_expert(
-    level: str, params: dict[str, Any], meta: dict[str, Any], level_file: Path, folder: Path = SHIPPED_DIR
+    level: str,
+    params: dict[str, Any],
+    meta: dict[str, Any],
+    level_file: Path,
+    folder: Path = SHIPPED_DIR,
+    data: DataProtocol | None = None,
 ) -> Path:
     """Write ``params`` (already ``acting_params``, seeds stacked on axis 0) and ``meta`` plus the
-    level file's sha256: one file for one seed, one per seed for several (module doc); refuses a
-    file over ``MAX_BYTES``. Returns the JSON file."""
+    level file's sha256: one file for one seed, one per seed for several (module doc), named for
+    the protocol ``data`` that chose the parameters (``stem``); refuses a file over ``MAX_BYTES``.
+    Returns the JSON file."""
     seeds = len(jax.tree.leaves(params)[0])
     parts = [params] if seeds == 1 else [jax.tree.map(lambda p, k=k: p[k : k + 1], params) for k in range(seeds)]
     blobs = [serialization.to_bytes(part) for part in parts]
@@ -74,10 +88,13 @@ def save_expert(
                 f"{level}: an expert file is {len(blob):,} bytes, over the {MAX_BYTES:,} a shipped file may take"
             )
     folder.mkdir(parents=True, exist_ok=True)
-    params_path, meta_path = _paths(level, folder)
-    for stale in (params_path, *folder.glob(f"{level}.seed-*.msgpack")):  # a reshipped expert replaces the old
+    params_path, meta_path = _paths(level, folder, data)
+    for stale in (
+        params_path,
+        *folder.glob(f"{stem(level, data)}.seed-*.msgpack"),
+    ):  # a reshipped expert replaces the old
         stale.unlink(missing_ok=True)
-    paths = [params_path] if seeds == 1 else [_seed_path(level, folder, k) for k in range(seeds)]
+    paths = [params_path] if seeds == 1 else [_seed_path(level, folder, k, data) for k in range(seeds)]
     for path, blob in zip(paths, blobs, strict=True):
         path.write_bytes(blob)
     digests = [hashlib.sha256(blob).hexdigest() for blob in blobs]
@@ -91,8 +108,8 @@ def save_expert(
     return meta_path
 
 
-def shipped_meta(level: str, folder: Path = SHIPPED_DIR) -> dict[str, Any] | None:
-    meta_path = _paths(level, folder)[1]
+def shipped_meta(level: str, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None) -> dict[str, Any] | None:
+    meta_path = _paths(level, folder, data)[1]
     return json.loads(meta_path.read_text()) if meta_path.exists() else None
 
 
@@ -122,16 +139,18 @@ def shipped_for(
     """The shipped expert's metadata if one exists for ``level``, was trained with this PPO config
     (compared by ``config_record``) and holds the parameters ``data`` chooses (``serves``; None:
     the default protocol); ``None`` means: train (or read PPO's cache) instead."""
-    known = shipped_meta(level, folder)
+    known = shipped_meta(level, folder, data)
     if known is None or known.get("ppo") != config_record(ppo):
         return None
     return known if serves(known, data or DataProtocol()) else None
 
 
-def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``(float32 params, meta)`` of the shipped expert; a level file other than the one it was
-    trained on (by sha256) or a damaged parameter file is refused."""
-    meta = shipped_meta(level, folder)
+def load_expert(
+    level: str, level_file: Path, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(float32 params, meta)`` of the expert shipped for ``data``'s protocol (``stem``); a level
+    file other than the one it was trained on (by sha256) or a damaged parameter file is refused."""
+    meta = shipped_meta(level, folder, data)
     if meta is None:
         raise FileNotFoundError(f"no shipped expert for {level} in {folder}")
     found = file_sha256(level_file)
@@ -143,9 +162,9 @@ def load_expert(level: str, level_file: Path, folder: Path = SHIPPED_DIR) -> tup
         )
     digests = meta["params_sha256"]
     if isinstance(digests, str):
-        paths, digests = [_paths(level, folder)[0]], [digests]
+        paths, digests = [_paths(level, folder, data)[0]], [digests]
     else:
-        paths = [_seed_path(level, folder, k) for k in range(len(digests))]
+        paths = [_seed_path(level, folder, k, data) for k in range(len(digests))]
     parts = []
     for path, digest in zip(paths, digests, strict=True):
         blob = path.read_bytes()

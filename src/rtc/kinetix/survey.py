@@ -82,7 +82,7 @@ def policy_to_probe(
     the parameter shapes."""
     folder = cache_folder(level, preset, out_dir)[0]
     if shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data) is not None:
-        params = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir)[0]
+        params = shipped.load_expert(level, level_path(level, levels_dir), shipped_dir, preset.data)[0]
         return "shipped", _seed(params, 0)
     if (folder / "experts.msgpack").exists():
         survivors = json.loads((folder / "experts.json").read_text())["survivors"]
