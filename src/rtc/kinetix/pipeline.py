@@ -100,8 +100,13 @@ _CPU_PAPER_DATA = dataclasses.replace(
     _CPU,
     name="cpu-paper-data",
     ppo=dataclasses.replace(_CPU.ppo, seeds=3, stop_solve_rate=PAPER_ELIGIBLE_SOLVE_RATE, stop_window=SNAPSHOT_EVERY),
+    # the four methods the protocol's question is about: te_sparse and synchronous took 40% of a
+    # single-seed level's sweep and say nothing about consistency between chunks
     bench=dataclasses.replace(
-        _CPU.bench, name="kinetix-cpu-paper-data", command="rtc kinetix run --preset cpu-paper-data"
+        _CPU.bench,
+        name="kinetix-cpu-paper-data",
+        methods=("naive", "rtc", "hard", "bid"),
+        command="rtc kinetix run --preset cpu-paper-data",
     ),
     data=DataProtocol.paper(),
 )
