@@ -1,5 +1,7 @@
 """The mode measurements: one cloud has no gap, two separated clouds do; seeds that act alike agree."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -88,5 +90,10 @@ def test_measure_reads_the_policys_modes_at_the_states_the_mixture_visits():
     assert two["chunk_modes"]["gap"] > 0.3
     single = jax.tree.map(lambda p: p[None], seeds[0])
     assert modes_at(single, *states, unimodal, (8, 2), cfg, jax.random.key(1))["seed_disagreement"] is None
+    # the demonstrators alone (no policy trained): the same disagreement, no chunks
+    calls = len(seen)
+    alone = measure(task, None, 8, dataclasses.replace(cfg, measure_policy=False))
+    assert alone["chunk_modes"] is None and "executed" not in alone and len(seen) == calls
+    assert alone["seed_disagreement"] == one["seed_disagreement"]
     with pytest.raises(ValueError, match="draws must be >= 3"):
         ModesConfig(draws=2)

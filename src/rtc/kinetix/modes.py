@@ -71,12 +71,16 @@ def chunk_modes(chunks: jax.Array, far: float = 2.0) -> dict[str, float]:
 @dataclasses.dataclass(frozen=True)
 class ModesConfig:
     """How ``measure`` samples: ``episodes`` expert episodes give the states, ``observations`` of
-    them (evenly spaced) get ``draws`` chunks each from fresh noise; ``far`` as in ``chunk_modes``."""
+    them (evenly spaced) get ``draws`` chunks each from fresh noise; ``far`` as in ``chunk_modes``;
+    ``measure_policy`` False: the demonstrators' ``seed_disagreement`` alone (minutes: no flow policy is
+    trained), e.g. to see whether a fresh multi-seed run's seeds act differently before paying
+    for its demonstrations and sweep."""
 
     episodes: int = 16
     observations: int = 64
     draws: int = 16
     far: float = 2.0
+    measure_policy: bool = True
 
     def __post_init__(self) -> None:
         for name in ("episodes", "observations"):
@@ -92,8 +96,9 @@ def measure(
     task: Any, sample: Any, horizon: int, cfg: ModesConfig = ModesConfig(), key: jax.Array | None = None
 ) -> dict[str, Any]:
     """Both measurements on a Kinetix ``task`` (its ``expert_params`` are the demonstrators) and
-    a policy's ``sample(obs [N, O], noise [N, H, A]) -> chunks [N, H, A]``, at the states of
-    ``cfg.episodes`` closed-loop episodes of the demonstrator mixture (``modes_at``)."""
+    a policy's ``sample(obs [N, O], noise [N, H, A]) -> chunks [N, H, A]`` (``None``: the
+    demonstrators' alone), at the states of ``cfg.episodes`` closed-loop episodes of the
+    demonstrator mixture (``modes_at``)."""
     from rtc.training.data import expert_visits
 
     key = jax.random.key(0) if key is None else key
@@ -116,24 +121,27 @@ def modes_at(
 ) -> dict[str, Any]:
     """``seed_disagreement`` of ``expert_params`` (stacked over seeds) at all ``features``
     ``[N, F]`` (None with one seed: there is nothing to disagree with), and ``chunk_modes`` of
-    ``sample`` at ``cfg.observations`` of ``obs`` ``[N, O]`` (evenly spaced), ``cfg.draws``
+    ``sample`` (None without one) at ``cfg.observations`` of ``obs`` ``[N, O]`` (evenly spaced), ``cfg.draws``
     chunks ``[H, A]`` (``chunk_shape``) each from fresh noise; with ``clip`` (chunks -> what the
     engine executes of them) also ``chunk_modes`` of the clipped chunks, ``executed``: a policy
     trained on unbounded expert actions differs in units the engine never executes."""
-    picked = np.linspace(0, len(obs) - 1, min(cfg.observations, len(obs))).round().astype(int)
-    n = len(picked)
-    noise = jax.random.normal(key, (n * cfg.draws, *chunk_shape))
-    repeated = jnp.repeat(jnp.asarray(obs[picked]), cfg.draws, axis=0)  # [n * draws, O]
-    chunks = jnp.reshape(sample(repeated, noise), (n, cfg.draws, *chunk_shape))
     seeds = int(jax.tree.leaves(expert_params)[0].shape[0])
     disagreement = seed_disagreement(expert_params, jnp.asarray(features)) if seeds >= 2 else None
     out = {
         "seeds": seeds,
         "states": len(obs),
         "seed_disagreement": disagreement,
-        "chunk_modes": chunk_modes(chunks, cfg.far),
+        "chunk_modes": None,
         "config": dataclasses.asdict(cfg),
     }
+    if sample is None:
+        return out
+    picked = np.linspace(0, len(obs) - 1, min(cfg.observations, len(obs))).round().astype(int)
+    n = len(picked)
+    noise = jax.random.normal(key, (n * cfg.draws, *chunk_shape))
+    repeated = jnp.repeat(jnp.asarray(obs[picked]), cfg.draws, axis=0)  # [n * draws, O]
+    chunks = jnp.reshape(sample(repeated, noise), (n, cfg.draws, *chunk_shape))
+    out["chunk_modes"] = chunk_modes(chunks, cfg.far)
     if clip is not None:
         out["executed"] = chunk_modes(clip(chunks), cfg.far)
     return out

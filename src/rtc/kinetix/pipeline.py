@@ -396,18 +396,22 @@ def measure_modes(
         raise ValueError(
             f"{level}: no demonstrators at the '{preset.name}' preset (best {max(meta['best_solve_rate']):.3f})"
         )
-    models = policies_for(
-        dataclasses.replace(preset.bench, measure_experts=False), task, out_dir, {"naive"}, progress, log
-    )
-    bench = models.cfg
-    apply, params = as_velocity_fn(models.strong, bench.train.noise_schedule())
-    sample = jax.jit(lambda obs, noise: sample_flow(bind(apply, params), obs, noise, bench.num_flow_steps))
-    result = measure(task, sample, bench.horizon, cfg or ModesConfig()) | {
+    cfg = cfg or ModesConfig()
+    sample, steps = None, None
+    if cfg.measure_policy:
+        models = policies_for(
+            dataclasses.replace(preset.bench, measure_experts=False), task, out_dir, {"naive"}, progress, log
+        )
+        trained = models.cfg
+        apply, params = as_velocity_fn(models.strong, trained.train.noise_schedule())
+        sample = jax.jit(lambda obs, noise: sample_flow(bind(apply, params), obs, noise, trained.num_flow_steps))
+        steps = trained.train.steps
+    result = measure(task, sample, preset.bench.horizon, cfg) | {
         "protocol": dataclasses.asdict(preset.data),
-        "train_steps": bench.train.steps,
+        "train_steps": steps,
         "experts": task.fingerprint,
     }
-    disagreement = result["seed_disagreement"]
+    disagreement, chunks = result["seed_disagreement"], result["chunk_modes"]
     log(
         f"[{level}] {result['seeds']} seed(s) over {result['states']} states: "
         + (
@@ -416,10 +420,13 @@ def measure_modes(
             if disagreement
             else ""
         )
-        + f"policy chunks {result['chunk_modes']['median_distance']:.3f} apart (median), "
-        f"{result['chunk_modes']['gap']:.3f} of pairs across a gap"
+        + (
+            f"policy chunks {chunks['median_distance']:.3f} apart (median), {chunks['gap']:.3f} of pairs across a gap"
+            if chunks
+            else "no policy measured (--no-measure-policy)"
+        )
     )
-    path = out_dir / f"modes-{bench.name}.json"
+    path = out_dir / f"modes-{preset.bench.name}.json"
     known = json.loads(path.read_text()) if path.exists() else {}
     known[task.name] = result
     write_atomically(path, json.dumps(known, indent=2, sort_keys=True).encode())
