@@ -72,8 +72,12 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     part = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, until=5, snapshot_every=3)
     assert part.history.shape == (5, 2) and ckpt.exists()
     assert part.snapshots.update.tolist() == [3]  # a time-sliced run (until) has not ended: no last snapshot
+    first = float(serialization.msgpack_restore(ckpt.read_bytes())["seconds"])
     resumed = train_experts(task, cfg, progress=False, checkpoint=ckpt, checkpoint_every=2, snapshot_every=3)
     np.testing.assert_array_equal(resumed.history, whole.history)
+    # its time counts both segments, from update 0
+    assert 0 < part.seconds == pytest.approx(first, abs=0.5) and resumed.seconds > first
+    assert resumed.seconds_from_update == 0 and whole.seconds > 0
     np.testing.assert_array_equal(resumed.best_solve_rate, whole.best_solve_rate)
     for a, b in zip(jax.tree.leaves(resumed.best_params), jax.tree.leaves(whole.best_params), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
@@ -90,9 +94,11 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     # solve rate no real update can beat survives the resumed run.
     raw = serialization.msgpack_restore(ckpt.read_bytes())
     raw["best_rate"] = np.full(2, 2.0)
+    del raw["seconds"], raw["seconds_from_update"]  # as checkpoints written before the time was kept
     ckpt.write_bytes(serialization.msgpack_serialize(raw))
     planted = train_experts(task, cfg, progress=False, checkpoint=ckpt)
     assert planted.best_solve_rate.tolist() == [2.0, 2.0]
+    assert planted.seconds_from_update == 12  # its time counts from the resume on, and says so
 
 
 def test_bad_checkpoint_arguments_are_refused(tmp_path):

@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -229,7 +228,6 @@ def experts_for(
         meta = json.loads(meta_path.read_text())
         log(f"[{level}] reusing experts in {folder} (survivors {meta['survivors']} of {preset.ppo.seeds})")
     else:
-        t0 = time.perf_counter()
         folder.mkdir(parents=True, exist_ok=True)
         checkpoint = folder / CHECKPOINT  # resumed if a run was killed; kept as FINAL when done
         if checkpoint.exists():
@@ -247,9 +245,11 @@ def experts_for(
             "env_steps": len(result.history) * preset.ppo.num_envs * preset.ppo.rollout_steps,
             "stopped_early": len(result.history) < preset.ppo.updates,
             "history": np.nan_to_num(result.history, nan=-1).tolist(),
-            "seconds": time.perf_counter() - t0,
+            "seconds": result.seconds,  # every segment of a resumed run
             "versions": versions(),
         }
+        if result.seconds_from_update:  # resumed from a checkpoint that kept no time: seconds from there on
+            meta["seconds_from_update"] = result.seconds_from_update
         if len(keep):
             params_path.write_bytes(serialization.to_bytes(params))
         save_snapshots(folder / SNAPSHOTS, result.snapshots)
@@ -363,7 +363,7 @@ def ship(
     if abs(rates["float16"] - rates["float32"]) > shipped.FLOAT16_TOLERANCE:
         raise ValueError(f"{level}: float16 changes the mean-action solve rate ({rates}); not shipped")
     kept = ("ppo", "best_solve_rate", "survivors", "updates", "env_steps", "stopped_early", "seconds", "versions")
-    summary = {k: meta[k] for k in kept}
+    summary = {k: meta[k] for k in kept} | {k: meta[k] for k in ("seconds_from_update",) if k in meta}
     summary |= {"mean_action_solve_rate": rates, "episodes": episodes, "trained_as": fingerprint}
     if preset.data.checkpoints == "eligible":  # the chosen snapshots act, not the best: say which and how
         summary |= shipped.protocol_record(preset.data) | {"demonstrators": meta["demonstrators"]}

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
@@ -457,6 +458,10 @@ class ExpertResult(NamedTuple):
     history: np.ndarray  # [updates, seeds] training solve rate per update (NaN: no episode ended)
     returns: np.ndarray  # [updates, seeds] mean unscaled return of the episodes ended in the update (NaN: none)
     snapshots: Snapshots | None = None  # every ``snapshot_every`` updates (``train_experts``)
+    # PPO's wall time over every segment of a resumed run (checkpoints written before it was kept
+    # count from their resume on; ``seconds_from_update`` says from which update the count began)
+    seconds: float = 0.0
+    seconds_from_update: int = 0
 
 
 def acting_params(params: dict[str, Any], dtype: Any = jnp.float16) -> dict[str, Any]:
@@ -549,7 +554,8 @@ def train_experts(
     history = np.zeros((0, cfg.seeds))
     returns = np.zeros((0, cfg.seeds))
     snapshots = Snapshots.empty(cfg.seeds)
-    start = 0
+    start = counted_from = 0
+    before = 0.0  # seconds of the segments before this one
     if checkpoint is not None and checkpoint.exists():
         raw = serialization.msgpack_restore(checkpoint.read_bytes())
         if "snapshots" in raw:  # checkpoints written before snapshots existed have none
@@ -559,6 +565,7 @@ def train_experts(
             for template, name in ((params, "params"), (opt_state, "opt_state"), (carry, "carry"), (best, "best"))
         )
         best_rate, start = np.asarray(raw["best_rate"]), int(raw["update"])
+        before, counted_from = float(raw.get("seconds", 0.0)), int(raw.get("seconds_from_update", start))
         window = np.asarray(raw["window"]).reshape(-1, 2, cfg.seeds)
         history = np.asarray(raw["history"]).reshape(-1, cfg.seeds)
         returns = np.asarray(raw["returns"]).reshape(-1, cfg.seeds)
@@ -569,10 +576,14 @@ def train_experts(
     else:
         params, opt_state, carry, best = put_leading((params, opt_state, carry, best), mesh)
 
+    t0 = time.perf_counter()
+
     def save(u: int) -> None:
         if checkpoint is not None:
             tree = {
                 "update": u,
+                "seconds": before + time.perf_counter() - t0,
+                "seconds_from_update": counted_from,
                 "params": params,
                 "opt_state": opt_state,
                 "carry": carry,
@@ -623,7 +634,8 @@ def train_experts(
     if ended and (not len(snapshots.update) or snapshots.update[-1] != done):  # a run's last parameters are one too
         snapshots = snapshots.add(acting_params(jax.device_get(params)), history[-1], done)
     save(done)
-    return ExpertResult(best, best_rate, history, returns, snapshots)
+    seconds = before + time.perf_counter() - t0
+    return ExpertResult(best, best_rate, history, returns, snapshots, seconds, counted_from)
 
 
 def survivors(result: ExpertResult, threshold: float) -> tuple[Any, np.ndarray]:
