@@ -44,6 +44,17 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     single, paper = tmp_path / "single", tmp_path / "paper"
     shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", single / "mjc_swimmer")
     assert "No level has paper-protocol rows yet" in pages.protocol_section(single, paper)
+    # the seeds' disagreement alone (modes --no-measure-policy), before the level's sweep exists
+    (paper / "hard_lunar_lander").mkdir(parents=True)
+    seeds_only = {"seeds": 3, "train_steps": None, "states": 900, "config": {}, "chunk_modes": None}
+    seeds_only |= {
+        "seed_disagreement": {"mean_pair_distance": 1.25, "max_pair_distance": 2.0, "sampling_std_norm": 0.5}
+    }
+    modes_file = f"modes-{pages.PROTOCOL_PRESET}.json"
+    (paper / "hard_lunar_lander" / modes_file).write_text(json.dumps({"kinetix-hard_lunar_lander": seeds_only}))
+    text = pages.protocol_section(single, paper)
+    assert "No level has paper-protocol rows yet" in text
+    assert "| kinetix-hard_lunar_lander | paper protocol | 3 |  | 1.250 | 0.500 | (not measured) |  |  |  |" in text
     (paper / "mjc_swimmer").mkdir(parents=True)  # the same rows, as if the paper's protocol had made them
     rows = (single / "mjc_swimmer" / "results-kinetix-cpu.csv").read_text()
     (paper / "mjc_swimmer" / f"results-{pages.PROTOCOL_PRESET}.csv").write_text(rows)
@@ -53,7 +64,7 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     }
     measured |= {"chunk_modes": {"mean_distance": 0.3, "median_distance": 0.2876, "gap": 0.4567}}
     modes = {"kinetix-mjc_swimmer": measured}
-    (paper / "mjc_swimmer" / f"modes-{pages.PROTOCOL_PRESET}.json").write_text(json.dumps(modes))
+    (paper / "mjc_swimmer" / modes_file).write_text(json.dumps(modes))
     text = pages.protocol_section(single, paper)
     assert "Levels with both: mjc_swimmer" in text
     assert "| kinetix-mjc_swimmer (paper protocol) | rtc | -0.312 [" in text  # the committed d = 0 gap, paired

@@ -138,19 +138,22 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
     the levels that rank in each, and the mode measurements of both."""
     from rtc.kinetix.levels import LEVELS
 
-    def folders(root: Path, preset: str) -> dict[str, Path]:
+    def folders(root: Path, name: str) -> dict[str, Path]:
         found = root.iterdir() if root.is_dir() else ()
-        return {p.name: p for p in found if p.name in LEVELS and (p / f"results-{preset}.csv").exists()}
+        return {p.name: p for p in found if p.name in LEVELS and (p / name).exists()}
 
-    single, paper = folders(single_dir, KINETIX_PRESET), folders(paper_dir, PROTOCOL_PRESET)
+    single = folders(single_dir, f"results-{KINETIX_PRESET}.csv")
+    paper = folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
     both = sorted(set(single) & set(paper))
+    # a level's modes may come before its sweep (`rtc kinetix modes --no-measure-policy`: the seeds alone)
+    with_modes = (
+        ("single seed", folders(single_dir, f"modes-{KINETIX_PRESET}.json"), KINETIX_PRESET),
+        ("paper protocol", folders(paper_dir, f"modes-{PROTOCOL_PRESET}.json"), PROTOCOL_PRESET),
+    )
     measured = [
         (task, label, m)
-        for level in sorted(set(single) | set(paper))
-        for label, found, preset in (
-            ("single seed", single, KINETIX_PRESET),
-            ("paper protocol", paper, PROTOCOL_PRESET),
-        )
+        for level in sorted(set().union(*(found for _, found, _ in with_modes)))
+        for label, found, preset in with_modes
         if level in found
         for task, m in sorted(_modes(found[level], preset).items())
     ]
