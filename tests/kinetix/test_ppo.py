@@ -1,5 +1,7 @@
 """PPO-RPO on a toy task with a known optimum (no Kinetix needed): it must learn it."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +19,7 @@ from rtc.kinetix.ppo import (
     init_params,
     make_update,
     squash,
+    stops_early,
     survivors,
     train_experts,
 )
@@ -242,6 +245,17 @@ def test_a_run_stops_early_once_every_seed_held_the_rate():
     result = train_experts(Reach(), cfg, progress=False)
     assert result.history.shape == (3, 2) and result.returns.shape == (3, 2)
     assert np.all(result.returns < 0)  # Reach's rewards are -||a - goal||^2
+
+
+def test_the_early_stop_can_ask_for_some_of_the_seeds():
+    cfg = PPOConfig(seeds=3, stop_solve_rate=0.5, stop_window=2, stop_seeds=2)
+    history = np.array([[0.6, 0.1, 0.4], [0.7, 0.2, 0.6], [0.8, 0.3, 0.5]])
+    assert not stops_early(history[:2], cfg) and stops_early(history, cfg)  # seeds 0 and 2 held 2 updates
+    assert not stops_early(history, dataclasses.replace(cfg, stop_seeds=None))  # all three: seed 1 has not
+    assert "stop_seeds" not in config_record(PPOConfig())  # older configs keep their cache keys
+    for bad in (0, 4):
+        with pytest.raises(ValueError, match=r"stop_seeds must be in \[1, seeds = 3\]"):
+            PPOConfig(seeds=3, stop_seeds=bad)
 
 
 @pytest.mark.parametrize("bounds", [None, ((-1.0, 0.0), (1.0, 1.0))])
