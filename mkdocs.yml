@@ -70,3 +70,4 @@ nav:
       - "A2C2: first comparison": notes/2026-12-18-a2c2-first-comparison.md
       - "Training budget and PPO cost": notes/2026-12-18-budget-and-ppo-cost.md
       - "Action bounds and modes": notes/2026-12-18-action-bounds-and-modes.md
+      - "Multi-seed PPO across sessions": notes/2026-12-20-multi-seed-ppo-across-sessions.md
