@@ -247,15 +247,18 @@ def test_a_run_stops_early_once_every_seed_held_the_rate():
     assert np.all(result.returns < 0)  # Reach's rewards are -||a - goal||^2
 
 
-def test_the_early_stop_can_ask_for_some_of_the_seeds():
-    cfg = PPOConfig(seeds=3, stop_solve_rate=0.5, stop_window=2, stop_seeds=2)
-    history = np.array([[0.6, 0.1, 0.4], [0.7, 0.2, 0.6], [0.8, 0.3, 0.5]])
-    assert not stops_early(history[:2], cfg) and stops_early(history, cfg)  # seeds 0 and 2 held 2 updates
-    assert not stops_early(history, dataclasses.replace(cfg, stop_seeds=None))  # all three: seed 1 has not
-    assert "stop_seeds" not in config_record(PPOConfig())  # older configs keep their cache keys
+def test_the_early_stop_can_ask_for_eligible_snapshots_of_some_seeds():
+    cfg = PPOConfig(seeds=3, stop_solve_rate=0.65, stop_eligible=2)
+    held = np.full((30, 3), 0.9)  # every seed held the rate: the default rule would stop
+    snapshots = np.array([[0.1, 0.0, 0.2], [0.648, 0.3, 0.663], [0.598, np.nan, 0.849]])  # [snapshots, seeds]
+    assert stops_early(held, snapshots, dataclasses.replace(cfg, stop_eligible=None))
+    assert not stops_early(held, snapshots, cfg)  # one seed has a snapshot >= 0.65 (0.648 is not)
+    assert stops_early(held, np.vstack([snapshots, [0.7, 0.1, 0.5]]), cfg)  # a second one: stop
+    assert not stops_early(held, np.zeros((0, 3)), cfg)  # no snapshot yet
+    assert "stop_eligible" not in config_record(PPOConfig())  # older configs keep their cache keys
     for bad in (0, 4):
-        with pytest.raises(ValueError, match=r"stop_seeds must be in \[1, seeds = 3\]"):
-            PPOConfig(seeds=3, stop_seeds=bad)
+        with pytest.raises(ValueError, match=r"stop_eligible must be in \[1, seeds = 3\]"):
+            PPOConfig(seeds=3, stop_eligible=bad)
 
 
 @pytest.mark.parametrize("bounds", [None, ((-1.0, 0.0), (1.0, 1.0))])

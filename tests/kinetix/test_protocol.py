@@ -37,26 +37,18 @@ def test_a_random_eligible_snapshot_per_seed_and_the_argmax_masked_where_none_is
         choose_checkpoints(np.zeros((0, 3)), 0.65, np.random.default_rng(0))
 
 
-def test_the_cpu_paper_data_presets_early_stop_leaves_enough_seeds_an_eligible_snapshot():
-    """PPO stops once ``stop_seeds`` seeds held the eligibility rate for ``stop_window`` updates;
-    whatever the update at which each streak began, a snapshot falls inside it, so at least that
-    many seeds demonstrate (a straggler that never reaches the rate is masked out)."""
-    from rtc.kinetix.ppo import SNAPSHOT_EVERY, stops_early
+def test_the_cpu_paper_data_preset_stops_ppo_once_two_seeds_can_demonstrate():
+    """The preset's early stop and the protocol's choice agree: when PPO stops, ``stop_eligible``
+    seeds have an eligible snapshot, and a straggler without one is masked out."""
+    from rtc.kinetix.ppo import stops_early
 
     ppo = pipeline.PRESETS["cpu-paper-data"].ppo
-    assert ppo.stop_seeds == 2 < ppo.seeds and ppo.stop_solve_rate == PAPER_ELIGIBLE_SOLVE_RATE
-    rng = np.random.default_rng(0)
-    for trial in range(50):
-        # per seed: under the rate, then at it from a random update on (the last seed: perhaps never)
-        onset = rng.integers(1, [200, 200, 600])
-        updates = np.arange(1, 400)[:, None]
-        history = np.where(updates < onset, rng.uniform(0, 0.6, (399, ppo.seeds)), ppo.stop_solve_rate)
-        history[(updates < onset) & (rng.random(history.shape) < 0.1)] = np.nan  # updates where no episode ended
-        stop = next(u for u in range(1, 400) if stops_early(history[:u], ppo))
-        kept = np.arange(SNAPSHOT_EVERY, stop + 1, SNAPSHOT_EVERY)  # what train_experts keeps up to the stop
-        _, eligible = choose_checkpoints(history[kept - 1], PAPER_ELIGIBLE_SOLVE_RATE, np.random.default_rng(trial))
-        assert eligible.sum() >= ppo.stop_seeds, (trial, onset, stop)
-        assert stop - 1 < SNAPSHOT_EVERY + np.sort(onset)[1] < stop + SNAPSHOT_EVERY  # no later than needed
+    assert ppo.stop_eligible == 2 < ppo.seeds and ppo.stop_solve_rate == PAPER_ELIGIBLE_SOLVE_RATE
+    rates = np.array([[0.3, 0.1, 0.5], [0.6, 0.2, 0.7], [0.5, 0.3, 0.9], [0.66, 0.4, 0.8]])  # [snapshots, seeds]
+    stop = next(n for n in range(1, len(rates) + 1) if stops_early(np.zeros((0, 3)), rates[:n], ppo))
+    assert stop == 4  # seed 2 from the second snapshot on, seed 0 only at the fourth
+    _, eligible = choose_checkpoints(rates[:stop], PAPER_ELIGIBLE_SOLVE_RATE, np.random.default_rng(0))
+    assert eligible.tolist() == [True, False, True]
 
 
 def _snapshots(rates: np.ndarray) -> Snapshots:

@@ -32,7 +32,6 @@ from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.levels import LEVELS, check_levels, level_path, task_name
 from rtc.kinetix.modes import ModesConfig, measure
 from rtc.kinetix.ppo import (
-    SNAPSHOT_EVERY,
     PPOConfig,
     Snapshots,
     acting_params,
@@ -91,17 +90,15 @@ _CPU = KinetixPreset(
 
 # The cpu preset with the paper's data protocol (rtc.kinetix.protocol): 3 PPO seeds, each
 # demonstrating with a snapshot drawn among its eligible ones, actions sampled from its Gaussian.
-# PPO stops once two of the seeds have held the eligibility rate for one snapshot interval: from
-# then on each of them has an eligible snapshot (one falls inside any such window); a seed still
-# under the rate is masked out, as the official code masks a seed with no eligible checkpoint.
-# Holding 0.9 with every seed (the cpu preset's rule) costs hours more per level on a CPU: one
-# straggling seed holds the others, and mjc_swimmer's single seed never held 0.9 in 5M steps.
+# PPO stops once two of the seeds have a snapshot whose training solve rate reached the
+# eligibility rate: the demonstrators the protocol draws need nothing more, and a seed still under
+# it is masked out, as the official code masks a seed with no eligible checkpoint. Holding 0.9 with
+# every seed (the cpu preset's rule) costs hours more per level on a CPU: one straggling seed holds
+# the others, and mjc_swimmer's single seed never held 0.9 in 5M steps.
 _CPU_PAPER_DATA = dataclasses.replace(
     _CPU,
     name="cpu-paper-data",
-    ppo=dataclasses.replace(
-        _CPU.ppo, seeds=3, stop_solve_rate=PAPER_ELIGIBLE_SOLVE_RATE, stop_window=SNAPSHOT_EVERY, stop_seeds=2
-    ),
+    ppo=dataclasses.replace(_CPU.ppo, seeds=3, stop_solve_rate=PAPER_ELIGIBLE_SOLVE_RATE, stop_eligible=2),
     # the four methods the protocol's question is about: te_sparse and synchronous took 40% of a
     # single-seed level's sweep and say nothing about consistency between chunks
     bench=dataclasses.replace(

@@ -117,7 +117,9 @@ class PPOConfig:
     success_threshold: float = 0.5  # seeds whose best solve rate is lower are discarded
     stop_solve_rate: float = 0.9  # early stop: every seed at or above this ...
     stop_window: int = 20  # ... for this many consecutive updates (0: never stop early)
-    stop_seeds: int | None = None  # ... by this many of the seeds (None: all); a later switch
+    # instead: stop once this many seeds have a snapshot at or above ``stop_solve_rate`` (what the
+    # paper's protocol draws its demonstrators among); a later switch
+    stop_eligible: int | None = None
     seed: int = 0
     squash: bool = False  # bounded actions (module doc); a later switch, see LATER_SWITCHES
     shaping: str | None = None  # the task's training reward by name (module doc); None: its default
@@ -134,14 +136,16 @@ class PPOConfig:
             )
         if self.stop_window < 0:
             raise ValueError(f"stop_window must be >= 0 (0: no early stop), got {self.stop_window}")
-        if self.stop_seeds is not None and not 1 <= self.stop_seeds <= self.seeds:
-            raise ValueError(f"stop_seeds must be in [1, seeds = {self.seeds}] (None: all), got {self.stop_seeds}")
+        if self.stop_eligible is not None and not 1 <= self.stop_eligible <= self.seeds:
+            raise ValueError(
+                f"stop_eligible must be in [1, seeds = {self.seeds}] (None: the held rule), got {self.stop_eligible}"
+            )
 
 
 # Switches added after the first experts were shipped, with the value that is the behaviour from
 # before they existed: a config's record leaves a switch out at that value, so the caches and the
 # shipped experts of older configs keep their fingerprints.
-LATER_SWITCHES: dict[str, Any] = {"squash": False, "shaping": None, "stop_seeds": None}
+LATER_SWITCHES: dict[str, Any] = {"squash": False, "shaping": None, "stop_eligible": None}
 
 
 def config_record(cfg: PPOConfig) -> dict[str, Any]:
@@ -492,11 +496,14 @@ def held_above(history: np.ndarray, rate: float, window: int) -> np.ndarray:
     return np.all(np.nan_to_num(history[-window:], nan=-1.0) >= rate, axis=0)
 
 
-def stops_early(history: np.ndarray, cfg: PPOConfig) -> bool:
-    """The early stop: ``cfg.stop_seeds`` of the seeds (all by default) have held
-    ``cfg.stop_solve_rate`` for the last ``cfg.stop_window`` updates of ``history`` ``[updates, seeds]``."""
-    held = held_above(history, cfg.stop_solve_rate, cfg.stop_window)
-    return bool(held.sum() >= (cfg.seeds if cfg.stop_seeds is None else cfg.stop_seeds))
+def stops_early(history: np.ndarray, snapshot_rates: np.ndarray, cfg: PPOConfig) -> bool:
+    """The early stop: every seed has held ``cfg.stop_solve_rate`` for the last ``cfg.stop_window``
+    updates of ``history`` ``[updates, seeds]``, or, with ``cfg.stop_eligible``, that many seeds
+    have a kept snapshot at or above it (``snapshot_rates`` ``[snapshots, seeds]``, NaN: none)."""
+    if cfg.stop_eligible is None:
+        return bool(held_above(history, cfg.stop_solve_rate, cfg.stop_window).all())
+    eligible = (np.nan_to_num(snapshot_rates, nan=-1.0) >= cfg.stop_solve_rate).any(axis=0)
+    return bool(eligible.sum() >= cfg.stop_eligible)
 
 
 def ppo_mesh(cfg: PPOConfig, devices: int = 0, log: Any = None) -> Mesh | None:
@@ -616,7 +623,7 @@ def train_experts(
         total=cfg.updates,
     )
     for u in bar:
-        if stops_early(history, cfg):
+        if stops_early(history, snapshots.solve_rate, cfg):
             break
         params, opt_state, carry, m = step(
             params, opt_state, carry, jax.random.split(jax.random.fold_in(keys[0], u + 1), cfg.seeds)
@@ -640,7 +647,7 @@ def train_experts(
             save(u + 1)
     bar.close()
     done = len(history)
-    ended = done == cfg.updates or stops_early(history, cfg)
+    ended = done == cfg.updates or stops_early(history, snapshots.solve_rate, cfg)
     if ended and (not len(snapshots.update) or snapshots.update[-1] != done):  # a run's last parameters are one too
         snapshots = snapshots.add(acting_params(jax.device_get(params)), history[-1], done)
     save(done)

@@ -18,8 +18,8 @@ Where the official README and code disagree, the code is followed: its README sp
 Three differences that remain by construction: the official code keeps a checkpoint every 20 of
 its updates (65k steps each), ours every ``snapshot_every`` = 25 updates of 4096 steps (so
 "random among the eligible" draws from a finer grid of a shorter run); the ``cpu-paper-data``
-preset stops PPO once two of its three seeds have held the eligibility rate for 25 updates, so
-a kept seed draws among the few snapshots of its last ~25-50 updates, where the official
+preset stops PPO once two of its three seeds have a snapshot at the eligibility rate, so a
+kept seed draws among the few snapshots since it first reached the rate, where the official
 65M-step runs draw among every snapshot that reached the rate, most of them from later,
 better-trained phases (a seed still under the rate is masked out, by the official rule);
 and our squash for the
