@@ -182,11 +182,12 @@ def test_the_config_record_leaves_later_switches_out_at_their_old_value():
     import dataclasses
 
     record = config_record(PPOConfig())
-    assert "squash" not in record and "shaping" not in record
-    later = {"squash", "shaping"}
+    later = {"squash", "shaping", "stop_eligible"}
+    assert not later & set(record)
     assert record == {k: v for k, v in dataclasses.asdict(PPOConfig()).items() if k not in later}
     assert config_record(PPOConfig(squash=True))["squash"] is True
     assert config_record(PPOConfig(shaping="distance_penalty"))["shaping"] == "distance_penalty"
+    assert config_record(PPOConfig(seeds=3, stop_eligible=2))["stop_eligible"] == 2
 
 
 def test_a_shaping_the_task_does_not_offer_is_refused():

@@ -256,7 +256,8 @@ def test_the_shipped_experts_match_the_papers_level_files():
         assert meta["mean_action_solve_rate"]["float16"] >= 0.5
         assert meta["ppo"] == config_record(preset.ppo) and shipped.serves(meta, preset.data)
         n, _, width = params["actor"][0]["w"].shape  # [seeds, features, width]
-        assert n == len(meta["survivors"]) and width == meta["ppo"]["width"]
+        acting = meta["demonstrators"]["kept"] if "demonstrators" in meta else meta["survivors"]
+        assert n == len(acting) and width == meta["ppo"]["width"]
 
 
 def test_the_cpu_presets_default_levels_are_the_shipped_ones():
