@@ -368,8 +368,7 @@ def ship(
     if preset.data.checkpoints == "eligible":  # the chosen snapshots act, not the best: say which and how
         summary |= shipped.protocol_record(preset.data) | {"demonstrators": meta["demonstrators"]}
     path = shipped.save_expert(level, half, summary, level_path(level, levels_dir), folder, preset.data)
-    name = shipped.stem(level, preset.data)
-    files = sorted((*folder.glob(f"{name}.msgpack"), *folder.glob(f"{name}.seed-*.msgpack")))
+    files = shipped.expert_files(level, folder, preset.data)
     log(f"[{level}] shipped {path} and {', '.join(f'{f.name} ({f.stat().st_size:,} bytes)' for f in files)}")
     return path
 

@@ -67,6 +67,12 @@ def _seed_path(level: str, folder: Path, seed: int, data: DataProtocol | None = 
     return folder / f"{stem(level, data)}.seed-{seed}.msgpack"
 
 
+def expert_files(level: str, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None) -> list[Path]:
+    """The parameter files of the expert shipped for ``data``'s protocol that exist in ``folder``."""
+    name = stem(level, data)
+    return sorted((*folder.glob(f"{name}.msgpack"), *folder.glob(f"{name}.seed-*.msgpack")))
+
+
 def save_expert(
     level: str,
     params: dict[str, Any],
@@ -89,10 +95,9 @@ def save_expert(
             )
     folder.mkdir(parents=True, exist_ok=True)
     params_path, meta_path = _paths(level, folder, data)
-    for stale in (
-        params_path,
-        *folder.glob(f"{stem(level, data)}.seed-*.msgpack"),
-    ):  # a reshipped expert replaces the old
+    for stale in expert_files(
+        level, folder, data
+    ):  # a reshipped expert replaces the old  # a reshipped expert replaces the old
         stale.unlink(missing_ok=True)
     paths = [params_path] if seeds == 1 else [_seed_path(level, folder, k, data) for k in range(seeds)]
     for path, blob in zip(paths, blobs, strict=True):
