@@ -95,9 +95,7 @@ def save_expert(
             )
     folder.mkdir(parents=True, exist_ok=True)
     params_path, meta_path = _paths(level, folder, data)
-    for stale in expert_files(
-        level, folder, data
-    ):  # a reshipped expert replaces the old  # a reshipped expert replaces the old
+    for stale in expert_files(level, folder, data):  # a reshipped expert replaces the old
         stale.unlink(missing_ok=True)
     paths = [params_path] if seeds == 1 else [_seed_path(level, folder, k, data) for k in range(seeds)]
     for path, blob in zip(paths, blobs, strict=True):
