@@ -39,7 +39,8 @@ def test_ray_units_survive_a_killed_worker_and_merge_to_the_whole_run(tmp_path):
             if any(len(p.read_text().splitlines()) >= 2 for p in parts.glob("results-smoke.shard-*.csv")):
                 killed = subprocess.run(["pkill", "-9", "-f", "ray::_run_unit"]).returncode == 0
             time.sleep(0.1)
-        driver.join(900)
+        if killed:  # else the test has failed already: do not wait for the run to end
+            driver.join(900)
     finally:
         ray.shutdown()
     assert killed, "no unit was running to kill"

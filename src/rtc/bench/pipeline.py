@@ -76,6 +76,8 @@ def policy_for(
         log(f"[{task.name}] reusing {kind} checkpoints in {ckpt_dir}")
         return tuple(load_checkpoint(p, task.obs_dim, task.action_dim, cfg.model) for p in (strong_path, weak_path))  # type: ignore[return-value]
     t0 = time.perf_counter()
+    # collection runs as one compiled program (no progress bar): say it started, it can take minutes
+    log(f"[{task.name}] collecting {cfg.transitions} transitions from the expert ...")
     data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)
     log(
         f"[{task.name}] collected {len(data.obs)} transitions from {data.episodes} expert episodes "
