@@ -29,8 +29,10 @@ def test_ray_units_survive_a_killed_worker_and_merge_to_the_whole_run(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         result = {}
+        # a daemon: a driver still waiting on Ray after the test must not keep the worker process alive
         driver = threading.Thread(
-            target=lambda: result.update(path=run_on_ray(cfg, parts, units=2, progress=False, log=lambda *_: None))
+            target=lambda: result.update(path=run_on_ray(cfg, parts, units=2, progress=False, log=lambda *_: None)),
+            daemon=True,
         )
         driver.start()
         killed, deadline = False, time.monotonic() + 600
@@ -44,4 +46,5 @@ def test_ray_units_survive_a_killed_worker_and_merge_to_the_whole_run(tmp_path):
     finally:
         ray.shutdown()
     assert killed, "no unit was running to kill"
+    assert not driver.is_alive(), "the Ray run did not end within 900 s of the kill"
     assert _rows(result["path"]) == expected  # retried, resumed, merged: the whole run's cells
