@@ -147,7 +147,7 @@ def test_thread_safe_get_action_from_two_threads():
     policy = CountingPolicy(horizon=16, latency_s=0.01)
     with RealTimeController(policy, method="rtc", dt=0.001, min_execution_horizon=4) as ctrl:
         ctrl.get_action(np.zeros(1))
-        threads = [threading.Thread(target=_drive, args=(ctrl, 100, 0.001)) for _ in range(2)]
+        threads = [threading.Thread(target=_drive, args=(ctrl, 100, 0.001), daemon=True) for _ in range(2)]
         for t in threads:
             t.start()
         for t in threads:

@@ -34,7 +34,7 @@ def _clients(port, n, method, prev=None):
         except Exception as exc:  # pragma: no cover - reported below
             errors.append(exc)
 
-    threads = [threading.Thread(target=client, args=(k,)) for k in range(n)]
+    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in range(n)]
     for t in threads:
         t.start()
     for t in threads:

@@ -275,7 +275,7 @@ def test_many_clients_in_order(server):
         except Exception as exc:  # pragma: no cover - reported below
             errors.append(exc)
 
-    threads = [threading.Thread(target=client, args=(k,)) for k in range(4)]
+    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in range(4)]
     for t in threads:
         t.start()
     for t in threads:
@@ -319,7 +319,7 @@ def test_client_reconnects_after_server_restart():
         time.sleep(0.5)
         restarted["srv"] = build_factory("obstacle").server(ServerConfig(port=port)).start()
 
-    threading.Thread(target=restart).start()
+    threading.Thread(target=restart, daemon=True).start()
     try:
         out = policy.infer(np.float32(2.0), None, 0, H)  # waits, reconnects with backoff
         assert out.shape == (H, A) and policy.reconnects == 1
