@@ -71,3 +71,4 @@ nav:
       - "Training budget and PPO cost": notes/2026-12-18-budget-and-ppo-cost.md
       - "Action bounds and modes": notes/2026-12-18-action-bounds-and-modes.md
       - "Multi-seed PPO across sessions": notes/2026-12-20-multi-seed-ppo-across-sessions.md
+      - "A CI run out of time": notes/2026-12-20-ci-timeout.md
