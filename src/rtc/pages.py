@@ -132,23 +132,59 @@ def _horizon_table(rows: list[dict[str, Any]], tasks: list[str], d: int = 1) -> 
     return _table(["task", *(f"s={s}" for s in horizons)], body)
 
 
+def _level_folders(root: Path, name: str) -> dict[str, Path]:
+    """The folders under ``root`` named for a paper level that hold a file ``name``."""
+    from rtc.kinetix.levels import LEVELS
+
+    found = root.iterdir() if root.is_dir() else ()
+    return {p.name: p for p in found if p.name in LEVELS and (p / name).exists()}
+
+
+def protocol_comparison(
+    single: dict[str, Path], paper: dict[str, Path]
+) -> tuple[list[dict[str, Any]], dict[str, tuple[str, ...]], list[list[str]]]:
+    """The levels with rows of both protocols: their rows (paper-protocol tasks renamed with
+    ``PROTOCOL_SUFFIX``), a group per level and per protocol pooled over its levels that rank, and
+    claim (a)'s verdict per level and pooled, ``[label, verdict]``."""
+    rows: list[dict[str, Any]] = []
+    groups: dict[str, tuple[str, ...]] = {}
+    pooled: dict[str, list[dict[str, Any]]] = {"single seed": [], "paper protocol": []}
+    for level in sorted(set(single) & set(paper)):
+        ones = _level_rows(single[level])[0]
+        theirs = [r | {"task": r["task"] + PROTOCOL_SUFFIX} for r in _level_rows(paper[level], PROTOCOL_PRESET)[0]]
+        rows += ones + theirs
+        pooled["single seed"] += ones
+        pooled["paper protocol"] += theirs
+        groups[ones[0]["task"]] = (ones[0]["task"],)
+        groups[theirs[0]["task"]] = (theirs[0]["task"],)
+    verdicts = []
+    for label, group_rows in pooled.items():
+        ranking = bench_report.ranking_tasks(group_rows)
+        if ranking:
+            groups[f"pooled, {label} ({len(ranking)} levels that rank)"] = ranking
+        out = claims.Outcomes(group_rows)
+        for task in sorted({r["task"] for r in group_rows}):
+            verdicts.append([task, claims.claim_a(out, (task,)).verdict])
+        verdicts.append(
+            [
+                f"pooled, {label}: {', '.join(ranking) or 'none ranks'}",
+                claims.claim_a(out, ranking).verdict if ranking else "not run",
+            ]
+        )
+    return rows, groups, verdicts
+
+
 def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
     """Single-seed (mean-action) against paper-protocol demonstrations, level by level: RTC, hard
     and BID against naive with paired intervals in both, claim (a) per level and pooled over
     the levels that rank in each, and the mode measurements of both."""
-    from rtc.kinetix.levels import LEVELS
-
-    def folders(root: Path, name: str) -> dict[str, Path]:
-        found = root.iterdir() if root.is_dir() else ()
-        return {p.name: p for p in found if p.name in LEVELS and (p / name).exists()}
-
-    single = folders(single_dir, f"results-{KINETIX_PRESET}.csv")
-    paper = folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
+    single = _level_folders(single_dir, f"results-{KINETIX_PRESET}.csv")
+    paper = _level_folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
     both = sorted(set(single) & set(paper))
     # a level's modes may come before its sweep (`rtc kinetix modes --no-measure-policy`: the seeds alone)
     with_modes = (
-        ("single seed", folders(single_dir, f"modes-{KINETIX_PRESET}.json"), KINETIX_PRESET),
-        ("paper protocol", folders(paper_dir, f"modes-{PROTOCOL_PRESET}.json"), PROTOCOL_PRESET),
+        ("single seed", _level_folders(single_dir, f"modes-{KINETIX_PRESET}.json"), KINETIX_PRESET),
+        ("paper protocol", _level_folders(paper_dir, f"modes-{PROTOCOL_PRESET}.json"), PROTOCOL_PRESET),
     )
     measured = [
         (task, label, m)
@@ -170,31 +206,7 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
             "(the commands: the Kinetix guide, 'Running the data-protocol experiment')."
         )
     else:
-        rows: list[dict[str, Any]] = []
-        groups: dict[str, tuple[str, ...]] = {}
-        pooled: dict[str, list[dict[str, Any]]] = {"single seed": [], "paper protocol": []}
-        for level in both:
-            ones = _level_rows(single[level])[0]
-            theirs = [r | {"task": r["task"] + PROTOCOL_SUFFIX} for r in _level_rows(paper[level], PROTOCOL_PRESET)[0]]
-            rows += ones + theirs
-            pooled["single seed"] += ones
-            pooled["paper protocol"] += theirs
-            groups[ones[0]["task"]] = (ones[0]["task"],)
-            groups[theirs[0]["task"]] = (theirs[0]["task"],)
-        verdicts = []
-        for label, group_rows in pooled.items():
-            ranking = bench_report.ranking_tasks(group_rows)
-            if ranking:
-                groups[f"pooled, {label} ({len(ranking)} levels that rank)"] = ranking
-            out = claims.Outcomes(group_rows)
-            for task in sorted({r["task"] for r in group_rows}):
-                verdicts.append([task, claims.claim_a(out, (task,)).verdict])
-            verdicts.append(
-                [
-                    f"pooled, {label}: {', '.join(ranking) or 'none ranks'}",
-                    claims.claim_a(out, ranking).verdict if ranking else "not run",
-                ]
-            )
+        rows, groups, verdicts = protocol_comparison(single, paper)
         parts += [
             f"Levels with both: {', '.join(both)}. Method - naive, paired over the same episodes, 95% intervals "
             "(s = max(d, 1)):",
@@ -657,9 +669,24 @@ README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 README_METHODS = ("naive", "rtc", "training_time", "synchronous")  # the headline table's rows, where the rows have them
 
 
+def readme_protocol_line(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
+    """Issue 33's answer in one sentence: claim (a) on Kinetix per level and pooled, with
+    single-seed and with paper-protocol demonstrations (the Kinetix page has the tables)."""
+    single = _level_folders(single_dir, f"results-{KINETIX_PRESET}.csv")
+    paper = _level_folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
+    if not set(single) & set(paper):
+        return "Kinetix with demonstrations made the paper's way (several PPO seeds): no level has rows yet."
+    verdicts = "; ".join(f"{label}: **{verdict}**" for label, verdict in protocol_comparison(single, paper)[2])
+    return (
+        "Kinetix at CPU scale, claim (a) (RTC >= naive at every d, ahead at d >= 1), with single-seed and with "
+        f"paper-protocol demonstrations ([tables](docs/results/kinetix.md)): {verdicts}."
+    )
+
+
 def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
     """The README's one small results table: pooled solve rates of a few methods on the fast
-    suite's headline tasks, from the committed rows (the full pages are linked)."""
+    suite's headline tasks, from the committed rows (the full pages are linked), and the Kinetix
+    protocol comparison's verdicts."""
     rows, experts = _level_rows(results_dir, BENCH_PRESET)
     headline, _ = _roles(rows, experts)
     head = [r for r in rows if r["task"] in headline and r["method"] in README_METHODS]
@@ -669,7 +696,8 @@ def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
         f"{README_START}\n"
         f"Fast suite, pooled over {tasks} (s = max(d, 1); 95% Wilson interval; generated by `make results` from "
         f"[the committed rows](docs/results/bench.md)):\n\n"
-        f"{bench_report.summary_table(head)}\n"
+        f"{bench_report.summary_table(head)}\n\n"
+        f"{readme_protocol_line()}\n"
         f"{README_END}"
     )
 
