@@ -80,12 +80,14 @@ def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: i
         raise ValueError(f"episodes and replan_every must be >= 1, got {episodes} and {replan_every}")
     clean = noise_free(task)
 
-    def plan(state: Any) -> jax.Array:
+    def plan(state: Any, key: jax.Array) -> jax.Array:
+        # each plan draws from the step's own key: a stochastic expert (Kinetix's sampled actions)
+        # given one fixed key would add the same sample to every step, a bias and not a spread
         def body(s: Any, k: jax.Array) -> tuple[Any, jax.Array]:
             a = task.expert(k, s)
             return clean.step(k, s, a)[0], a
 
-        return jax.lax.scan(body, state, jax.random.split(jax.random.key(0), replan_every))[1]
+        return jax.lax.scan(body, state, jax.random.split(key, replan_every))[1]
 
     def run(keys: jax.Array) -> jax.Array:
         # The episodes step together (scan over time, the task vmapped over episodes), so both
@@ -98,7 +100,7 @@ def expert_solve_rate(task: Task, key: jax.Array, episodes: int, replan_every: i
         def act(c: Any, inp: tuple[jax.Array, jax.Array]) -> Any:
             s, done, succ, acts = c
             kk, i = inp
-            acts = jax.lax.cond(i % replan_every == 0, lambda: jax.vmap(plan)(s), lambda: acts)
+            acts = jax.lax.cond(i % replan_every == 0, lambda: jax.vmap(plan)(s, kk), lambda: acts)
             s2, _, d2, ok = jax.vmap(task.step)(kk, s, acts[:, i % replan_every])
             return hold(done, s, s2), done | d2, succ | (ok & ~done), acts
 
