@@ -72,3 +72,4 @@ nav:
       - "Action bounds and modes": notes/2026-12-18-action-bounds-and-modes.md
       - "Multi-seed PPO across sessions": notes/2026-12-20-multi-seed-ppo-across-sessions.md
       - "A CI run out of time": notes/2026-12-20-ci-timeout.md
+      - "hard_lunar_lander, paper protocol": notes/2026-12-20-hll-paper-protocol-sweep.md
