@@ -140,6 +140,15 @@ def _level_folders(root: Path, name: str) -> dict[str, Path]:
     return {p.name: p for p in found if p.name in LEVELS and (p / name).exists()}
 
 
+def _protocol_rows_folders(single_dir: Path, paper_dir: Path) -> tuple[dict[str, Path], dict[str, Path]]:
+    """The level folders holding sweep rows: single-seed ones in ``single_dir``, paper-protocol
+    ones in ``paper_dir`` (each protocol's CSV named for its preset)."""
+    return (
+        _level_folders(single_dir, f"results-{KINETIX_PRESET}.csv"),
+        _level_folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv"),
+    )
+
+
 def protocol_comparison(
     single: dict[str, Path], paper: dict[str, Path]
 ) -> tuple[list[dict[str, Any]], dict[str, tuple[str, ...]], list[list[str]]]:
@@ -178,8 +187,7 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
     """Single-seed (mean-action) against paper-protocol demonstrations, level by level: RTC, hard
     and BID against naive with paired intervals in both, claim (a) per level and pooled over
     the levels that rank in each, and the mode measurements of both."""
-    single = _level_folders(single_dir, f"results-{KINETIX_PRESET}.csv")
-    paper = _level_folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
+    single, paper = _protocol_rows_folders(single_dir, paper_dir)
     both = sorted(set(single) & set(paper))
     # a level's modes may come before its sweep (`rtc kinetix modes --no-measure-policy`: the seeds alone)
     with_modes = (
@@ -672,8 +680,7 @@ README_METHODS = ("naive", "rtc", "training_time", "synchronous")  # the headlin
 def readme_protocol_line(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
     """Issue 33's answer in one sentence: claim (a) on Kinetix per level and pooled, with
     single-seed and with paper-protocol demonstrations (the Kinetix page has the tables)."""
-    single = _level_folders(single_dir, f"results-{KINETIX_PRESET}.csv")
-    paper = _level_folders(paper_dir, f"results-{PROTOCOL_PRESET}.csv")
+    single, paper = _protocol_rows_folders(single_dir, paper_dir)
     if not set(single) & set(paper):
         return "Kinetix with demonstrations made the paper's way (several PPO seeds): no level has rows yet."
     verdicts = "; ".join(f"{label}: **{verdict}**" for label, verdict in protocol_comparison(single, paper)[2])
