@@ -199,6 +199,24 @@ def test_a_paper_protocol_expert_is_shipped_with_its_choice_and_serves_that_prot
 
 
 @needs_levels
+def test_an_expert_shipped_under_one_protocol_is_refused_for_the_other_not_trained_over(tmp_path, monkeypatch):
+    from rtc.kinetix.protocol import DataProtocol
+
+    monkeypatch.setattr(pipeline, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
+    paper = dataclasses.replace(SMOKE, data=DataProtocol.paper())
+    extra = shipped.protocol_record(paper.data) | {"demonstrators": {"kept": [0, 1]}}
+    for have, want, named in ((SMOKE, paper, "best"), (paper, SMOKE, "eligible")):  # each protocol's own file
+        folder = tmp_path / named
+        _ship_fake("cartpole_thrust", LEVELS_DIR, folder, data=have.data, extra=extra if have is paper else None)
+        assert shipped.shipped_for("cartpole_thrust", want.ppo, folder, want.data) is None
+        assert shipped.serving_another_protocol("cartpole_thrust", want.ppo, folder, want.data) is not None
+        with pytest.raises(ValueError, match=f"another data protocol.*checkpoints': '{named}'.*--retrain-experts"):
+            pipeline.experts_for("cartpole_thrust", want, LEVELS_DIR, tmp_path, log=lambda *_: None, shipped_dir=folder)
+    other = dataclasses.replace(SMOKE.ppo, total_steps=512)  # another PPO config: nothing to refuse, PPO trains
+    assert shipped.serving_another_protocol("cartpole_thrust", other, tmp_path / "best", paper.data) is None
+
+
+@needs_levels
 def test_run_refuses_a_shipped_expert_on_an_edited_level(tmp_path):
     levels = tmp_path / "levels"
     shutil.copytree(LEVELS_DIR, levels)

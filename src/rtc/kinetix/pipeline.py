@@ -204,8 +204,12 @@ def experts_for(
     from rtc.kinetix.env import KinetixTask
 
     known = None if retrain else shipped.shipped_for(level, preset.ppo, shipped_dir, preset.data)
-    other = None if retrain or known is not None else shipped.shipped_meta(level, shipped_dir, preset.data)
-    if other is not None and other.get("ppo") == config_record(preset.ppo):
+    other = (
+        None
+        if retrain or known is not None
+        else shipped.serving_another_protocol(level, preset.ppo, shipped_dir, preset.data)
+    )
+    if other is not None:
         raise ValueError(
             f"{level}: the shipped expert for this PPO config holds the parameters another data protocol "
             f"chose ({shipped.recorded_protocol(other)}), not those of "

@@ -148,6 +148,21 @@ def shipped_for(
     return known if serves(known, data or DataProtocol()) else None
 
 
+def serving_another_protocol(
+    level: str, ppo: PPOConfig, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None
+) -> dict[str, Any] | None:
+    """The metadata of an expert shipped for ``level`` with this PPO config that does not serve
+    ``data`` (it holds the parameters another protocol chose), under either protocol's file name;
+    ``None`` if there is none. Training anew with this config would then silently shadow it, so
+    the pipeline refuses and names ``--retrain-experts``."""
+    wanted = data or DataProtocol()
+    for protocol in (DataProtocol(), DataProtocol.paper()):
+        meta = shipped_meta(level, folder, protocol)
+        if meta is not None and meta.get("ppo") == config_record(ppo) and not serves(meta, wanted):
+            return meta
+    return None
+
+
 def load_expert(
     level: str, level_file: Path, folder: Path = SHIPPED_DIR, data: DataProtocol | None = None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
