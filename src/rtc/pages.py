@@ -19,7 +19,7 @@ import argparse
 import csv
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +114,17 @@ def _modes_table(measured: list[tuple[str, str, dict[str, Any]]]) -> str:
             ]
         )
     return _table(head, rows)
+
+
+def _guidance_parts(rows: list[dict[str, Any]], tasks: Iterable[str]) -> list[str]:
+    """The guidance-strength table with its caption, or nothing when the rows do not vary it."""
+    table = bench_report.guidance_table(rows, tasks)
+    caption = (
+        "Guidance strength and mask shape: every guided method minus naive (paired, 95% intervals, "
+        "s = max(d, 1)); beta is the guidance weight's clip (the paper's 5), `hard` freezes the first d "
+        "actions only, `linear` decays the soft mask linearly instead of exponentially:"
+    )
+    return [caption, table] if table else []
 
 
 def _horizon_table(rows: list[dict[str, Any]], tasks: list[str], d: int = 1) -> str:
@@ -224,6 +235,7 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
             "Claim (a), RTC >= naive at every d and ahead at d >= 1:",
             _table(["task", "(a)"], verdicts),
         ]
+        parts += _guidance_parts(rows, sorted({r["task"] for r in rows}))
     parts.append(
         "Modes, from `modes-<preset>.json` beside each level's rows (reproduce: `rtc kinetix modes` with the "
         "flags and --out of the rows' run; the same cached policy): the policy's chunks drawn from fresh noise "
@@ -281,6 +293,7 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         ab_rows, _ = _level_rows(folder, preset)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
         parts += [f"## Ablation: {folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
+        parts += _guidance_parts(ab_rows, tasks)
         if modes := _modes(folder, preset):
             parts += ["Modes (as above):", _modes_table([(task, folder.name, m) for task, m in sorted(modes.items())])]
     return "\n\n".join(parts) + "\n"

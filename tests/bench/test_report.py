@@ -30,3 +30,29 @@ def test_the_quality_table_flags_weak_policies_and_tasks_that_rank_no_method():
     assert "weak policy" not in lines["blunt"]
     assert lines["sharp"].endswith("| 0.400 |") and "0.842 (under 0.9: weak policy)" in lines["sharp"]
     assert lines["control"].endswith("| 0.000 |")
+
+
+def test_the_guidance_table_pairs_each_guided_variant_with_naive_at_the_default_beta():
+    """rtc at beta 1 and 5 and linear, each minus naive at beta 5 over the same rollouts: the
+    means are the hand-counted differences; a sweep with only the main grid's rtc gets no table."""
+    import numpy as np
+
+    from rtc.bench.claims import outcomes_to_hex
+    from rtc.bench.report import guidance_table
+
+    def row(method: str, d: int, beta: float, success: list[int]) -> dict:
+        n = len(success)
+        return {"task": "t", "method": method, "d": d, "s": max(1, d), "beta": beta, "rollouts": n,
+                "acc_max": 1.0, "acc_max_sd": 0.1, "outcomes": outcomes_to_hex(np.array(success, bool))}  # fmt: skip
+
+    naive = [row("naive", d, 5.0, [1, 1, 1, 0]) for d in (0, 1)]
+    main = naive + [row("rtc", d, 5.0, [1, 0, 0, 0]) for d in (0, 1)]
+    assert guidance_table(main, ["t"]) == ""
+    rows = [*main, row("rtc", 0, 1.0, [1, 1, 0, 0]), row("linear", 1, 5.0, [1, 1, 1, 1])]
+    lines = guidance_table(rows, ["t"]).splitlines()
+    assert lines[0] == "| task | method - naive | beta | d=0 | d=1 |"
+    by = {tuple(c.strip() for c in line.split("|")[2:4]): line for line in lines[2:]}
+    assert set(by) == {("linear", "5"), ("rtc", "1"), ("rtc", "5")}
+    assert "| -0.250 [" in by[("rtc", "1")] and by[("rtc", "1")].endswith("|  |")  # no rtc at beta 1, d = 1
+    assert by[("rtc", "5")].count("-0.500 [") == 2
+    assert "| +0.250 [" in by[("linear", "5")]

@@ -283,6 +283,46 @@ def paired_table(
     return "\n".join(lines)
 
 
+def guidance_table(rows: list[dict[str, Any]], tasks: Iterable[str], reference: str = "naive") -> str:
+    """Markdown: what the pull towards the previous chunk costs or buys as its strength and shape
+    change, per task: every guided method (``rtc`` at each beta swept, ``hard``, ``linear``, ...)
+    minus ``reference`` at the default beta, paired over the same rollouts, at s = max(1, d).
+    Empty unless the rows vary the guidance beyond the main grid's ``rtc`` and ``hard``."""
+    from rtc.methods import REGISTRY
+
+    out = claims.Outcomes(rows)
+    tasks = tuple(tasks)
+    fig5 = [r for r in rows if r["task"] in tasks and r["s"] == max(1, r["d"])]
+    variants = sorted(
+        {
+            (r["method"], r["beta"])
+            for r in fig5
+            if r["method"] in REGISTRY and REGISTRY[r["method"]].sampler == "guided"
+        }
+    )
+    if not set(variants) - {("rtc", DEFAULT_BETA), ("hard", DEFAULT_BETA)}:
+        return ""
+    delays = sorted({r["d"] for r in fig5})
+    table: list[tuple[str, str, float, list[str]]] = []
+    for task in tasks:
+        for method, beta in variants:
+            cells = []
+            for d in delays:
+                a = out.success.get((task, method, d, max(1, d), beta))
+                b = out.success.get((task, reference, d, max(1, d), DEFAULT_BETA))
+                both = a is not None and b is not None and len(a) == len(b)
+                cells.append(str(claims.paired([a - b])) if both else "")
+            if any(cells):
+                table.append((task, method, beta, cells))
+    shown = [i for i in range(len(delays)) if any(cells[i] for *_, cells in table)]
+    lines = [
+        f"| task | method - {reference} | beta | " + " | ".join(f"d={delays[i]}" for i in shown) + " |",
+        "|" + " --- |" * (len(shown) + 3),
+    ]
+    lines += [f"| {t} | {m} | {b:g} | " + " | ".join(cells[i] for i in shown) + " |" for t, m, b, cells in table]
+    return "\n".join(lines)
+
+
 def smoothness_table(rows: list[dict[str, Any]], tasks: Iterable[str]) -> str:
     """Markdown: the mean chunk-boundary jump and max acceleration per method (rows) and delay
     (columns) of the Figure-5 cells, averaged over ``tasks``: what consistency a method buys or
