@@ -253,8 +253,6 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
     levels = sorted(
         p for p in results_dir.iterdir() if (p / f"results-{KINETIX_PRESET}.csv").exists() and p.name in LEVELS
     )
-    # an ablation's folder holds one sweep, named for its own preset (e.g. results-kinetix-cpu-steps16000.csv)
-    ablations = sorted(p for p in results_dir.iterdir() if p.name not in LEVELS and any(p.glob("results-*.csv")))
     if not levels:
         raise FileNotFoundError(f"no level folder with results-{KINETIX_PRESET}.csv in {results_dir}")
     rows: list[dict[str, Any]] = []
@@ -287,16 +285,31 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         bench_report.per_task_table(rows),
         protocol_section(results_dir, protocol_dir),
     ]
-    for folder in ablations:
+    parts += _ablation_parts(results_dir) + _ablation_parts(protocol_dir)
+    return "\n\n".join(parts) + "\n"
+
+
+def _ablation_parts(root: Path) -> list[str]:
+    """A section per ablation folder under ``root``: a folder not named for a level that holds one
+    sweep, its CSV named for its own preset (e.g. ``results-kinetix-cpu-steps16000.csv``)."""
+    from rtc.kinetix.levels import LEVELS
+
+    found = (
+        sorted(p for p in root.iterdir() if p.name not in LEVELS and any(p.glob("results-*.csv")))
+        if root.is_dir()
+        else []
+    )
+    parts = []
+    for folder in found:
         (csv_path,) = folder.glob("results-*.csv")
         preset = csv_path.stem.removeprefix("results-")
         ab_rows, _ = _level_rows(folder, preset)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
-        parts += [f"## Ablation: {folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
+        parts += [f"## Ablation: {root.name}/{folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
         parts += _guidance_parts(ab_rows, tasks)
         if modes := _modes(folder, preset):
             parts += ["Modes (as above):", _modes_table([(task, folder.name, m) for task, m in sorted(modes.items())])]
-    return "\n\n".join(parts) + "\n"
+    return parts
 
 
 def _commands(folder: Path) -> str:
