@@ -197,8 +197,11 @@ def test_an_ablation_folder_reads_its_own_preset_and_modes(tmp_path):
     (ablation / "results-kinetix-cpu-longer.csv").write_text(rows)
     modes = json.loads((tmp_path / "mjc_swimmer" / "modes-kinetix-cpu.json").read_text())
     (ablation / "modes-kinetix-cpu-longer.json").write_text(json.dumps(modes))
-    text = pages.kinetix_page(tmp_path, tmp_path / "none")
-    section = text.split("## Ablation: mjc_swimmer-longer")[1]
+    protocol = tmp_path / "protocol"  # an ablation of the paper-protocol rows is read the same way
+    shutil.copytree(ablation, protocol / "mjc_swimmer-paper-longer")
+    text = pages.kinetix_page(tmp_path, protocol)
+    assert f"## Ablation: {protocol.name}/mjc_swimmer-paper-longer" in text
+    section = text.split(f"## Ablation: {tmp_path.name}/mjc_swimmer-longer")[1]
     assert (
         "(a) RTC >= naive at every d" in section
         and "| kinetix-mjc_swimmer | mjc_swimmer-longer | 1 | 4000 |" in section
