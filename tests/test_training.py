@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import flax.nnx as nnx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -64,3 +65,44 @@ def test_a_diffusion_policy_runs_through_the_benchmark(tmp_path):
     assert json.loads(meta.read_text())["train"]["objective"] == "diffusion"
     rows = (tmp_path / "results-smoke.csv").read_text().splitlines()
     assert len(rows) > 1 and any(",rtc," in r for r in rows)
+
+
+@pytest.mark.parametrize("weak_fraction, weak_step", [(0.3, 6), (0.6, 12)])  # weak taken before / after the kill
+def test_a_killed_training_run_resumes_to_the_uninterrupted_result(tmp_path, weak_fraction, weak_step):
+    """Killed after its first epoch (the log line that follows the save raises), started again on
+    the same file: the same weights, EMA, weak snapshot and losses as a run never interrupted."""
+    from rtc.models import MixerConfig
+    from rtc.training import Dataset, train
+
+    rng = np.random.default_rng(0)
+    n, horizon = 600, 4
+    data = Dataset(
+        obs=rng.normal(size=(n, 3)).astype(np.float32),
+        chunks=rng.normal(size=(n, horizon, 2)).astype(np.float32),
+        expert_success=1.0,
+        episode=np.arange(n) // 20,
+        episodes=n // 20,
+    )
+    model_cfg = MixerConfig(channel_dim=8, channel_hidden_dim=16, token_hidden_dim=8, num_layers=1, horizon=horizon)
+    cfg = TrainConfig(steps=20, batch_size=64, validation_fraction=0.1, weak_fraction=weak_fraction)  # 3 epochs of 8
+
+    def leaves(result):
+        return [np.asarray(x) for x in jax.tree.leaves((nnx.state(result.model), result.weak))]
+
+    whole = train(data, 3, 2, model_cfg, cfg, progress=False)
+    state = tmp_path / "training-state.msgpack"
+
+    def killed_after_epoch_1(line: str) -> None:
+        if "epoch 1/" in line:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(data, 3, 2, model_cfg, cfg, progress=False, log=killed_after_epoch_1, resume=state)
+    assert state.exists()
+    said = []
+    resumed = train(data, 3, 2, model_cfg, cfg, progress=False, log=said.append, resume=state)
+    assert "after epoch 1/3 (step 8)" in said[0] and not any("epoch 1/3" in line for line in said[1:])
+    assert resumed.losses == whole.losses and resumed.val_losses == whole.val_losses and len(whole.losses) == 3
+    assert resumed.weak_step == whole.weak_step == weak_step
+    for a, b in zip(leaves(resumed), leaves(whole), strict=True):
+        np.testing.assert_array_equal(a, b)

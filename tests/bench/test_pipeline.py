@@ -118,3 +118,26 @@ def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
     shard_csv.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
     with pytest.raises(MergeError, match="differs between"):
         merge_shards(cfg, parts, log=lambda *_: None)
+
+
+def test_demonstrations_are_collected_once_and_shared_by_every_training_budget(tmp_path):
+    """The second call reads the cached file (the same arrays, no collection); a config that only
+    trains differently reads the same file, one that collects differently does not."""
+    import numpy as np
+
+    from rtc.bench import pipeline
+    from rtc.tasks import get_task
+
+    task = get_task("obstacle")
+    cfg = dataclasses.replace(SMOKE, transitions=300)
+    said = []
+    first = pipeline.demonstrations(cfg, task, tmp_path, said.append)
+    again = pipeline.demonstrations(cfg, task, tmp_path, said.append)
+    longer = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=cfg.train.steps * 4))
+    pipeline.demonstrations(longer, task, tmp_path, said.append)
+    assert "collecting" in said[0] and all("reusing 300 expert transitions" in line for line in said[2:])
+    for name in ("obs", "chunks", "episode"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert (first.expert_success, first.episodes) == (again.expert_success, again.episodes)
+    pipeline.demonstrations(dataclasses.replace(cfg, seed=1), task, tmp_path, said.append)
+    assert "collecting" in said[-2] and len(list((tmp_path / "checkpoints").glob("obstacle-data-*"))) == 2

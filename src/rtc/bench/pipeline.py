@@ -2,6 +2,9 @@
 
 Checkpoints are cached under ``out/checkpoints/<task>-<hash of what made them>/`` and reused by the
 same command; the CSV is appended cell by cell, so an interrupted run resumes where it stopped.
+The expert demonstrations are cached too (``out/checkpoints/<task>-data-<hash>/dataset.npz``,
+keyed by what makes the data only, so policies of other training budgets share them), and a
+policy's training saves its state every epoch and resumes from it (``rtc.training.loop``).
 """
 
 from __future__ import annotations
@@ -27,23 +30,61 @@ from rtc.methods import get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import expert_solve_rate
-from rtc.training import TrainConfig, TrainResult, collect, load_checkpoint, save_checkpoint, train, with_params
+from rtc.training import (
+    Dataset,
+    TrainConfig,
+    TrainResult,
+    collect,
+    load_checkpoint,
+    save_checkpoint,
+    train,
+    with_params,
+)
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.correction import base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
 
-def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
-    made_by = {
+def _data_record(cfg: BenchConfig, task: Task) -> dict[str, Any]:
+    """What makes a task's expert demonstrations (and nothing that only trains on them)."""
+    return {
         "task": dataclasses.asdict(task) if dataclasses.is_dataclass(task) else task.name,
         "task_fingerprint": getattr(task, "fingerprint", ""),  # e.g. which experts made the data
-        "model": dataclasses.asdict(cfg.model),
-        "train": dataclasses.asdict(train_cfg),
         "transitions": cfg.transitions,
         "horizon": cfg.horizon,
         "seed": cfg.seed,
     }
+
+
+def _hash(made_by: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(made_by, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
+    return _hash(
+        {**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": dataclasses.asdict(train_cfg)}
+    )
+
+
+def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print) -> Dataset:
+    """The task's expert demonstrations (``rtc.training.collect``, seeded by ``cfg.seed``), collected
+    now or read from their cache: a Kinetix collection takes a quarter of an hour on a CPU core,
+    and every policy trained on the same data (another budget, the correction head) reuses it."""
+    path = out_dir / "checkpoints" / f"{task.name}-data-{_hash(_data_record(cfg, task))}" / "dataset.npz"
+    if path.exists():
+        data = Dataset.load(path)
+        log(f"[{task.name}] reusing {len(data.obs)} expert transitions in {path}")
+        return data
+    t0 = time.perf_counter()
+    # collection runs as one compiled program (no progress bar): say it started, it can take minutes
+    log(f"[{task.name}] collecting {cfg.transitions} transitions from the expert ...")
+    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)
+    log(
+        f"[{task.name}] collected {len(data.obs)} transitions from {data.episodes} expert episodes "
+        f"(expert solve rate {data.expert_success:.3f}) in {time.perf_counter() - t0:.1f}s"
+    )
+    data.save(path)
+    return data
 
 
 def versions() -> dict[str, str]:
@@ -75,17 +116,14 @@ def policy_for(
     if strong_path.exists() and weak_path.exists():
         log(f"[{task.name}] reusing {kind} checkpoints in {ckpt_dir}")
         return tuple(load_checkpoint(p, task.obs_dim, task.action_dim, cfg.model) for p in (strong_path, weak_path))  # type: ignore[return-value]
-    t0 = time.perf_counter()
-    # collection runs as one compiled program (no progress bar): say it started, it can take minutes
-    log(f"[{task.name}] collecting {cfg.transitions} transitions from the expert ...")
-    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)
-    log(
-        f"[{task.name}] collected {len(data.obs)} transitions from {data.episodes} expert episodes "
-        f"(expert solve rate {data.expert_success:.3f}) in {time.perf_counter() - t0:.1f}s"
-    )
+    data = demonstrations(cfg, task, out_dir, log)
     t0 = time.perf_counter()
     log(f"[{task.name}] training the {kind} ({train_cfg.steps} steps of {train_cfg.batch_size}):")
-    result: TrainResult = train(data, task.obs_dim, task.action_dim, cfg.model, train_cfg, progress=progress, log=log)
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    resume = ckpt_dir / f"{strong_path.stem}-training.msgpack"  # the loop's state, every epoch, until done
+    result: TrainResult = train(
+        data, task.obs_dim, task.action_dim, cfg.model, train_cfg, progress=progress, log=log, resume=resume
+    )
     weak = with_params(result.model, result.weak)
     meta = {
         "config": cfg.name,
@@ -105,6 +143,7 @@ def policy_for(
     }
     save_checkpoint(strong_path, result.model, meta)
     save_checkpoint(weak_path, weak, meta)
+    resume.unlink(missing_ok=True)
     val = f", validation loss {result.val_losses[-1]:.4f}" if result.val_losses else ""
     log(f"[{task.name}] trained the {kind} in {time.perf_counter() - t0:.1f}s: final loss {result.losses[-1]:.4f}{val}")
     return result.model, weak
@@ -173,7 +212,7 @@ def correction_for(
         log(f"[{task.name}] reusing the correction head in {path}")
         return load_state(path, head)
     t0 = time.perf_counter()
-    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)  # the policy's own data (seeded)
+    data = demonstrations(cfg, task, out_dir, log)  # the policy's own data
     apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
     shape = (cfg.horizon, task.action_dim)
 

@@ -6,7 +6,9 @@ transitions."""
 from __future__ import annotations
 
 import dataclasses
+import io
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -23,6 +25,28 @@ class Dataset:
     expert_success: float  # the expert's solve rate while collecting
     episode: np.ndarray | None = None  # [N] the expert episode each transition came from (None: each its own)
     episodes: int = 0  # expert episodes collected
+
+    def save(self, path: Path) -> None:
+        """One ``.npz`` file, written whole or not at all (``load`` reads it back)."""
+        from rtc.training.checkpoints import write_atomically
+
+        arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomically(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: Path) -> Dataset:
+        with np.load(path) as saved:
+            arrays = {k: saved[k] for k in saved.files}
+        return cls(
+            obs=arrays["obs"],
+            chunks=arrays["chunks"],
+            expert_success=float(arrays["expert_success"]),
+            episode=arrays.get("episode"),
+            episodes=int(arrays["episodes"]),
+        )
 
 
 def _expert_episodes(

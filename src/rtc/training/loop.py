@@ -1,10 +1,17 @@
 """The training loop: AdamW with warm-up and cosine decay, an EMA of the weights, a held-out
-validation loss over whole episodes, and the weak BID policy as an early EMA snapshot."""
+validation loss over whole episodes, and the weak BID policy as an early EMA snapshot.
+
+With ``resume`` the loop saves its whole state after every epoch (model, optimizer, EMA, weak
+snapshot, both random streams, losses) and a run started again with the same file goes on from
+the last saved epoch to the very numbers of an uninterrupted run: training at the paper's sizes
+(~63k steps) outlasts a CPU session, and a run killed mid-way should lose an epoch, not the run."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import flax.nnx as nnx
@@ -12,9 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax import serialization
 
 from rtc.models import FlowMixer, MixerConfig
-from rtc.training.checkpoints import with_params
+from rtc.training.checkpoints import with_params, write_atomically
 from rtc.training.config import TrainConfig
 from rtc.training.data import Dataset
 from rtc.training.objectives import objective_loss
@@ -68,6 +76,17 @@ def obs_statistics(obs: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np
     return obs.mean(axis=0), np.maximum(obs.std(axis=0), floor)
 
 
+def _pure(state: Any) -> Any:
+    return nnx.to_pure_dict(state)
+
+
+def _restore(state: Any, pure: Any) -> Any:
+    """``state`` (an ``nnx.State``, used as the template) holding the saved ``pure`` dict."""
+    restored = serialization.from_state_dict(_pure(state), pure)
+    nnx.replace_by_pure_dict(state, restored)
+    return state
+
+
 def train(
     data: Dataset,
     obs_dim: int,
@@ -76,9 +95,12 @@ def train(
     cfg: TrainConfig,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
+    resume: Path | None = None,
 ) -> TrainResult:
     """Fit ``FlowMixer`` to ``data`` with the recipe of the module docstring; deterministic under
-    ``cfg.seed``. ``log`` gets one line per epoch (train and validation loss), at most ~12 lines."""
+    ``cfg.seed``. ``log`` gets one line per epoch (train and validation loss), at most ~12 lines.
+    ``resume``: a file to go on from (when it exists) and to save the loop's state to after every
+    epoch; it must belong to the same data and configs (the caller keys its folder by them)."""
     train_idx, val_idx = split_episodes(data, cfg.validation_fraction, cfg.seed)
     if len(train_idx) < cfg.batch_size:
         raise ValueError(f"dataset has {len(train_idx)} training examples, fewer than batch_size={cfg.batch_size}")
@@ -98,9 +120,37 @@ def train(
     losses: list[float] = []
     val_losses: list[float] = []
     weak = ema
+    step = done = 0
+    if resume is not None and resume.exists():
+        saved = serialization.msgpack_restore(resume.read_bytes())
+        nnx.update(model, _restore(nnx.state(model), saved["model"]))
+        nnx.update(opt, _restore(nnx.state(opt), saved["opt"]))
+        ema, weak = _restore(ema, saved["ema"]), _restore(jax.tree.map(jnp.copy, ema), saved["weak"])
+        rng.bit_generator.state = json.loads(saved["rng"])
+        key = jax.random.wrap_key_data(jnp.asarray(saved["key"]))
+        step, done = int(saved["step"]), int(saved["epoch"])
+        losses, val_losses = [float(v) for v in saved["losses"]], [float(v) for v in saved["val_losses"]]
+        if log is not None:
+            log(f"  resuming from {resume} after epoch {done}/{epochs} (step {step})")
+
+    def save(epoch: int) -> None:
+        state = {
+            "epoch": epoch,
+            "step": step,
+            "model": _pure(nnx.state(model)),
+            "opt": _pure(nnx.state(opt)),
+            "ema": _pure(ema),
+            "weak": _pure(weak),
+            "rng": json.dumps(rng.bit_generator.state),  # PCG64's 128-bit integers do not fit msgpack
+            "key": np.asarray(jax.random.key_data(key)),
+            "losses": np.asarray(losses),
+            "val_losses": np.asarray(val_losses),
+        }
+        write_atomically(resume, serialization.to_bytes(jax.device_get(state)))
+
     bar = _progress(cfg.steps, "train", progress)
-    step = 0
-    for epoch in range(1, epochs + 1):
+    bar.update(step)
+    for epoch in range(done + 1, epochs + 1):
         perm = train_idx[rng.permutation(len(train_idx))[: steps_per_epoch * cfg.batch_size]]
         epoch_loss = []
         for batch in perm.reshape(steps_per_epoch, cfg.batch_size)[: cfg.steps - step]:
@@ -118,6 +168,8 @@ def train(
             val_loss = _eval_loss(evaluated, obs[val], chunks[val], val_key, cfg)
             val_losses.append(float(val_loss))
         bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}", val=f"{val_losses[-1]:.4f}" if val_losses else "-")
+        if resume is not None:
+            save(epoch)
         if log is not None and (epoch % log_every == 0 or epoch == epochs):
             val_text = f", validation {val_losses[-1]:.4f}" if val_losses else ""
             log(f"  epoch {epoch}/{epochs} (step {step}): train loss {losses[-1]:.4f}{val_text}")
