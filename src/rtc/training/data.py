@@ -27,12 +27,13 @@ class Dataset:
     episodes: int = 0  # expert episodes collected
 
     def save(self, path: Path) -> None:
-        """One ``.npz`` file, written whole or not at all (``load`` reads it back)."""
+        """One compressed ``.npz`` file, written whole or not at all (``load`` reads it back);
+        compressed because a Kinetix observation is mostly zero padding (about 20x smaller)."""
         from rtc.training.checkpoints import write_atomically
 
         arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
         buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
+        np.savez_compressed(buffer, **arrays)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomically(path, buffer.getvalue())
 
