@@ -73,3 +73,4 @@ nav:
       - "Multi-seed PPO across sessions": notes/2026-12-20-multi-seed-ppo-across-sessions.md
       - "A CI run out of time": notes/2026-12-20-ci-timeout.md
       - "hard_lunar_lander, paper protocol": notes/2026-12-20-hll-paper-protocol-sweep.md
+      - "hard_lunar_lander, guidance strength": notes/2026-12-20-hll-guidance-strength.md
