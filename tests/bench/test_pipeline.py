@@ -140,4 +140,4 @@ def test_demonstrations_are_collected_once_and_shared_by_every_training_budget(t
         np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
     assert (first.expert_success, first.episodes) == (again.expert_success, again.episodes)
     pipeline.demonstrations(dataclasses.replace(cfg, seed=1), task, tmp_path, said.append)
-    assert "collecting" in said[-2] and len(list((tmp_path / "checkpoints").glob("obstacle-data-*"))) == 2
+    assert "collecting" in said[-2] and len(list((tmp_path / "demonstrations").glob("obstacle-*.npz"))) == 2

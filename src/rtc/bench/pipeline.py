@@ -2,8 +2,8 @@
 
 Checkpoints are cached under ``out/checkpoints/<task>-<hash of what made them>/`` and reused by the
 same command; the CSV is appended cell by cell, so an interrupted run resumes where it stopped.
-The expert demonstrations are cached too (``out/checkpoints/<task>-data-<hash>/dataset.npz``,
-keyed by what makes the data only, so policies of other training budgets share them), and a
+The expert demonstrations are cached too (``out/demonstrations/<task>-<hash>.npz``, keyed by what
+makes the data only, so policies of other training budgets share them), and a
 policy's training saves its state every epoch and resumes from it (``rtc.training.loop``).
 """
 
@@ -70,7 +70,7 @@ def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print
     """The task's expert demonstrations (``rtc.training.collect``, seeded by ``cfg.seed``), collected
     now or read from their cache: a Kinetix collection takes a quarter of an hour on a CPU core,
     and every policy trained on the same data (another budget, the correction head) reuses it."""
-    path = out_dir / "checkpoints" / f"{task.name}-data-{_hash(_data_record(cfg, task))}" / "dataset.npz"
+    path = out_dir / "demonstrations" / f"{task.name}-{_hash(_data_record(cfg, task))}.npz"
     if path.exists():
         data = Dataset.load(path)
         log(f"[{task.name}] reusing {len(data.obs)} expert transitions in {path}")
