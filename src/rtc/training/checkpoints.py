@@ -39,11 +39,15 @@ def load_checkpoint(path: Path, obs_dim: int, action_dim: int, model_cfg: MixerC
 
 def load_state(path: Path, module: Any) -> Any:
     """``module`` (an ``nnx.Module`` of the right shapes) with the state saved in ``path``."""
-    state = nnx.state(module)
-    restored = serialization.from_bytes(nnx.to_pure_dict(state), path.read_bytes())
-    nnx.replace_by_pure_dict(state, restored)
-    nnx.update(module, state)
+    nnx.update(module, restore_state(nnx.state(module), serialization.msgpack_restore(path.read_bytes())))
     return module
+
+
+def restore_state(state: Any, saved: Any) -> Any:
+    """``state`` (an ``nnx.State``, the template of shapes and structure) holding ``saved``, the
+    serialised form of ``nnx.to_pure_dict`` of a state like it; changed in place and returned."""
+    nnx.replace_by_pure_dict(state, serialization.from_state_dict(nnx.to_pure_dict(state), saved))
+    return state
 
 
 def with_params(model: FlowMixer, params: Any) -> FlowMixer:

@@ -22,7 +22,7 @@ import optax
 from flax import serialization
 
 from rtc.models import FlowMixer, MixerConfig
-from rtc.training.checkpoints import with_params, write_atomically
+from rtc.training.checkpoints import restore_state, with_params, write_atomically
 from rtc.training.config import TrainConfig
 from rtc.training.data import Dataset
 from rtc.training.objectives import objective_loss
@@ -76,17 +76,6 @@ def obs_statistics(obs: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np
     return obs.mean(axis=0), np.maximum(obs.std(axis=0), floor)
 
 
-def _pure(state: Any) -> Any:
-    return nnx.to_pure_dict(state)
-
-
-def _restore(state: Any, pure: Any) -> Any:
-    """``state`` (an ``nnx.State``, used as the template) holding the saved ``pure`` dict."""
-    restored = serialization.from_state_dict(_pure(state), pure)
-    nnx.replace_by_pure_dict(state, restored)
-    return state
-
-
 def train(
     data: Dataset,
     obs_dim: int,
@@ -123,9 +112,9 @@ def train(
     step = done = 0
     if resume is not None and resume.exists():
         saved = serialization.msgpack_restore(resume.read_bytes())
-        nnx.update(model, _restore(nnx.state(model), saved["model"]))
-        nnx.update(opt, _restore(nnx.state(opt), saved["opt"]))
-        ema, weak = _restore(ema, saved["ema"]), _restore(jax.tree.map(jnp.copy, ema), saved["weak"])
+        nnx.update(model, restore_state(nnx.state(model), saved["model"]))
+        nnx.update(opt, restore_state(nnx.state(opt), saved["opt"]))
+        ema, weak = restore_state(ema, saved["ema"]), restore_state(jax.tree.map(jnp.copy, ema), saved["weak"])
         rng.bit_generator.state = json.loads(saved["rng"])
         key = jax.random.wrap_key_data(jnp.asarray(saved["key"]))
         step, done = int(saved["step"]), int(saved["epoch"])
@@ -137,10 +126,10 @@ def train(
         state = {
             "epoch": epoch,
             "step": step,
-            "model": _pure(nnx.state(model)),
-            "opt": _pure(nnx.state(opt)),
-            "ema": _pure(ema),
-            "weak": _pure(weak),
+            "model": nnx.to_pure_dict(nnx.state(model)),
+            "opt": nnx.to_pure_dict(nnx.state(opt)),
+            "ema": nnx.to_pure_dict(ema),
+            "weak": nnx.to_pure_dict(weak),
             "rng": json.dumps(rng.bit_generator.state),  # PCG64's 128-bit integers do not fit msgpack
             "key": np.asarray(jax.random.key_data(key)),
             "losses": np.asarray(losses),
