@@ -50,7 +50,11 @@ def test_delay_estimate_tracks_injected_latency():
     expected = latency / dt
     assert len(recs) >= 5
     assert np.median(observed) == pytest.approx(expected, abs=2), observed
-    assert recs[-1].predicted_delay == max(ctrl.delay_window)
+    # the window holds the last b = 10 observed delays, and each inference predicted the max of the
+    # window as it stood when it began: before its own delay was added (comparing the last one with
+    # the window after it failed on a loaded machine whenever the window's max had since dropped out)
+    assert ctrl.delay_window == tuple(r.observed_delay for r in recs[-10:])
+    assert recs[-1].predicted_delay == max(r.observed_delay for r in recs[:-1][-10:])
     # predicted and observed are both on record
     assert all(r.latency_s >= latency for r in recs)
 
