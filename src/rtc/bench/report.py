@@ -308,8 +308,7 @@ def guidance_table(rows: list[dict[str, Any]], tasks: Iterable[str], reference: 
         for method, beta in variants:
             cells = []
             for d in delays:
-                a = out.success.get((task, method, d, max(1, d), beta))
-                b = out.success.get((task, reference, d, max(1, d), DEFAULT_BETA))
+                a, b = out.main(task, method, d, beta), out.main(task, reference, d)
                 both = a is not None and b is not None and len(a) == len(b)
                 cells.append(str(claims.paired([a - b])) if both else "")
             if any(cells):
