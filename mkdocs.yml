@@ -6,7 +6,7 @@ strict: true
 # the per-level summaries are raw `rtc kinetix report` output beside their CSVs (their figures are
 # not committed); results/kinetix.md is the page generated from the same rows
 exclude_docs: |
-  results/kinetix-cpu/**/summary-*.md
+  results/kinetix-*/**/summary-*.md
 theme:
   name: material
   features:
