@@ -206,3 +206,32 @@ def test_an_ablation_folder_reads_its_own_preset_and_modes(tmp_path):
         "(a) RTC >= naive at every d" in section
         and "| kinetix-mjc_swimmer | mjc_swimmer-longer | 1 | 4000 |" in section
     )
+
+
+def test_a_level_ablation_is_set_beside_the_levels_own_rows(tmp_path):
+    import csv
+
+    shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", tmp_path / "mjc_swimmer")
+    with open(tmp_path / "mjc_swimmer" / "results-kinetix-cpu.csv") as f:
+        rows = list(csv.DictReader(f))
+    naive = {(r["d"], r["s"]): r["outcomes"] for r in rows if r["method"] == "naive"}
+    for r in rows:  # the ablation's RTC ties naive episode for episode
+        if r["method"] == "rtc" and (r["d"], r["s"]) in naive:
+            r["outcomes"], r["successes"] = naive[r["d"], r["s"]], "0"
+    ablation = tmp_path / "mjc_swimmer-steps16k"
+    ablation.mkdir()
+    with open(ablation / "results-kinetix-cpu.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    protocol = tmp_path / "protocol"  # holds the ablation but not the level's own rows
+    shutil.copytree(ablation, protocol / ablation.name)
+    page = pages.kinetix_page(tmp_path, protocol)
+    section = page.split(f"## Ablation: {tmp_path.name}/")[1].split("## Ablation: ")[0]
+    assert f"(`{tmp_path.name}/mjc_swimmer`; the folder's name says what changed)" in section
+    main_rtc = re.search(r"\| kinetix-mjc_swimmer \| rtc \| (.*) \|", section)
+    ablation_rtc = re.search(r"\| kinetix-mjc_swimmer \(mjc_swimmer-steps16k\) \| rtc \| (.*) \|", section)
+    assert main_rtc and ablation_rtc
+    assert set(ablation_rtc.group(1).split(" | ")) == {"+0.000 [+0.000, +0.000]"}
+    assert "+0.000 [+0.000, +0.000]" not in main_rtc.group(1)
+    assert "Beside the level's own rows" not in page.split(f"## Ablation: {protocol.name}/")[1]

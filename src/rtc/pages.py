@@ -285,13 +285,32 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         bench_report.per_task_table(rows),
         protocol_section(results_dir, protocol_dir),
     ]
-    parts += _ablation_parts(results_dir) + _ablation_parts(protocol_dir)
+    parts += _ablation_parts(results_dir, KINETIX_PRESET) + _ablation_parts(protocol_dir, PROTOCOL_PRESET)
     return "\n\n".join(parts) + "\n"
 
 
-def _ablation_parts(root: Path) -> list[str]:
+def _against_level_rows(root: Path, main_preset: str, folder: Path, ab_rows: list[dict[str, Any]]) -> list[str]:
+    """An ablation named ``<level>-<what changed>`` beside its level's own rows in the same root:
+    every method against naive in both, paired over each sweep's episodes. Empty when ``root``
+    holds no rows for that level."""
+    main = root / folder.name.split("-", 1)[0] / f"results-{main_preset}.csv"
+    if not main.exists():
+        return []
+    rows = bench_report.load(main)
+    label = f" ({folder.name})"
+    rows += [r | {"task": r["task"] + label} for r in ab_rows]
+    groups = {task: (task,) for task in sorted({r["task"] for r in rows}, key=len)}
+    return [
+        f"Beside the level's own rows (`{root.name}/{main.parent.name}`; the folder's name says what changed), "
+        "method - naive, paired over the same episodes within each sweep, 95% intervals (s = max(d, 1)):",
+        bench_report.paired_table(rows, "naive", ("rtc", "hard", "bid"), groups),
+    ]
+
+
+def _ablation_parts(root: Path, main_preset: str) -> list[str]:
     """A section per ablation folder under ``root``: a folder not named for a level that holds one
-    sweep, its CSV named for its own preset (e.g. ``results-kinetix-cpu-steps16000.csv``)."""
+    sweep, its CSV named for its own preset (e.g. ``results-kinetix-cpu-steps16000.csv``); one
+    named ``<level>-...`` is also set beside that level's ``results-<main_preset>.csv``."""
     from rtc.kinetix.levels import LEVELS
 
     found = (
@@ -306,7 +325,7 @@ def _ablation_parts(root: Path) -> list[str]:
         ab_rows, _ = _level_rows(folder, preset)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
         parts += [f"## Ablation: {root.name}/{folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
-        parts += _guidance_parts(ab_rows, tasks)
+        parts += _guidance_parts(ab_rows, tasks) + _against_level_rows(root, main_preset, folder, ab_rows)
         if modes := _modes(folder, preset):
             parts += ["Modes (as above):", _modes_table([(task, folder.name, m) for task, m in sorted(modes.items())])]
     return parts
