@@ -74,3 +74,4 @@ nav:
       - "A CI run out of time": notes/2026-12-20-ci-timeout.md
       - "hard_lunar_lander, paper protocol": notes/2026-12-20-hll-paper-protocol-sweep.md
       - "hard_lunar_lander, guidance strength": notes/2026-12-20-hll-guidance-strength.md
+      - "hard_lunar_lander, policy budget": notes/2026-12-21-hll-policy-budget.md
