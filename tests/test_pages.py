@@ -72,9 +72,10 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     assert "| kinetix-mjc_swimmer | does not hold |" in text and "pooled, paper protocol: kinetix-mjc_swimmer" in text
     assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |  |  |" in text
     # the README's sentence reads the same verdicts
-    line = pages.readme_protocol_line(single, paper)
-    assert "kinetix-mjc_swimmer: **does not hold**; pooled, single seed: kinetix-mjc_swimmer: **does not hold**" in line
-    assert "no level has rows yet" in pages.readme_protocol_line(single, tmp_path / "none")
+    line = pages.readme_protocol_summary(single, paper)
+    assert "| kinetix-mjc_swimmer | -0.312 [" in line and line.count("| does not hold |") == 4
+    assert "| pooled, paper protocol (levels that rank: 1) | -0.312 [" in line
+    assert "no level has rows yet" in pages.readme_protocol_summary(single, tmp_path / "none")
 
 
 def _row(task: str, rate: float) -> dict:
