@@ -69,12 +69,14 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     assert "Levels with both: mjc_swimmer" in text
     assert "| kinetix-mjc_swimmer (paper protocol) | rtc | -0.312 [" in text  # the committed d = 0 gap, paired
     assert "| task | s=1 | s=2 | s=3 | s=4 | s=5 | s=6 | s=7 |" in text  # the horizon sweep at d = 1
-    assert "| kinetix-mjc_swimmer | does not hold |" in text and "pooled, paper protocol: kinetix-mjc_swimmer" in text
+    verdicts = text.split("Claim (a), RTC >= naive")[1]
+    assert re.search(r"\| kinetix-mjc_swimmer \| -0\.312 \[.*\| does not hold \|", verdicts)
+    assert "| pooled, paper protocol (the levels that rank: mjc_swimmer) | -0.312 [" in verdicts
     assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |  |  |" in text
-    # the README's sentence reads the same verdicts
+    # the README's table is the page's
     line = pages.readme_protocol_summary(single, paper)
     assert "| kinetix-mjc_swimmer | -0.312 [" in line and line.count("| does not hold |") == 4
-    assert "| pooled, paper protocol (levels that rank: 1) | -0.312 [" in line
+    assert "| pooled, paper protocol (the levels that rank: mjc_swimmer) | -0.312 [" in line
     assert "no level has rows yet" in pages.readme_protocol_summary(single, tmp_path / "none")
 
 

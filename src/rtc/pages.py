@@ -162,10 +162,10 @@ def _protocol_rows_folders(single_dir: Path, paper_dir: Path) -> tuple[dict[str,
 
 def protocol_comparison(
     single: dict[str, Path], paper: dict[str, Path]
-) -> tuple[list[dict[str, Any]], dict[str, tuple[str, ...]], list[list[str]]]:
+) -> tuple[list[dict[str, Any]], dict[str, tuple[str, ...]]]:
     """The levels with rows of both protocols: their rows (paper-protocol tasks renamed with
-    ``PROTOCOL_SUFFIX``), a group per level and per protocol pooled over its levels that rank, and
-    claim (a)'s verdict per level and pooled, ``[label, verdict]``."""
+    ``PROTOCOL_SUFFIX``) and a group per level and per protocol pooled over its levels that rank
+    (none when no level ranks)."""
     rows: list[dict[str, Any]] = []
     groups: dict[str, tuple[str, ...]] = {}
     pooled: dict[str, list[dict[str, Any]]] = {"single seed": [], "paper protocol": []}
@@ -177,21 +177,24 @@ def protocol_comparison(
         pooled["paper protocol"] += theirs
         groups[ones[0]["task"]] = (ones[0]["task"],)
         groups[theirs[0]["task"]] = (theirs[0]["task"],)
-    verdicts = []
     for label, group_rows in pooled.items():
-        ranking = bench_report.ranking_tasks(group_rows)
-        if ranking:
-            groups[f"pooled, {label} (levels that rank: {len(ranking)})"] = ranking
-        out = claims.Outcomes(group_rows)
-        for task in sorted({r["task"] for r in group_rows}):
-            verdicts.append([task, claims.claim_a(out, (task,)).verdict])
-        verdicts.append(
-            [
-                f"pooled, {label}: {', '.join(ranking) or 'none ranks'}",
-                claims.claim_a(out, ranking).verdict if ranking else "not run",
-            ]
-        )
-    return rows, groups, verdicts
+        if ranking := bench_report.ranking_tasks(group_rows):
+            names = ", ".join(t.removeprefix("kinetix-").removesuffix(PROTOCOL_SUFFIX) for t in ranking)
+            groups[f"pooled, {label} (the levels that rank: {names})"] = ranking
+    return rows, groups
+
+
+def claim_a_table(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]) -> str:
+    """Markdown: RTC - naive at every d (paired, s = max(d, 1)) and claim (a)'s verdict, one row
+    per group of tasks (the README's table and the Kinetix page's)."""
+    out = claims.Outcomes(rows)
+    delays = sorted({r["d"] for r in bench_report.main_grid(rows)})
+    body = []
+    for label, tasks in groups.items():
+        gains = bench_report.paired_gains(rows, "rtc", "naive", tasks)
+        body.append([label, *(str(gains[d]) if d in gains else "" for d in delays), claims.claim_a(out, tasks).verdict])
+    head = [f"RTC - naive at d={d}" if i == 0 else f"d={d}" for i, d in enumerate(delays)]
+    return _table(["levels", *head, "claim (a)"], body)
 
 
 def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
@@ -225,15 +228,16 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
             "(the commands: the Kinetix guide, 'Running the data-protocol experiment')."
         )
     else:
-        rows, groups, verdicts = protocol_comparison(single, paper)
+        rows, groups = protocol_comparison(single, paper)
         parts += [
             f"Levels with both: {', '.join(both)}. Method - naive, paired over the same episodes, 95% intervals "
             "(s = max(d, 1)):",
             bench_report.paired_table(rows, "naive", ("rtc", "hard", "bid"), groups),
             "RTC - naive at d = 1 over the execution horizon s (paired, 95% intervals):",
             _horizon_table(rows, sorted({r["task"] for r in rows})),
-            "Claim (a), RTC >= naive at every d and ahead at d >= 1:",
-            _table(["task", "(a)"], verdicts),
+            "Claim (a), RTC >= naive at every d and ahead at d >= 1, per level and pooled over the levels that "
+            "rank with each protocol:",
+            claim_a_table(rows, groups),
         ]
         parts += _guidance_parts(rows, sorted({r["task"] for r in rows}))
     parts.append(
@@ -729,18 +733,11 @@ def readme_protocol_summary(single_dir: Path = KINETIX_RESULTS, paper_dir: Path 
     single, paper = _protocol_rows_folders(single_dir, paper_dir)
     if not set(single) & set(paper):
         return "Kinetix with demonstrations made the paper's way (several PPO seeds): no level has rows yet."
-    rows, groups, _ = protocol_comparison(single, paper)
-    out = claims.Outcomes(rows)
-    delays = sorted({r["d"] for r in bench_report.main_grid(rows)})
-    body = []
-    for label, tasks in groups.items():
-        gains = bench_report.paired_gains(rows, "rtc", "naive", tasks)
-        body.append([label, *(str(gains[d]) if d in gains else "" for d in delays), claims.claim_a(out, tasks).verdict])
+    rows, groups = protocol_comparison(single, paper)
     return (
         "Kinetix at CPU scale, RTC - naive with single-seed and with paper-protocol demonstrations (paired over "
         "the same episodes, 95% intervals, s = max(d, 1)), and claim (a), RTC >= naive at every d and ahead at "
-        "d >= 1 ([tables](docs/results/kinetix.md)):\n\n"
-        + _table(["levels", *(f"d={d}" for d in delays), "claim (a)"], body)
+        "d >= 1 ([tables](docs/results/kinetix.md)):\n\n" + claim_a_table(rows, groups)
     )
 
 
