@@ -72,6 +72,7 @@ def test_the_protocol_section_sets_each_level_beside_its_paper_protocol_rows(tmp
     verdicts = text.split("Claim (a), RTC >= naive")[1]
     assert re.search(r"\| kinetix-mjc_swimmer \| -0\.312 \[.*\| does not hold \|", verdicts)
     assert "| pooled, paper protocol (the levels that rank: mjc_swimmer) | -0.312 [" in verdicts
+    assert "| ahead at d = none; behind at d = 0, 1, 2 | does not hold |" in verdicts  # the committed rows' signs
     assert "| kinetix-mjc_swimmer | paper protocol | 3 | 4000 | 0.432 | 0.250 | 0.288 | 0.457 |  |  |" in text
     # the README's table is the page's
     line = pages.readme_protocol_summary(single, paper)

@@ -192,9 +192,14 @@ def claim_a_table(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]
     body = []
     for label, tasks in groups.items():
         gains = bench_report.paired_gains(rows, "rtc", "naive", tasks)
-        body.append([label, *(str(gains[d]) if d in gains else "" for d in delays), claims.claim_a(out, tasks).verdict])
+        ahead = ", ".join(str(d) for d, g in gains.items() if g.low > 0) or "none"
+        behind = ", ".join(str(d) for d, g in gains.items() if g.high < 0) or "none"
+        cells = [str(gains[d]) if d in gains else "" for d in delays]
+        body.append(
+            [label, *cells, f"ahead at d = {ahead}; behind at d = {behind}", claims.claim_a(out, tasks).verdict]
+        )
     head = [f"RTC - naive at d={d}" if i == 0 else f"d={d}" for i, d in enumerate(delays)]
-    return _table(["levels", *head, "claim (a)"], body)
+    return _table(["levels", *head, "RTC's interval clear of 0", "claim (a)"], body)
 
 
 def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTOCOL_RESULTS) -> str:
