@@ -160,6 +160,11 @@ def _protocol_rows_folders(single_dir: Path, paper_dir: Path) -> tuple[dict[str,
     )
 
 
+def _suffixed(rows: list[dict[str, Any]], suffix: str) -> list[dict[str, Any]]:
+    """``rows`` with ``suffix`` on their task names, to set them beside rows of the same tasks."""
+    return [r | {"task": r["task"] + suffix} for r in rows]
+
+
 def protocol_comparison(
     single: dict[str, Path], paper: dict[str, Path]
 ) -> tuple[list[dict[str, Any]], dict[str, tuple[str, ...]]]:
@@ -171,7 +176,7 @@ def protocol_comparison(
     pooled: dict[str, list[dict[str, Any]]] = {"single seed": [], "paper protocol": []}
     for level in sorted(set(single) & set(paper)):
         ones = _level_rows(single[level])[0]
-        theirs = [r | {"task": r["task"] + PROTOCOL_SUFFIX} for r in _level_rows(paper[level], PROTOCOL_PRESET)[0]]
+        theirs = _suffixed(_level_rows(paper[level], PROTOCOL_PRESET)[0], PROTOCOL_SUFFIX)
         rows += ones + theirs
         pooled["single seed"] += ones
         pooled["paper protocol"] += theirs
@@ -302,15 +307,13 @@ def _against_level_rows(root: Path, main_preset: str, folder: Path, ab_rows: lis
     """An ablation named ``<level>-<what changed>`` beside its level's own rows in the same root:
     every method against naive in both, paired over each sweep's episodes. Empty when ``root``
     holds no rows for that level."""
-    main = root / folder.name.split("-", 1)[0] / f"results-{main_preset}.csv"
-    if not main.exists():
+    level = root / folder.name.split("-", 1)[0]
+    if not (level / f"results-{main_preset}.csv").exists():
         return []
-    rows = bench_report.load(main)
-    label = f" ({folder.name})"
-    rows += [r | {"task": r["task"] + label} for r in ab_rows]
-    groups = {task: (task,) for task in sorted({r["task"] for r in rows}, key=len)}
+    rows = _level_rows(level, main_preset)[0] + _suffixed(ab_rows, f" ({folder.name})")
+    groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)}  # the level's own rows first
     return [
-        f"Beside the level's own rows (`{root.name}/{main.parent.name}`; the folder's name says what changed), "
+        f"Beside the level's own rows (`{root.name}/{level.name}`; the folder's name says what changed), "
         "method - naive, paired over the same episodes within each sweep, 95% intervals (s = max(d, 1)):",
         bench_report.paired_table(rows, "naive", ("rtc", "hard", "bid"), groups),
     ]
