@@ -196,7 +196,7 @@ def claim_a_table(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]
     delays = sorted({r["d"] for r in bench_report.main_grid(rows)})
     body = []
     for label, tasks in groups.items():
-        gains = bench_report.paired_gains(rows, "rtc", "naive", tasks)
+        gains = bench_report.paired_gains(rows, "rtc", "naive", tasks, outcomes=out)
         ahead = ", ".join(str(d) for d, g in gains.items() if g.low > 0) or "none"
         behind = ", ".join(str(d) for d, g in gains.items() if g.high < 0) or "none"
         cells = [str(gains[d]) if d in gains else "" for d in delays]
@@ -465,9 +465,10 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
     columns = list(dict.fromkeys((r["shape"], r["batch"]) for r in frontier["rows"]))
     methods = list(dict.fromkeys(r["method"] for r in frontier["rows"] if r["method"] != "flow"))
     delays = [d for d in sorted({r["d"] for r in bench_report.main_grid(rows)}) if d > 0]
+    out = claims.Outcomes(rows)
     table = []
     for m in ["flow", *methods]:
-        gains = bench_report.paired_gains(rows, m, "naive", headline) if m != "flow" else {}
+        gains = bench_report.paired_gains(rows, m, "naive", headline, outcomes=out) if m != "flow" else {}
         unit = "ms" if m == "flow" else "x"
         lat = [f"{ratios[(m, *c)]:.2f} {unit}" if (m, *c) in ratios else "-" for c in columns]
         table.append([m, *lat, *(str(gains[d]) if d in gains else "-" for d in delays)])

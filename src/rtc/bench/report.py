@@ -243,11 +243,14 @@ def paired_gains(
     reference: str,
     tasks: Iterable[str],
     horizon_of: Callable[[int], int] | None = None,
+    outcomes: claims.Outcomes | None = None,
 ) -> dict[int, claims.Estimate]:
     """``d -> (method - reference)``, paired over the same rollouts and pooled over ``tasks``
     (each weighs the same), at the default beta and ``s = horizon_of(d)`` (default: the
-    Figure-5 cells, ``s = max(1, d)``); a delay is left out unless every task has both cells."""
-    out = claims.Outcomes(rows)
+    Figure-5 cells, ``s = max(1, d)``); a delay is left out unless every task has both cells.
+    ``outcomes`` is ``claims.Outcomes(rows)`` for a caller that asks of the same rows repeatedly
+    (decoding every row's rollouts once, not once per call)."""
+    out = outcomes if outcomes is not None else claims.Outcomes(rows)
     tasks = tuple(tasks)
     s_of = horizon_of or (lambda d: max(1, d))
     gains = {}
@@ -274,9 +277,10 @@ def paired_table(
         f"| tasks | method - {reference} | " + " | ".join(f"d={d}" for d in delays) + " |",
         "|" + " --- |" * (len(delays) + 2),
     ]
+    out = claims.Outcomes(rows)
     for group, tasks in groups.items():
         for m in methods:
-            gains = paired_gains(rows, m, reference, tasks, horizon_of)
+            gains = paired_gains(rows, m, reference, tasks, horizon_of, outcomes=out)
             if gains:
                 cells = [str(gains[d]) if d in gains else "" for d in delays]
                 lines.append(f"| {group} | {m} | " + " | ".join(cells) + " |")
