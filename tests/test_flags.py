@@ -7,7 +7,7 @@ import pytest
 
 from rtc import cli
 from rtc.bench.presets import PRESETS
-from rtc.flags import add_config_flags, config_from_args
+from rtc.flags import add_config_flags, command_line, config_from_args
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,3 +80,11 @@ def test_a_config_field_without_a_command_line_form_is_refused():
 
     with pytest.raises(TypeError, match="no command-line form"):
         add_config_flags(argparse.ArgumentParser(), Odd)
+
+
+def test_a_recorded_command_names_paths_relative_to_the_checkout(tmp_path):
+    """A reproduce line must read the same on every machine: absolute paths become relative to
+    ``start``, other words (flags, values, relative paths) stay as typed and quoted for a shell."""
+    argv = ["kinetix", "run", "--levels-dir", str(tmp_path / "shared" / "levels"), "--out", "runs/x", "--tasks", ""]
+    line = command_line(argv, start=tmp_path / "repo")
+    assert line == "rtc kinetix run --levels-dir ../shared/levels --out runs/x --tasks ''"

@@ -5,14 +5,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import shlex
 import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
-from rtc.flags import add_config_flags, config_from_args
+from rtc.flags import add_config_flags, command_line, config_from_args
 from rtc.workunits import Shard
 
 
@@ -170,7 +169,7 @@ def _command_line(args: argparse.Namespace, replace: dict[str, str] | None = Non
     for old, new in (replace or {}).items():
         if old in argv:
             argv[argv.index(old)] = new
-    return shlex.join(["rtc", *argv])
+    return command_line(argv)
 
 
 def _bench(args: argparse.Namespace) -> None:

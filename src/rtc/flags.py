@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import shlex
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -120,3 +122,11 @@ def config_from_args(base: Any, args: argparse.Namespace, _prefix: str = "") -> 
         if given is not None:
             changes[field.name] = given
     return dataclasses.replace(base, **changes) if changes else base
+
+
+def command_line(argv: Iterable[str], start: str | os.PathLike[str] | None = None) -> str:
+    """``rtc <argv>`` as a shell line, every absolute path relative to ``start`` (default: the
+    working directory), so a recorded command reads the same on every machine's checkout
+    (``--levels-dir ../shared/kinetix_levels``, not one machine's ``/work/...``)."""
+    words = [os.path.relpath(w, start) if os.path.isabs(w) else w for w in argv]
+    return shlex.join(["rtc", *words])
