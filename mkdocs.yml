@@ -76,3 +76,4 @@ nav:
       - "hard_lunar_lander, guidance strength": notes/2026-12-20-hll-guidance-strength.md
       - "hard_lunar_lander, policy budget": notes/2026-12-21-hll-policy-budget.md
       - "Paper protocol, two levels": notes/2026-12-21-paper-protocol-two-levels.md
+      - "mjc_swimmer, policy budget": notes/2026-12-21-swimmer-policy-budget.md
