@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import shlex
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -26,7 +25,6 @@ from typing import Any
 
 from rtc.bench import claims
 from rtc.bench import report as bench_report
-from rtc.flags import command_line
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
@@ -69,14 +67,11 @@ def _sweep_section(rows: list[dict[str, Any]], headline: tuple[str, ...]) -> str
 
 
 def _reproduce_line(folder: Path) -> str:
-    """The command that made a folder's rows, as its summary (``rtc kinetix report``) records it,
-    with absolute paths relative to the checkout (summaries recorded before ``flags.command_line``
-    made them relative name one machine's folders)."""
+    """The command that made a folder's rows, as its summary (``rtc kinetix report``) records it."""
     for summary in folder.glob("summary-*.md"):
         for line in summary.read_text().splitlines():
-            if line.startswith("Reproduce: `rtc "):
-                recorded = line.removeprefix("Reproduce: `rtc ").split("`")[0]
-                return f"Reproduce: `{command_line(shlex.split(recorded), ROOT)}`."
+            if line.startswith("Reproduce: `"):
+                return line.split(". Headline")[0] + "."
     return "Reproduce: not recorded."
 
 

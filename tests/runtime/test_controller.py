@@ -63,8 +63,14 @@ def test_warmup_is_not_a_delay_sample():
     dt, warmup_s = 0.005, 0.3
     policy = CountingPolicy(horizon=16, latency_s=0.0, first_latency_s=warmup_s)
     with RealTimeController(policy, method="rtc", dt=dt, min_execution_horizon=4) as ctrl:
-        _drive(ctrl, 40, dt)
+        # until a few inferences after the warm-up are on record: the first call waits out the
+        # warm-up, so _drive's next 39 ticks are behind schedule and run back to back in a few ms,
+        # which on a loaded machine can pass before the inference thread runs again
+        deadline = time.monotonic() + 10.0
+        while len(ctrl.inferences) < 4 and time.monotonic() < deadline:
+            _drive(ctrl, 40, dt)
     recs = ctrl.inferences
+    assert len(recs) >= 4, "the inference thread made no progress in 10 s"
     assert recs[0].warmup and not any(r.warmup for r in recs[1:])
     assert recs[0].latency_s >= warmup_s
     assert len(ctrl.delay_window) == min(10, len(recs) - 1)
