@@ -115,3 +115,27 @@ def test_collect_and_expert_solve_rate_match_episodes_stepped_one_by_one(name):
     for replan_every in (1, 3):
         reference = [_one_episode(task, k, replan_every)[2] for k in jax.random.split(key, 6)]
         assert expert_solve_rate(task, key, 6, replan_every) == pytest.approx(np.mean(reference))
+
+
+def test_an_interrupted_collection_resumes_to_the_uninterrupted_dataset(tmp_path, monkeypatch):
+    """Round k draws from fold_in(key, k): a collection that stopped after some rounds and was
+    rerun returns the same dataset as one that ran through, and reads the finished rounds from
+    disk instead of rolling them out again."""
+    import rtc.training.data as data_module
+
+    task, key = get_task("catch"), jax.random.key(3)
+    whole = collect(task, key, horizon=4, transitions=300, round_episodes=4)
+    rounds = tmp_path / "rounds"
+    collect(task, key, horizon=4, transitions=300, round_episodes=4, rounds_dir=rounds)
+    files = sorted(rounds.glob("round-*.npz"))
+    assert len(files) >= 3  # several rounds, so there is a middle to stop in
+    for f in files[2:]:  # "killed" after two rounds
+        f.unlink()
+    rolled = []
+    real_round = data_module._round
+    monkeypatch.setattr(data_module, "_round", lambda *a: rolled.append(a[-1]) or real_round(*a))
+    resumed = collect(task, key, horizon=4, transitions=300, round_episodes=4, rounds_dir=rounds)
+    assert rolled == list(range(2, len(files)))
+    for field in ("obs", "chunks", "episode"):
+        np.testing.assert_array_equal(getattr(resumed, field), getattr(whole, field))
+    assert (resumed.expert_success, resumed.episodes) == (whole.expert_success, whole.episodes)

@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import platform
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
 from rtc.methods import get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
+from rtc.progress import progress_bar
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import expert_solve_rate
 from rtc.training import (
@@ -66,24 +68,34 @@ def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
     )
 
 
-def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print) -> Dataset:
+def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print, progress: bool = True) -> Dataset:
     """The task's expert demonstrations (``rtc.training.collect``, seeded by ``cfg.seed``), collected
-    now or read from their cache: a Kinetix collection takes a quarter of an hour on a CPU core,
-    and every policy trained on the same data (another budget, the correction head) reuses it."""
+    now or read from their cache: a Kinetix collection takes a quarter of an hour on a CPU core per
+    128k transitions, and every policy trained on the same data (another budget, the correction
+    head) reuses it. The collection's finished rounds are kept beside the cache until it is
+    written, so an interrupted collection resumes where it stopped."""
     path = out_dir / "demonstrations" / f"{task.name}-{_hash(_data_record(cfg, task))}.npz"
     if path.exists():
         data = Dataset.load(path)
         log(f"[{task.name}] reusing {len(data.obs)} expert transitions in {path}")
         return data
     t0 = time.perf_counter()
-    # collection runs as one compiled program (no progress bar): say it started, it can take minutes
-    log(f"[{task.name}] collecting {cfg.transitions} transitions from the expert ...")
-    data = collect(task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions)
+    rounds_dir = path.with_suffix(".rounds")
+    resumed = len(list(rounds_dir.glob("round-*.npz"))) if rounds_dir.exists() else 0
+    log(
+        f"[{task.name}] collecting {cfg.transitions} transitions from the expert"
+        + (f" (resuming after {resumed} finished rounds in {rounds_dir})" if resumed else "")
+        + " ..."
+    )
+    data = collect(
+        task, jax.random.key(cfg.seed), cfg.horizon, cfg.transitions, rounds_dir=rounds_dir, progress=progress
+    )
     log(
         f"[{task.name}] collected {len(data.obs)} transitions from {data.episodes} expert episodes "
         f"(expert solve rate {data.expert_success:.3f}) in {time.perf_counter() - t0:.1f}s"
     )
     data.save(path)
+    shutil.rmtree(rounds_dir, ignore_errors=True)
     return data
 
 
@@ -116,7 +128,7 @@ def policy_for(
     if strong_path.exists() and weak_path.exists():
         log(f"[{task.name}] reusing {kind} checkpoints in {ckpt_dir}")
         return tuple(load_checkpoint(p, task.obs_dim, task.action_dim, cfg.model) for p in (strong_path, weak_path))  # type: ignore[return-value]
-    data = demonstrations(cfg, task, out_dir, log)
+    data = demonstrations(cfg, task, out_dir, log, progress)
     t0 = time.perf_counter()
     log(f"[{task.name}] training the {kind} ({train_cfg.steps} steps of {train_cfg.batch_size}):")
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -212,7 +224,7 @@ def correction_for(
         log(f"[{task.name}] reusing the correction head in {path}")
         return load_state(path, head)
     t0 = time.perf_counter()
-    data = demonstrations(cfg, task, out_dir, log)  # the policy's own data
+    data = demonstrations(cfg, task, out_dir, log, progress)  # the policy's own data
     apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
     shape = (cfg.horizon, task.action_dim)
 
@@ -359,7 +371,7 @@ def run_bench(
         if models.training_time is not None:
             tt_params = as_velocity_fn(models.training_time)[1]
             groups.append(([c for c in cells if c.method == "training_time"], tt_params))
-        bar = _bar(len(cells), f"sweep {name}", progress)
+        bar = progress_bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()
         rows = []
         for group, group_params in groups:
@@ -413,9 +425,3 @@ def merge_shards(cfg: BenchConfig, out_dir: Path, log: Any = print, tasks: list[
     log(f"merged {len(rows)} cells from {len(files)} shard files into {csv_path}")
     report.write_all(csv_path, out_dir, cfg, log)
     return csv_path
-
-
-def _bar(total: int, desc: str, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)

@@ -37,8 +37,9 @@ import numpy as np
 import optax
 
 from rtc.correction import CorrectionConfig, CorrectionHead
+from rtc.progress import progress_bar
 from rtc.training.data import Dataset
-from rtc.training.loop import _progress, obs_statistics, split_episodes
+from rtc.training.loop import obs_statistics, split_episodes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +167,7 @@ def train_correction(
     val_losses = [float(_eval(head, *val))]
     best, best_epoch = jax.tree.map(jnp.copy, nnx.state(head)), 0
     rng, step = np.random.default_rng(cfg.seed), 0
-    bar = _progress(cfg.steps, "correction head", progress)
+    bar = progress_bar(cfg.steps, "correction head", progress)
     for epoch in range(1, epochs + 1):
         perm = rng.permutation(n)[: steps_per_epoch * cfg.batch_size].reshape(steps_per_epoch, cfg.batch_size)
         for batch in perm[: cfg.steps - step]:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rtc.progress import progress_bar
 from rtc.tasks.base import Task, episode_keys, hold
 
 
@@ -29,13 +30,8 @@ class Dataset:
     def save(self, path: Path) -> None:
         """One compressed ``.npz`` file, written whole or not at all (``load`` reads it back);
         compressed because a Kinetix observation is mostly zero padding (about 20x smaller)."""
-        from rtc.training.checkpoints import write_atomically
-
         arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **arrays)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(path, buffer.getvalue())
+        _save_arrays(path, arrays)
 
     @classmethod
     def load(cls, path: Path) -> Dataset:
@@ -96,10 +92,23 @@ def _expert_episodes(
     return jax.jit(run)
 
 
-def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_episodes: int | None = None) -> Dataset:
+def collect(
+    task: Task,
+    key: jax.Array,
+    horizon: int,
+    transitions: int,
+    round_episodes: int | None = None,
+    rounds_dir: Path | None = None,
+    progress: bool = False,
+) -> Dataset:
     """Expert episodes, ``round_episodes`` at a time (one compilation; default: enough full-length
     episodes for the target, at most 256), until at least ``transitions`` (obs, next-H-actions)
-    pairs; every transition of the last round is kept."""
+    pairs; every transition of the last round is kept.
+
+    With ``rounds_dir`` every finished round is written there and a rerun starts after the last
+    one on disk: round ``k`` draws its episodes from ``fold_in(key, k)``, so an interrupted and
+    resumed collection returns the same dataset as one that ran through (a million Kinetix
+    transitions take hours of a CPU core). The caller removes the folder once it has the result."""
     if round_episodes is None:
         round_episodes = min(256, -(-transitions // task.max_steps))
     if transitions < 1 or round_episodes < 1:
@@ -108,21 +117,54 @@ def collect(task: Task, key: jax.Array, horizon: int, transitions: int, round_ep
     t = np.arange(task.max_steps)
     parts: list[tuple[np.ndarray, ...]] = []
     total, rounds = 0, 0
+    bar = progress_bar(transitions, f"collect {task.name}", progress)
     while total < transitions:
-        obs, act, valid, success = (
-            np.asarray(x) for x in run(jax.random.split(jax.random.fold_in(key, rounds), round_episodes))
-        )
-        # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
-        n_valid = valid.sum(axis=1)  # [E]
-        idx = np.minimum(t[:, None] + np.arange(horizon)[None], task.max_steps - 1)  # [T, H]
-        idx = np.minimum(idx[None], (n_valid - 1)[:, None, None])  # [E, T, H]
-        chunks = np.take_along_axis(act[:, :, None, :], idx[..., None], axis=1)  # [E, T, H, A]
-        episode = np.broadcast_to((rounds * round_episodes + np.arange(round_episodes))[:, None], valid.shape)
-        parts.append((obs[valid], chunks[valid], episode[valid], success))
-        total += int(valid.sum())
+        saved = None if rounds_dir is None else rounds_dir / f"round-{rounds:05d}-of-{round_episodes}.npz"
+        if saved is not None and saved.exists():
+            with np.load(saved) as f:
+                part = (f["obs"], f["chunks"], f["episode"], f["success"])
+        else:
+            part = _round(run, jax.random.fold_in(key, rounds), round_episodes, horizon, t, rounds)
+            if saved is not None:
+                _save_arrays(saved, dict(zip(("obs", "chunks", "episode", "success"), part, strict=True)))
+        parts.append(part)
+        total += len(part[0])
         rounds += 1
+        bar.update(min(len(part[0]), transitions - bar.n))
+    bar.close()
     obs, chunks, episode, success = (np.concatenate(p) for p in zip(*parts, strict=True))
     return Dataset(obs, chunks, float(success.mean()), episode, rounds * round_episodes)
+
+
+def _round(
+    run: Callable[[jax.Array], tuple[jax.Array, ...]],
+    key: jax.Array,
+    episodes: int,
+    horizon: int,
+    t: np.ndarray,
+    index: int,
+) -> tuple[np.ndarray, ...]:
+    """One round of ``collect``: ``(obs [N, O], chunks [N, H, A], episode [N], success [E])`` of
+    the valid steps of ``episodes`` expert episodes, numbered from ``index * episodes``."""
+    obs, act, valid, success = (np.asarray(x) for x in run(jax.random.split(key, episodes)))
+    max_steps = len(t)
+    # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
+    n_valid = valid.sum(axis=1)  # [E]
+    idx = np.minimum(t[:, None] + np.arange(horizon)[None], max_steps - 1)  # [T, H]
+    idx = np.minimum(idx[None], (n_valid - 1)[:, None, None])  # [E, T, H]
+    chunks = np.take_along_axis(act[:, :, None, :], idx[..., None], axis=1)  # [E, T, H, A]
+    episode = np.broadcast_to((index * episodes + np.arange(episodes))[:, None], valid.shape)
+    return obs[valid], chunks[valid], episode[valid], success
+
+
+def _save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A compressed ``.npz``, written whole or not at all."""
+    from rtc.training.checkpoints import write_atomically
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(path, buffer.getvalue())
 
 
 def expert_visits(

@@ -22,6 +22,7 @@ import optax
 from flax import serialization
 
 from rtc.models import FlowMixer, MixerConfig
+from rtc.progress import progress_bar
 from rtc.training.checkpoints import restore_state, with_params, write_atomically
 from rtc.training.config import TrainConfig
 from rtc.training.data import Dataset
@@ -137,7 +138,7 @@ def train(
         }
         write_atomically(resume, serialization.to_bytes(jax.device_get(state)))
 
-    bar = _progress(cfg.steps, "train", progress)
+    bar = progress_bar(cfg.steps, "train", progress)
     bar.update(step)
     for epoch in range(done + 1, epochs + 1):
         perm = train_idx[rng.permutation(len(train_idx))[: steps_per_epoch * cfg.batch_size]]
@@ -164,9 +165,3 @@ def train(
             log(f"  epoch {epoch}/{epochs} (step {step}): train loss {losses[-1]:.4f}{val_text}")
     bar.close()
     return TrainResult(with_params(model, ema), losses, val_losses, weak, weak_step, steps_per_epoch)
-
-
-def _progress(total: int, desc: str, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, disable=not enabled, leave=False, dynamic_ncols=True)
