@@ -114,7 +114,6 @@ def collect(
     if transitions < 1 or round_episodes < 1:
         raise ValueError(f"transitions and round_episodes must be >= 1, got {transitions} and {round_episodes}")
     run = _expert_episodes(task)
-    t = np.arange(task.max_steps)
     parts: list[tuple[np.ndarray, ...]] = []
     total, rounds = 0, 0
     bar = progress_bar(transitions, f"collect {task.name}", progress)
@@ -124,7 +123,7 @@ def collect(
             with np.load(saved) as f:
                 part = (f["obs"], f["chunks"], f["episode"], f["success"])
         else:
-            part = _round(run, jax.random.fold_in(key, rounds), round_episodes, horizon, t, rounds)
+            part = _round(run, jax.random.fold_in(key, rounds), round_episodes, horizon, task.max_steps, rounds)
             if saved is not None:
                 _save_arrays(saved, dict(zip(("obs", "chunks", "episode", "success"), part, strict=True)))
         parts.append(part)
@@ -141,13 +140,13 @@ def _round(
     key: jax.Array,
     episodes: int,
     horizon: int,
-    t: np.ndarray,
+    max_steps: int,
     index: int,
 ) -> tuple[np.ndarray, ...]:
     """One round of ``collect``: ``(obs [N, O], chunks [N, H, A], episode [N], success [E])`` of
     the valid steps of ``episodes`` expert episodes, numbered from ``index * episodes``."""
     obs, act, valid, success = (np.asarray(x) for x in run(jax.random.split(key, episodes)))
-    max_steps = len(t)
+    t = np.arange(max_steps)
     # chunk[t] = actions t .. t+H-1 of the same episode, the last valid action repeated past the end
     n_valid = valid.sum(axis=1)  # [E]
     idx = np.minimum(t[:, None] + np.arange(horizon)[None], max_steps - 1)  # [T, H]
