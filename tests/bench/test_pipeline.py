@@ -93,7 +93,7 @@ def test_long_horizon_methods_also_run_at_s_equal_h_minus_d():
 def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
     """The smoke sweep (naive and rtc at d = 0, 2) whole, then as 2 shards into another folder
     (the cached policies copied over), merged: the same rows but the wall time; a shard missing or
-    a disagreeing cell is refused."""
+    a disagreeing cell is refused; shards started after a whole run stopped midway finish it."""
     import shutil
 
     from rtc.bench.pipeline import merge_shards, run_bench
@@ -118,6 +118,19 @@ def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
     shard_csv.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
     with pytest.raises(MergeError, match="differs between"):
         merge_shards(cfg, parts, log=lambda *_: None)
+
+    # a whole run stopped after its first cell, then split into shards in the same folder: the
+    # shards skip that cell and the merge is the whole run again
+    midway = tmp_path / "midway"
+    shutil.copytree(whole / "checkpoints", midway / "checkpoints")
+    lines = (whole / "results-smoke.csv").read_text().splitlines()
+    (midway / "results-smoke.csv").write_text("\n".join(lines[:2]) + "\n")
+    for index in (0, 1):
+        run_bench(cfg, midway, progress=False, log=lambda *_: None, shard=Shard(index, 2))
+    in_shards = [r for p in midway.glob("results-smoke.shard-*.csv") for r in csv.DictReader(p.open())]
+    assert len(in_shards) == len(rows_whole) - 1
+    rows_midway = list(csv.DictReader(merge_shards(cfg, midway, log=lambda *_: None).open()))
+    assert drop(rows_midway) == drop(rows_whole)
 
 
 def test_demonstrations_are_collected_once_and_shared_by_every_training_budget(tmp_path):

@@ -24,7 +24,7 @@ import numpy as np
 
 from rtc.bench.budget import HELD_OUT_KEY, choose_steps
 from rtc.bench.presets import BenchConfig
-from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, read_rows, run_cells
+from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, done_keys, read_rows, run_cells
 from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
 from rtc.methods import get_method
@@ -341,7 +341,9 @@ def run_bench(
     ``shard``: sweep only the cells this shard owns (``rtc.workunits``), into
     ``results-<preset>.shard-I-of-N.csv``, with no summary (``merge_shards`` writes it once every
     shard has run); the policies are trained or loaded as in a whole run (deterministic, so every
-    shard that trains one trains the same).
+    shard that trains one trains the same). A shard skips the cells a whole run already wrote to
+    ``results-<preset>.csv`` in the same folder (``merge_shards`` reads that file too), so a local
+    sweep can be split over more processes midway: stop it, start the shards, merge.
 
     ``tasks``: task objects to run instead of the suite's ``cfg.tasks`` and ``cfg.control_tasks``
     (the Kinetix levels, a user's own task); they form the headline.
@@ -353,7 +355,8 @@ def run_bench(
     if tasks is not None:
         cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
     out_dir.mkdir(parents=True, exist_ok=True)
-    csv_path = out_dir / (f"results-{cfg.name}.csv" if shard is None else f"results-{cfg.name}.{shard.suffix}.csv")
+    whole_csv = out_dir / f"results-{cfg.name}.csv"
+    csv_path = whole_csv if shard is None else out_dir / f"results-{cfg.name}.{shard.suffix}.csv"
     (out_dir / f"config-{cfg.name}.json").write_text(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
@@ -362,6 +365,9 @@ def run_bench(
         name = task.name
         cells = select(cfg.cells(name), shard, Cell.key)
         models = policies_for(cfg, task, out_dir, {c.method for c in cells}, progress, log)
+        if shard is not None:
+            in_whole = done_keys(whole_csv)
+            cells = [c for c in cells if c.key() not in in_whole]
         if not cells:
             continue
         apply, params = as_velocity_fn(models.strong, cfg.train.noise_schedule())
@@ -412,7 +418,7 @@ def merge_shards(cfg: BenchConfig, out_dir: Path, log: Any = print, tasks: list[
         cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())
     csv_path = out_dir / f"results-{cfg.name}.csv"
     files = sorted(out_dir.glob(f"results-{cfg.name}.shard-*-of-*.csv"))
-    if not files:
+    if not files and not csv_path.exists():
         raise FileNotFoundError(f"no results-{cfg.name}.shard-I-of-N.csv in {out_dir}: run the shards first")
     parts = {p.name: read_rows(p) for p in [csv_path, *files] if p.exists()}
     expected = [c.key() for t in (*cfg.tasks, *cfg.control_tasks) for c in cfg.cells(t)]
