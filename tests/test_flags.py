@@ -7,7 +7,7 @@ import pytest
 
 from rtc import cli
 from rtc.bench.presets import PRESETS
-from rtc.flags import add_config_flags, command_line, config_from_args
+from rtc.flags import add_config_flags, command_line, config_from_args, without_flags
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,3 +88,23 @@ def test_a_recorded_command_names_paths_relative_to_the_checkout(tmp_path):
     argv = ["kinetix", "run", "--levels-dir", str(tmp_path / "shared" / "levels"), "--out", "runs/x", "--tasks", ""]
     line = command_line(argv, start=tmp_path / "repo")
     assert line == "rtc kinetix run --levels-dir ../shared/levels --out runs/x --tasks ''"
+
+
+def test_a_recorded_command_leaves_out_how_the_work_was_split():
+    """A merge's rows are the whole run's, so its reproduce line is the whole run's command."""
+    from rtc.cli import ShardOptions
+
+    argv = [
+        "kinetix",
+        "run",
+        "--shard",
+        "0/2",
+        "--out",
+        "x",
+        "--merge",
+        "--no-policies-only",
+        "--shard=1/2",
+        "--seed",
+        "3",
+    ]
+    assert without_flags(argv, ShardOptions) == ["kinetix", "run", "--out", "x", "--seed", "3"]

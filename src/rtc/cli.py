@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
-from rtc.flags import add_config_flags, command_line, config_from_args
+from rtc.flags import add_config_flags, command_line, config_from_args, without_flags
 from rtc.workunits import Shard
 
 
@@ -163,9 +163,10 @@ def _demo(args: argparse.Namespace) -> None:
 
 
 def _command_line(args: argparse.Namespace, replace: dict[str, str] | None = None) -> str:
-    """How this run was started, for the summary's reproduce line; ``replace`` swaps the first
+    """How this run was started, for the summary's reproduce line, less the work-unit flags
+    (``--shard``, ``--merge``: a merge's rows are the whole run's); ``replace`` swaps the first
     occurrence of each given word (``rtc kinetix report`` names the sweep that made its rows)."""
-    argv = list(args.argv)
+    argv = without_flags(args.argv, ShardOptions)
     for old, new in (replace or {}).items():
         if old in argv:
             argv[argv.index(old)] = new

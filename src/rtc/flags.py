@@ -130,3 +130,27 @@ def command_line(argv: Iterable[str], start: str | os.PathLike[str] | None = Non
     (``--levels-dir ../shared/kinetix_levels``, not one machine's ``/work/...``)."""
     words = [os.path.relpath(w, start) if os.path.isabs(w) else w for w in argv]
     return shlex.join(["rtc", *words])
+
+
+def without_flags(argv: Iterable[str], config_cls: type) -> list[str]:
+    """``argv`` less the flags ``add_config_flags`` makes for ``config_cls`` (and their values):
+    a recorded command keeps what made the rows, not how the work was split (``--shard 0/2``,
+    ``--merge``), since every split of a sweep writes the same rows."""
+    hints = typing.get_type_hints(config_cls)
+    flags: dict[str, bool] = {}  # flag -> takes a value
+    for field in dataclasses.fields(config_cls):
+        flag = "--" + field.name.replace("_", "-")
+        is_bool = _strip_optional(hints[field.name]) is bool
+        flags[flag] = not is_bool
+        if is_bool:
+            flags["--no-" + flag[2:]] = False
+    words, kept = list(argv), []
+    i = 0
+    while i < len(words):
+        flag, inline = words[i].split("=", 1)[0], "=" in words[i]
+        if flag in flags:
+            i += 2 if flags[flag] and not inline else 1
+            continue
+        kept.append(words[i])
+        i += 1
+    return kept
