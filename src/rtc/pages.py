@@ -332,7 +332,12 @@ def _ablation_parts(root: Path, main_preset: str) -> list[str]:
     )
     parts = []
     for folder in found:
-        (csv_path,) = folder.glob("results-*.csv")
+        csvs = sorted(folder.glob("results-*.csv"))
+        if len(csvs) != 1:  # e.g. shard files copied beside the merged CSV
+            raise ValueError(
+                f"{folder}: an ablation folder holds one results-<preset>.csv, found {[p.name for p in csvs]}"
+            )
+        (csv_path,) = csvs
         preset = csv_path.stem.removeprefix("results-")
         ab_rows, _ = _level_rows(folder, preset)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
