@@ -212,6 +212,17 @@ def test_an_ablation_folder_reads_its_own_preset_and_modes(tmp_path):
     )
 
 
+def test_an_ablation_folder_with_shard_files_beside_its_csv_is_refused_by_name(tmp_path):
+    shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", tmp_path / "mjc_swimmer")
+    ablation = tmp_path / "mjc_swimmer-longer"
+    ablation.mkdir()
+    rows = (pages.KINETIX_RESULTS / "mjc_swimmer" / "results-kinetix-cpu.csv").read_text()
+    for name in ("results-kinetix-cpu.csv", "results-kinetix-cpu.shard-0-of-2.csv"):
+        (ablation / name).write_text(rows)
+    with pytest.raises(ValueError, match="mjc_swimmer-longer: an ablation folder holds one"):
+        pages.kinetix_page(tmp_path, tmp_path / "protocol")
+
+
 def test_a_level_ablation_is_set_beside_the_levels_own_rows(tmp_path):
     import csv
 
