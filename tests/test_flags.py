@@ -92,8 +92,6 @@ def test_a_recorded_command_names_paths_relative_to_the_checkout(tmp_path):
 
 def test_a_recorded_command_leaves_out_how_the_work_was_split():
     """A merge's rows are the whole run's, so its reproduce line is the whole run's command."""
-    from rtc.cli import ShardOptions
-
     argv = [
         "kinetix",
         "run",
@@ -107,4 +105,4 @@ def test_a_recorded_command_leaves_out_how_the_work_was_split():
         "--seed",
         "3",
     ]
-    assert without_flags(argv, ShardOptions) == ["kinetix", "run", "--out", "x", "--seed", "3"]
+    assert without_flags(argv, cli.ShardOptions) == ["kinetix", "run", "--out", "x", "--seed", "3"]

@@ -56,6 +56,11 @@ def _argument(tp: Any) -> dict[str, Any]:
     raise TypeError(f"no command-line form for a field of type {tp!r}")
 
 
+def _flag(dotted: str) -> str:
+    """``bench.train_steps`` -> ``--bench-train-steps``."""
+    return "--" + dotted.replace(".", "-").replace("_", "-")
+
+
 def _dest(prefix: str, name: str) -> str:
     return f"cfg__{prefix}{name}"
 
@@ -87,7 +92,7 @@ def add_config_flags(
                 parser, tp, shown=value, shown_as=shown_as, skip=skip, help_of=help_of, _prefix=f"{dotted}."
             )
             continue
-        flag = "--" + dotted.replace(".", "-").replace("_", "-")
+        flag = _flag(dotted)
         text = " ".join(x for x in (help_of.get(dotted), f"({shown_as}: {_format(value)})") if x)
         parser.add_argument(flag, dest=_dest(_prefix, field.name), default=None, help=text, **_argument(tp))
 
@@ -139,7 +144,7 @@ def without_flags(argv: Iterable[str], config_cls: type) -> list[str]:
     hints = typing.get_type_hints(config_cls)
     flags: dict[str, bool] = {}  # flag -> takes a value
     for field in dataclasses.fields(config_cls):
-        flag = "--" + field.name.replace("_", "-")
+        flag = _flag(field.name)
         is_bool = _strip_optional(hints[field.name]) is bool
         flags[flag] = not is_bool
         if is_bool:
