@@ -124,7 +124,8 @@ def run_cells(
     """Run every cell not already in ``csv_path``; one compilation per method; ``mesh`` splits the
     rollouts over devices; ``correction``: A2C2's head ``(apply, params)``, for corrected methods."""
     head_apply, head_params = correction if correction is not None else (None, None)
-    todo = [c for c in cells if c.key() not in done_keys(csv_path)]
+    done = done_keys(csv_path)  # read once, not once per cell
+    todo = [c for c in cells if c.key() not in done]
     rows = []
     fns: dict[str, Callable[..., RolloutStats]] = {}
     for cell in todo:
