@@ -339,6 +339,7 @@ def _serve(args: argparse.Namespace) -> None:
     from rtc.serving.server import ServerConfig
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection opened and closed
     opts = config_from_args(ServeOptions(), args)
     cfg = config_from_args(ServerConfig(), args)
     if cfg.token is None and os.environ.get("RTC_SERVE_TOKEN"):

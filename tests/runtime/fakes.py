@@ -12,7 +12,8 @@ class CountingPolicy:
     """Chunk n (0-based call count) is ``n + 1 + 0.01 * index`` in every action dimension (never 0).
 
     Records every call's arguments; ``latency_s`` sleeps per call (``first_latency_s`` for call 0);
-    ``fail_on`` raises on that call.
+    ``fail_on`` raises on that call (or on each call in a collection of them); an observation with
+    NaN is refused with ``ValueError``, as ``RemotePolicy`` refuses one against a server's spec.
     """
 
     def __init__(self, horizon=8, action_dim=2, latency_s=0.0, first_latency_s=None, fail_on=None, method=None):
@@ -34,6 +35,8 @@ class CountingPolicy:
         latency = self.first_latency_s if (n == 0 and self.first_latency_s is not None) else self.latency_s
         if latency:
             time.sleep(latency)
-        if self.fail_on == n:
+        if n in (self.fail_on if isinstance(self.fail_on, (set, range, list, tuple)) else {self.fail_on}):
             raise ZeroDivisionError("injected failure in infer")
+        if np.any(np.isnan(np.asarray(obs, dtype=float))):
+            raise ValueError("state contains NaN or inf")
         return self.chunk(n)

@@ -91,9 +91,11 @@ def test_underrun_holds_last_action_and_keeps_going():
     assert len({s.chunk_id for s in steps}) >= 2  # and later chunks still arrive
 
 
-def test_inference_exception_surfaces_with_its_traceback():
+def test_a_fatal_inference_exception_surfaces_with_its_traceback():
     policy = CountingPolicy(horizon=8, fail_on=2)
-    ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1))
+    ctrl = RealTimeController(
+        policy, method="rtc", dt=0.002, min_execution_horizon=2, fatal_errors=(ZeroDivisionError,)
+    ).start(np.zeros(1))
     with pytest.raises(InferenceFailed, match="injected failure") as info:
         for _ in range(500):  # raises long before the loop ends
             ctrl.get_action(np.zeros(1))
@@ -113,6 +115,58 @@ def test_inference_exception_surfaces_with_its_traceback():
     ctrl.close()
     assert time.monotonic() - t0 < 1.0
     assert not any(t.name == "rtc-inference" and t.is_alive() for t in threading.enumerate())
+
+
+def test_twenty_nan_observations_are_faults_the_same_controller_recovers_from(caplog):
+    """A sensor glitch: 20 NaN observations in a row. Each inference started from one fails; the
+    robot keeps getting actions (the rest of the chunk, then held), and fresh chunks resume from
+    the first good observation on, without a new controller."""
+    policy = CountingPolicy(horizon=8)
+    ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1))
+    with ctrl, caplog.at_level("WARNING", logger="rtc.runtime"):
+        for _ in range(20):
+            assert ctrl.get_action(np.array([np.nan])).shape == (2,)
+            time.sleep(0.003)
+        assert ctrl.health.status == "degraded" and ctrl.health.faults >= 1
+        assert "state contains NaN" in ctrl.health.last_fault
+        swapped = ctrl.inference_count
+        deadline = time.monotonic() + 10
+        while ctrl.inference_count < swapped + 3 and time.monotonic() < deadline:
+            ctrl.get_action(np.ones(1))
+            time.sleep(0.003)
+        health = ctrl.health
+    assert ctrl.inference_count >= swapped + 3, "no fresh chunks after the observations were good again"
+    assert health.status == "ok" and health.consecutive_faults == 0 and health.faults >= 1
+    assert any("inference failed (1 in a row)" in r.getMessage() for r in caplog.records)
+    # a run of faults is logged at 1, 2, 4, 8, ... in a row, not once per attempt
+    assert sum("inference failed" in r.getMessage() for r in caplog.records) <= 1 + health.faults.bit_length()
+
+
+def test_a_nan_chunk_from_the_policy_is_a_fault_not_executed():
+    class NanOnce(CountingPolicy):
+        def chunk(self, n):
+            return np.full((self.horizon, self.action_dim), np.nan) if n == 1 else super().chunk(n)
+
+    policy = NanOnce(horizon=8)
+    with RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2).start(np.zeros(1)) as ctrl:
+        actions = [ctrl.get_action(np.zeros(1)) for _ in range(200) if time.sleep(0.002) is None]
+        faults = ctrl.health.faults
+    assert np.all(np.isfinite(actions)) and faults == 1
+    assert 1 not in {s.chunk_id for s in ctrl.steps}  # chunk 1 (NaN) never ran
+
+
+def test_the_fallback_runs_when_the_chunk_is_used_up_while_the_policy_fails():
+    policy = CountingPolicy(horizon=8, fail_on=range(1, 10_000))
+    safe = np.array([7.0, -7.0])
+    ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2, fallback=safe)
+    with ctrl.start(np.zeros(1)):
+        actions = [ctrl.get_action(np.zeros(1)) for _ in range(30) if time.sleep(0.005) is None]
+        health = ctrl.health
+    np.testing.assert_array_equal(actions[:8], policy.chunk(0))  # the only chunk runs to its end
+    assert all(np.array_equal(a, safe) for a in actions[8:])  # then the safe action, every step
+    assert health.underruns == 22 and health.status == "degraded" and health.steps_since_fresh_chunk == 30
+    with pytest.raises(ValueError, match=r"fallback must be a finite action of shape \(2,\)"):
+        RealTimeController(policy, fallback=np.zeros(3))
 
 
 def test_close_never_hangs_on_a_stuck_policy():

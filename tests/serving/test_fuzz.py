@@ -135,7 +135,9 @@ def test_a_storm_of_shapes_and_dtypes_compiles_nothing_and_grows_no_memory(serve
             with connect(f"ws://127.0.0.1:{server.port}") as ws:
                 ws.recv()
                 ws.send(wire.packb({"state": np.ones((n,), dtype)}))
-                assert "must be an array of shape ()" in ws.recv(timeout=10)
+                # named by the spec check, or, past what any valid request holds, by the decoder's limits
+                reply = ws.recv(timeout=10)
+                assert "must be an array of shape ()" in reply or "more than any request to this policy" in reply
     for dtype in (np.float64, np.int32, np.uint8, np.float16):  # accepted, but converted: no new compilation
         assert policy.infer(np.array(1, dtype), None, 0, H).shape == (H, A)
     assert _rss_mb() - before < 30, (before, _rss_mb())

@@ -2,9 +2,7 @@
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -14,39 +12,14 @@ import pytest
 
 from rtc.serving import RemotePolicy
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start(
-    port: int, env: dict[str, str], *args: str, method: str = "rtc", **popen
-) -> tuple[subprocess.Popen, RemotePolicy]:
-    """``rtc serve ARGS`` in a subprocess, and a client connected to it once it answers."""
-    cmd = [sys.executable, "-c", "from rtc.cli import main; main()", "serve", "--port", str(port), *args]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            token = env.get("RTC_SERVE_TOKEN")
-            # the first reply compiles the policy: tens of seconds on a loaded 2-core machine
-            client = RemotePolicy(
-                f"ws://127.0.0.1:{port}", method=method, token=token, reconnect_timeout_s=1, request_timeout_s=120
-            )
-            return proc, client
-        except OSError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                proc.kill()
-                raise AssertionError(proc.communicate()[1]) from None
+from .servers import free_port, start
 
 
 @pytest.mark.slow
 def test_serve_reads_the_token_from_the_environment():
-    port = _free_port()
+    port = free_port()
     env = os.environ | {"RTC_SERVE_TOKEN": "from-env", "JAX_PLATFORMS": "cpu"}
-    proc, policy = _start(port, env)
+    proc, policy = start(port, env)
     try:
         assert policy.infer(np.float32(1.0), None, 0, 16).shape == (16, 2)
         with pytest.raises(Exception, match="401"):
@@ -63,7 +36,7 @@ def test_serve_a_users_factory_by_file_path_with_arguments():
     pytest.importorskip("torch")
     example = Path(__file__).resolve().parents[2] / "examples" / "serve_torch_policy.py"
     args = ("--policy", f"{example}:factory", "--policy-arg", "hidden=16,seed=3")
-    proc, policy = _start(_free_port(), os.environ | {"JAX_PLATFORMS": "cpu"}, *args)
+    proc, policy = start(free_port(), os.environ | {"JAX_PLATFORMS": "cpu"}, *args)
     try:
         chunk = policy.infer(np.zeros(3, np.float32), np.ones((8, 2), np.float32), 2, 3)
         assert chunk.shape == (8, 2) and np.all(np.isfinite(chunk))
@@ -99,7 +72,7 @@ def _assert_stopped_quietly(proc: subprocess.Popen, out: str, err: str) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_a_signal_stops_the_server_quietly_with_a_client_connected(sig):
     env = os.environ | {"JAX_PLATFORMS": "cpu"}
-    proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
+    proc, policy = start(free_port(), env, preexec_fn=_ignore_sigint)
     try:
         policy.infer(np.float32(1.0), None, 0, 16)  # a client stays connected while the server stops
     finally:  # the server never outlives the test
@@ -111,7 +84,7 @@ def test_sigterm_stops_the_server_quietly_in_the_middle_of_replies():
     """The signal lands while replies are being sent (once a KeyboardInterrupt raised inside a
     connection's task and left a traceback): the server must still close every connection itself."""
     env = os.environ | {"JAX_PLATFORMS": "cpu"}
-    proc, policy = _start(_free_port(), env, preexec_fn=_ignore_sigint)
+    proc, policy = start(free_port(), env, preexec_fn=_ignore_sigint)
     answered, ended = threading.Event(), []
 
     def hammer() -> None:
@@ -139,11 +112,11 @@ def test_the_controller_fails_over_to_the_live_replica_when_its_server_is_killed
     from rtc.runtime import RealTimeController
 
     env = os.environ | {"JAX_PLATFORMS": "cpu"}
-    ports = [_free_port(), _free_port()]
+    ports = [free_port(), free_port()]
     procs = []
     try:
         for port in ports:
-            proc, warm = _start(port, env)
+            proc, warm = start(port, env)
             warm.infer(np.float32(1.0), np.zeros((16, 2), np.float32), 2, 4)  # compile the guided sampler
             warm.close()
             procs.append(proc)

@@ -149,7 +149,7 @@ class _Failing:
 
 
 def test_a_model_fault_is_answered_by_id_and_its_text_stays_in_the_log(caplog):
-    with PolicyServer(lambda m: _Failing(), H, A, "failing", ServerConfig(port=0), ArraySpec(())) as srv:
+    with PolicyServer(lambda m: _Failing(), H, A, "failing", ServerConfig(port=0, warmup=False), ArraySpec(())) as srv:
         frame = wire.packb({"state": np.float32(1.0)})
         reply = _expect_error_frame(srv, frame, r"internal error \(id [0-9a-f]{8}\)", still_serves=False)
     assert "Incompatible" not in reply

@@ -13,30 +13,57 @@ one lock the two share an ``ExecutionState`` (the same core as the simulated clo
 - ``start(obs)`` runs the warm-up inference in the caller's thread; without an observation the
   first ``get_action`` waits for it (the only wait outside ``synchronous``, which by definition
   pauses after every s actions).
-- An exception in the inference thread ends it; every later ``get_action`` raises a fresh
+- A failed inference is a *fault*, not the end: an exception from the policy (a server outage,
+  an observation it refuses, a timeout) or a chunk of the wrong shape or with NaN is logged,
+  counted in ``health``, and nothing is swapped in; the robot keeps executing what is left of
+  the current chunk, then holds its last action (or executes ``fallback``), and the next
+  inference starts at the next ``get_action`` after a short backoff (doubling from 50 ms to 1 s
+  while the faults go on), so fresh chunks resume as soon as the policy answers again. Only an
+  exception of a type in ``fatal_errors`` (or one that is not an ``Exception``, such as
+  ``KeyboardInterrupt``) ends the thread; then every later ``get_action`` raises a fresh
   ``InferenceFailed`` chained to it (``__cause__`` is the original with its own traceback), so
-  the traceback does not grow with each call as a re-raised object's would. ``close()`` waits at most
-  ``close_timeout_s`` for the thread (it is a daemon: a model stuck in a kernel cannot hang exit).
+  the traceback does not grow with each call as a re-raised object's would. ``close()`` waits at
+  most ``close_timeout_s`` for the thread (it is a daemon: a model stuck in a kernel cannot hang exit).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
-from rtc.runtime.execution import Corrector, ExecutionState, InferenceRecord, InferenceRequest, StepRecord
+from rtc.runtime.execution import Corrector, ExecutionState, Fallback, InferenceRecord, InferenceRequest, StepRecord
 from rtc.runtime.policy import BuiltForMethod, Policy
 from rtc.runtime.strategies import make_strategy
 
+log = logging.getLogger("rtc.runtime")
+
+# after a failed inference, the next waits this long, doubling while the faults go on, up to the cap
+RETRY_BACKOFF_S = 0.05
+RETRY_BACKOFF_MAX_S = 1.0
+
 
 class InferenceFailed(RuntimeError):
-    """The policy raised in the inference thread; ``__cause__`` is what it raised."""
+    """The policy raised a fatal error in the inference thread; ``__cause__`` is what it raised."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerHealth:
+    """Where a controller stands, for a robot's status display or a metrics exporter."""
+
+    status: Literal["starting", "ok", "degraded", "failed", "closed"]  # degraded: the latest inference failed
+    faults: int  # failed inferences since start
+    consecutive_faults: int  # failed inferences since the last chunk swapped in
+    last_fault: str | None  # repr of the latest fault
+    steps_since_fresh_chunk: int | None  # control steps since the latest chunk was swapped in
+    underruns: int  # steps that held (or fell back) because the chunk had run out
 
 
 class RealTimeController:
@@ -58,6 +85,11 @@ class RealTimeController:
             ``inferences`` keep (default 10,000: the last 200 s at 50 Hz), so that
             memory stays flat for hours; ``step_count``, ``inference_count`` and ``underruns``
             count everything.
+        fallback: what a step executes when the chunk has run out (a fixed safe action
+            ``[action_dim]``, or a function of the observation); default: hold the last action.
+        fatal_errors: exception types that end the controller (every later ``get_action``
+            raises ``InferenceFailed``); any other failure of an inference is a fault it
+            recovers from.
     """
 
     def __init__(
@@ -74,6 +106,8 @@ class RealTimeController:
         clock: Callable[[], float] = time.monotonic,
         history: int = 10_000,
         corrector: Corrector | None = None,
+        fallback: Fallback | None = None,
+        fatal_errors: tuple[type[BaseException], ...] = (),
     ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {dt}")
@@ -96,11 +130,17 @@ class RealTimeController:
             DelayEstimator(delay_buffer_size, delay_statistic, initial_delay),
             history=history,
             corrector=corrector,
+            fallback=fallback,
         )
+        self._fatal_errors = tuple(fatal_errors)
         self._clock = clock
         self._cond = threading.Condition()
         self._pending: InferenceRequest | None = None
         self._error: BaseException | None = None
+        self._faults = 0
+        self._consecutive_faults = 0
+        self._last_fault: BaseException | None = None
+        self._retry_at = 0.0  # time.monotonic() before which no inference starts again after a fault
         self._closing = False
         self._thread: threading.Thread | None = None
         self._close_timeout_s = close_timeout_s
@@ -115,7 +155,12 @@ class RealTimeController:
         if obs is not None:
             with self._cond:
                 req = self._state.begin(obs)
-            self._finish(req, *self._run_policy(req))
+            try:
+                self._finish(req, *self._run_policy(req))
+            except BaseException:  # the caller sees it; a later start() begins afresh
+                with self._cond:
+                    self._state.abandon(req)
+                raise
         self._t0 = self._clock()
         self._thread = threading.Thread(target=self._loop, name="rtc-inference", daemon=True)
         self._thread.start()
@@ -142,16 +187,45 @@ class RealTimeController:
         previous action, as a robot holds position while the model thinks."""
         with self._cond:
             self._check_alive()
-            if self._state.ready_to_start():
-                self._pending = self._state.begin(obs)
-                self._cond.notify_all()
-            if self._state.paused():
+            waited = False
+            while True:
+                if self._state.ready_to_start() and time.monotonic() >= self._retry_at:
+                    self._pending = self._state.begin(obs)
+                    self._cond.notify_all()
+                if not self._state.paused():
+                    break
                 if not block:
                     return None
-                self.waits += 1
-                self._cond.wait_for(lambda: not self._state.paused() or self._error is not None or self._closing)
+                if not waited:
+                    self.waits += 1
+                    waited = True
+                # woken by a chunk, a fault (then begin again here after the backoff) or close()
+                retrying = self._retry_at and self._state.in_flight is None
+                self._cond.wait(timeout=max(self._retry_at - time.monotonic(), 0.001) if retrying else None)
                 self._check_alive()
             return self._state.next_action(self._clock() - self._t0, obs).action
+
+    @property
+    def health(self) -> ControllerHealth:
+        """Faults, underruns and how fresh the executing chunk is."""
+        with self._cond:
+            last_swap = self._state.last_swap_step
+            if self._error is not None:
+                status = "failed"
+            elif self._closing:
+                status = "closed"
+            elif self._consecutive_faults:
+                status = "degraded"
+            else:
+                status = "ok" if last_swap is not None else "starting"
+            return ControllerHealth(
+                status,
+                self._faults,
+                self._consecutive_faults,
+                None if self._last_fault is None else repr(self._last_fault),
+                None if last_swap is None else self._state.step - last_swap,
+                self._state.underruns,
+            )
 
     # --- records ---------------------------------------------------------------------------
     @property
@@ -197,19 +271,47 @@ class RealTimeController:
 
     def _finish(self, req: InferenceRequest, chunk: np.ndarray, latency: float) -> None:
         with self._cond:
-            self._state.finish(req, chunk, latency)
+            self._state.finish(req, chunk, latency)  # checks shape and finiteness before it changes anything
+            if self._consecutive_faults:
+                log.info("inference recovered after %d failed attempts", self._consecutive_faults)
+            self._consecutive_faults, self._retry_at = 0, 0.0
             self._cond.notify_all()
 
+    def _fault(self, req: InferenceRequest, exc: Exception) -> None:
+        """A failed inference: counted, logged (the first of a run of them, then at 2, 4, 8, ...),
+        and retried after the backoff."""
+        with self._cond:
+            self._state.abandon(req)
+            self._faults += 1
+            self._consecutive_faults += 1
+            self._last_fault = exc
+            n = self._consecutive_faults
+            self._retry_at = time.monotonic() + min(RETRY_BACKOFF_S * 2 ** (n - 1), RETRY_BACKOFF_MAX_S)
+            self._cond.notify_all()
+        if n & (n - 1) == 0:
+            log.warning("inference failed (%d in a row), executing what is left and retrying: %r", n, exc)
+
     def _loop(self) -> None:
-        try:
-            while True:
-                with self._cond:
-                    self._cond.wait_for(lambda: self._closing or self._pending is not None)
-                    if self._closing:
-                        return
-                    req, self._pending = self._pending, None
-                self._finish(req, *self._run_policy(req))
-        except BaseException as exc:  # surfaced from get_action, never lost
+        while True:
             with self._cond:
-                self._error = exc
-                self._cond.notify_all()
+                self._cond.wait_for(lambda: self._closing or self._pending is not None)
+                if self._closing:
+                    return
+                req, self._pending = self._pending, None
+            try:
+                self._finish(req, *self._run_policy(req))
+            except Exception as exc:
+                if not isinstance(exc, self._fatal_errors):
+                    self._fault(req, exc)
+                    continue
+                self._fail(req, exc)
+                return
+            except BaseException as exc:  # KeyboardInterrupt and the like end it, surfaced from get_action
+                self._fail(req, exc)
+                return
+
+    def _fail(self, req: InferenceRequest, exc: BaseException) -> None:
+        with self._cond:
+            self._state.abandon(req)
+            self._error = exc
+            self._cond.notify_all()

@@ -19,8 +19,10 @@ Choices where Algorithm 1 is silent (and the inputs can violate ``d <= s <= H - 
   reached in the current chunk when inference starts;
 - the policy is handed ``s = min(max(s_exec, d, 1), H - d)``: its last ``s`` actions are free,
   so the overlap never extends past what is left of the current chunk;
-- on an underrun (the executing chunk has run out) the last action is held and counted; if a
-  newer chunk has meanwhile landed already used up (latency > H dt), its last action is held;
+- on an underrun (the executing chunk has run out) the last action is held and counted (or the
+  user's ``fallback``: a safe action, or a function of the observation); if a newer chunk has
+  meanwhile landed already used up (latency > H dt), its last action is held;
+- an inference that failed (``abandon``) swaps nothing in; the next may start at the next step;
 - the rest of the current chunk is right-padded to ``[H, action_dim]`` by repeating its last
   action (those entries are outside the overlap: a policy must ignore them).
 """
@@ -79,6 +81,8 @@ class StepRecord:
 
 # (latest obs, base action [A], position in its chunk, the chunk's d) -> the executed action [A]
 Corrector = Callable[[Any, np.ndarray, int, int], np.ndarray]
+# what an underrun executes: a fixed safe action [A], or one computed from the latest observation
+Fallback = np.ndarray | Callable[[Any], np.ndarray]
 
 
 class ExecutionState:
@@ -93,11 +97,13 @@ class ExecutionState:
         estimator: DelayEstimator,
         history: int | None = None,
         corrector: Corrector | None = None,
+        fallback: Fallback | None = None,
     ) -> None:
         """``history``: keep only the last this many step and inference records (``None``: all,
         as the simulated clock needs); ``step`` and ``inference_count`` count every one.
         ``corrector``: what a corrected strategy (A2C2) applies to every executed action
-        (``rtc.correction.corrector`` of a trained head); required by those, refused by others."""
+        (``rtc.correction.corrector`` of a trained head); required by those, refused by others.
+        ``fallback``: what an underrun executes instead of holding the last action."""
         if strategy.corrected and corrector is None:
             raise ValueError(f"method {strategy.name!r} needs a corrector (rtc.correction.corrector of a trained head)")
         if corrector is not None and not strategy.corrected:
@@ -116,6 +122,12 @@ class ExecutionState:
         self.min_execution_horizon = min_execution_horizon
         self.estimator = estimator
         self.corrector = corrector
+        if fallback is not None and not callable(fallback):
+            fallback = np.asarray(fallback, dtype=float)
+            if fallback.shape != (action_dim,) or not np.all(np.isfinite(fallback)):
+                raise ValueError(f"fallback must be a finite action of shape ({action_dim},), got {fallback}")
+        self.fallback = fallback
+        self._retry = False  # the last inference failed: the next may start at once
         self.step = 0
         self.chunks: list[Chunk] = []
         self.in_flight: InferenceRequest | None = None
@@ -136,7 +148,7 @@ class ExecutionState:
     def ready_to_start(self) -> bool:
         if self.in_flight is not None:
             return False
-        if not self.chunks:
+        if not self.chunks or self._retry:
             return True
         return self.strategy.ready(self.step - self._last_start, self.min_execution_horizon)
 
@@ -163,7 +175,21 @@ class ExecutionState:
         self._next_id += 1
         self._last_start = self.step
         self.in_flight = req
+        self._retry = False
         return req
+
+    def abandon(self, req: InferenceRequest) -> None:
+        """The inference for ``req`` failed: nothing is swapped in, the delay is not recorded, and
+        the next inference may start at once (from whatever is left of the current chunk)."""
+        if self.in_flight is None or req.chunk_id != self.in_flight.chunk_id:
+            raise RuntimeError("abandon() called for a request that is not in flight")
+        self.in_flight = None
+        self._retry = True
+
+    @property
+    def last_swap_step(self) -> int | None:
+        """The step at which the newest chunk was swapped in (``None`` before the first)."""
+        return self.inferences[-1].end_step if self.inferences else None
 
     def finish(self, req: InferenceRequest, actions: Any, latency_s: float = 0.0) -> InferenceRecord:
         """Swap in (or, for ensembles, add) the chunk computed for ``req``."""
@@ -216,6 +242,12 @@ class ExecutionState:
             chunk = self.chunks[-1]
             fresh = self._last_chunk is None or chunk.chunk_id != self._last_chunk.chunk_id
             action = chunk.actions[-1] if fresh or self._last_action is None else self._last_action
+            if self.fallback is not None:
+                action = self.fallback(obs) if callable(self.fallback) else self.fallback
+                if np.shape(action) != (self.action_dim,):
+                    raise ValueError(
+                        f"fallback must return an action of shape ({self.action_dim},), got {action!r:.80}"
+                    )
         else:
             action, chunk = picked
             if self.corrector is not None:

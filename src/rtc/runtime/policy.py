@@ -105,30 +105,36 @@ class VelocityPolicy:
         self._plain_many = jax.jit(jax.vmap(lambda obs, key: one(obs, key, None, 0, horizon)))
         self._guided_many = jax.jit(jax.vmap(one))
 
-    def warmup(self, batched_obs: Any) -> None:
-        """Compile every path now, so no compilation spike lands in the delay buffer later
-        (the plain path serves the first chunk, the guided one every chunk after it)."""
-        jnp = self._jnp
-        key = self._jax.random.key(0)
-        self._plain(batched_obs, key).block_until_ready()
-        if self._spec.uses_prev_chunk:
-            prev = jnp.zeros((1, self.horizon, self.action_dim), jnp.float32)
-            self._guided(batched_obs, key, prev, jnp.int32(0), jnp.int32(self.horizon)).block_until_ready()
+    def compile(self, obs: Any, batch_sizes: Sequence[int] = ()) -> None:
+        """Run every path once for one unbatched ``obs``, on a throwaway key: the plain and guided
+        samplers and the ops around them, and the padded batches ``infer_batch`` runs for
+        ``batch_sizes``. It draws none of the policy's noise, so a server that warms up answers its
+        first request exactly as a fresh policy would, and no compilation lands in a later call."""
+        _, key = self._jax.random.split(self._jax.random.key(0))
+        prev = np.zeros((self.horizon, self.action_dim), np.float32)
+        guided = [(prev, 1, max(1, self.horizon // 2))] if self._spec.uses_prev_chunk else []
+        for p, d, s in [(None, 0, self.horizon), *guided]:
+            self._sample_one(obs, p, d, s, key)
+            for size in sorted({1 << (n - 1).bit_length() for n in batch_sizes if n > 1}):
+                self._sample_many([obs] * size, None if p is None else [p] * size, [d] * size, [s] * size, [key] * size)
         self._compiled = True
 
     def infer(
         self, obs: Any, prev_chunk: np.ndarray | None, inference_delay: int, execution_horizon: int
     ) -> np.ndarray:
+        if not self._compiled:  # the first call compiles the guided path too, not the chunk after it
+            self.compile(obs)
+        self._key, key = self._jax.random.split(self._key)
+        return self._sample_one(obs, prev_chunk, inference_delay, execution_horizon, key)
+
+    def _sample_one(self, obs: Any, prev_chunk: np.ndarray | None, d: int, s: int, key: Any) -> np.ndarray:
         jax, jnp = self._jax, self._jnp
-        self._key, key = jax.random.split(self._key)
         batched = jax.tree.map(lambda x: jnp.asarray(x)[None], obs)
-        if not self._compiled:
-            self.warmup(batched)
         if prev_chunk is None or not self._spec.uses_prev_chunk:
             out = self._plain(batched, key)
         else:
             prev = jnp.asarray(prev_chunk, jnp.float32)[None]
-            out = self._guided(batched, key, prev, jnp.int32(inference_delay), jnp.int32(execution_horizon))
+            out = self._guided(batched, key, prev, jnp.int32(d), jnp.int32(s))
         return np.asarray(out[0])
 
     def infer_batch(
@@ -142,12 +148,22 @@ class VelocityPolicy:
         its own noise (drawn in order, as that many ``infer`` calls would), delay and execution
         horizon; ``prev_chunks`` is None when none has a previous chunk. The batch is padded to the
         next power of two, so a server that batches compiles only a few sizes."""
+        keys = []
+        for _ in range(len(obs)):
+            self._key, key = self._jax.random.split(self._key)
+            keys.append(key)
+        return self._sample_many(obs, prev_chunks, inference_delays, execution_horizons, keys)
+
+    def _sample_many(
+        self,
+        obs: Sequence[Any],
+        prev_chunks: Sequence[np.ndarray] | None,
+        inference_delays: Sequence[int],
+        execution_horizons: Sequence[int],
+        keys: Sequence[Any],
+    ) -> np.ndarray:
         jax, jnp = self._jax, self._jnp
         n = len(obs)
-        keys = []
-        for _ in range(n):
-            self._key, key = jax.random.split(self._key)
-            keys.append(key)
         size = 1 << (n - 1).bit_length()
 
         def padded(items: Sequence[Any]) -> list[Any]:
@@ -163,6 +179,14 @@ class VelocityPolicy:
             s = jnp.asarray(padded(execution_horizons), jnp.int32)
             out = self._guided_many(stacked, key_batch, prev, d, s)
         return np.asarray(out[:n])
+
+
+@runtime_checkable
+class CompilablePolicy(Protocol):
+    """A policy that compiles ahead of its first request without drawing noise (``VelocityPolicy``);
+    a server warms any other policy up by calling ``infer``."""
+
+    def compile(self, obs: Any, batch_sizes: Sequence[int] = ()) -> None: ...
 
 
 @runtime_checkable

@@ -10,7 +10,23 @@ the connection is closed with 1011 (what openpi's client expects); other clients
 Every failure takes that one path: a client's mistake gets a message naming the field, anything
 else a generic ``internal error (id ...)`` whose detail goes to the server log only, so no
 exception text of the model's stack reaches a client. Replies are checked finite and of shape
-``[H, A]`` before they are sent. ``GET /healthz`` answers 200.
+``[H, A]`` before they are sent.
+
+A fleet shares the server, so no client may stall another:
+
+- **Warm before traffic.** Every method offered (``methods``, default all the policy can run) is
+  compiled at start on zeros of the observation spec; until then ``GET /healthz`` answers 503 and
+  WebSocket connections are refused with 503, so a client goes to another replica instead of
+  waiting on a compilation, and no request ever compiles.
+- **Bounded frames, decoded off the event loop.** With an observation spec the largest frame is
+  derived from it (``spec.request_limits``: a frame over it is refused by the WebSocket layer
+  before it is read) and so are msgpack's limits; decoding and validation run in a worker thread.
+- **Per connection:** one request in flight (requests are answered in order), at most one more
+  frame buffered (the server stops reading from the socket), an idle timeout and a deadline from a
+  message's first byte to its last (``rtc.serving.connections``), and a connection cap (503).
+- **A deadline on the model.** A request not answered within ``model_timeout_s`` gets an error;
+  while the model thread is stuck past it, ``/healthz`` answers 503 and new connections are
+  refused, so clients fail over.
 
 Concurrency: one asyncio task per client; the model runs in one worker thread, so requests from
 all clients queue FIFO in front of the model and nothing else; each client's requests are answered
@@ -47,9 +63,17 @@ from websockets.http11 import Request, Response
 
 import rtc
 from rtc.methods import POLICY_METHODS, servable
-from rtc.runtime.policy import BatchedPolicy, Policy
+from rtc.runtime.policy import BatchedPolicy, CompilablePolicy, Policy
 from rtc.serving import wire
-from rtc.serving.spec import ObservationSpec, RequestError, check_observation, spec_to_wire
+from rtc.serving.connections import ConnectionTimeout, GuardedConnection, is_loopback, receive, tls_context
+from rtc.serving.spec import (
+    ObservationSpec,
+    RequestError,
+    check_observation,
+    example_observation,
+    request_limits,
+    spec_to_wire,
+)
 
 log = logging.getLogger("rtc.serve")
 
@@ -66,12 +90,32 @@ class ServerConfig:
     default_method: str = "rtc"
     max_batch: int = 1  # dynamic batching: up to this many concurrent requests per model call (1: off)
     batch_window_ms: float = 2.0  # how long the first request of a batch waits for others
+    methods: tuple[str, ...] = ()  # the methods offered (an allow-list; empty: every one the policy can run)
+    warmup: bool = True  # compile every offered method before taking traffic (needs an observation spec)
+    model_timeout_s: float = 30.0  # a request not answered within this gets an error; the server reports unhealthy
+    max_connections: int = 64  # one more is refused with HTTP 503
+    idle_timeout_s: float = 300.0  # a connection that sends no request for this long is closed
+    message_timeout_s: float = 10.0  # a message must arrive whole within this of its first byte
+    tls_cert: str | None = None  # PEM certificate chain: serve wss:// (with tls_key)
+    tls_key: str | None = None  # PEM private key of tls_cert
+    allowed_origins: tuple[str, ...] = ()  # accepted Origin headers (browsers send one); empty: any
 
     def __post_init__(self) -> None:
         if self.max_batch < 1:
             raise ValueError(f"max_batch must be >= 1 (1: no batching), got {self.max_batch}")
         if not 0 <= self.batch_window_ms <= 1000:
             raise ValueError(f"batch_window_ms must be in [0, 1000], got {self.batch_window_ms}")
+        for name in ("model_timeout_s", "idle_timeout_s", "message_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
+        if self.max_connections < 1:
+            raise ValueError(f"max_connections must be >= 1, got {self.max_connections}")
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError(f"tls_cert and tls_key go together, got {self.tls_cert!r} and {self.tls_key!r}")
+
+    @property
+    def scheme(self) -> str:
+        return "ws" if self.tls_cert is None else "wss"
 
 
 class PolicyServer:
@@ -99,21 +143,36 @@ class PolicyServer:
             config,
         )
         self.observation_spec = observation_spec
-        self.methods = servable() if methods is None else tuple(methods)
-        unknown = [m for m in self.methods if m not in POLICY_METHODS]
+        runnable = servable() if methods is None else tuple(methods)
+        unknown = [m for m in runnable if m not in POLICY_METHODS]
         if unknown:
             raise ValueError(f"methods must be among {POLICY_METHODS}, got {unknown}")
+        offered = [m for m in config.methods if m not in runnable]
+        if offered:
+            raise ValueError(f"methods {offered} cannot be served by this model, which runs {runnable}")
+        self.methods = config.methods or runnable
         if self.config.default_method not in self.methods:
             raise ValueError(f"default_method {self.config.default_method!r} is not among {self.methods}")
+        self.max_frame_bytes, self.wire_limits = config.max_message_bytes, wire.Limits()
+        if observation_spec is not None:
+            spec_bytes, self.wire_limits = request_limits(observation_spec, horizon, action_dim)
+            self.max_frame_bytes = min(spec_bytes, config.max_message_bytes)
         self._policies: dict[str, Policy] = {}
         self._pending: dict[tuple[str, bool], list[_Request]] = {}  # batches being gathered (event loop only)
         self._model = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="rtc-model")
+        # decoding and validating frames: off the event loop, and never queued behind the model
+        self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="rtc-decode")
         self._server: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
+        self._listening = threading.Event()
+        self._warm = threading.Event()
+        self._warmup_error: BaseException | None = None
+        self._model_busy_since: float | None = None  # time.monotonic() when the running model call began
         self.port: int | None = None
         self.requests = 0
+        self.refused_connections = 0  # over the cap, or while not ready
+        self.timed_out_connections = 0  # idle, or a message too slow
 
     # --- validation and inference (model thread) -------------------------------------------
     def metadata(self) -> dict[str, Any]:
@@ -163,15 +222,11 @@ class PolicyServer:
         """Model thread: one call for the whole batch when the policy batches (``BatchedPolicy``),
         else one per request; a reply per request, or the error that request gets."""
         start = time.perf_counter()
-        method = batch[0].method
-        if method not in self._policies:
-            self._policies[method] = self.factory(method)
-        policy = self._policies[method]
-        if len(batch) > 1 and isinstance(policy, BatchedPolicy):
-            prevs = None if batch[0].prev is None else [r.prev for r in batch]
-            chunks = list(policy.infer_batch([r.obs for r in batch], prevs, [r.d for r in batch], [r.s for r in batch]))
-        else:
-            chunks = [policy.infer(r.obs, r.prev, r.d, r.s) for r in batch]
+        self._model_busy_since = time.monotonic()
+        try:
+            chunks = self._infer(batch)
+        finally:
+            self._model_busy_since = None
         done = time.perf_counter()
         replies: list[dict[str, Any] | Exception] = []
         for request, chunk in zip(batch, chunks, strict=True):
@@ -192,26 +247,91 @@ class PolicyServer:
                 "batch_size": len(batch),
                 "infer_ms": (done - start) * 1e3,
             }
-            replies.append({"actions": chunk, "method": method, "server_timing": timing})
+            replies.append({"actions": chunk, "method": request.method, "server_timing": timing})
         return replies
 
-    def warm_up(self, obs: Any, methods: Sequence[str] | None = None) -> None:
-        """Compile before robots connect: each method (default: ``default_method``) on ``obs`` (one
-        observation as the spec has it), plain and guided, and every padded batch size up to
-        ``max_batch``, so no request pays for a compilation."""
+    def _policy(self, method: str) -> Policy:
+        if method not in self._policies:
+            self._policies[method] = self.factory(method)
+        return self._policies[method]
+
+    def _infer(self, batch: list[_Request]) -> list[Any]:
+        policy = self._policy(batch[0].method)
+        if len(batch) > 1 and isinstance(policy, BatchedPolicy):
+            prevs = None if batch[0].prev is None else [r.prev for r in batch]
+            return list(policy.infer_batch([r.obs for r in batch], prevs, [r.d for r in batch], [r.s for r in batch]))
+        return [policy.infer(r.obs, r.prev, r.d, r.s) for r in batch]
+
+    def _compile(self, obs: Any, methods: Sequence[str]) -> None:
+        """Model thread: each method on ``obs``, plain and guided, at every padded batch size up to
+        ``max_batch`` (the sizes ``VelocityPolicy.infer_batch`` compiles)."""
         prev = np.zeros((self.horizon, self.action_dim), np.float32)
         sizes = [1 << i for i in range(max(self.config.max_batch - 1, 0).bit_length() + 1)]
-
-        def compile_all() -> None:
-            for method in methods or [self.config.default_method]:
-                if method not in self.methods:
-                    raise ValueError(f"method {method!r} is not among {self.methods}")
+        for method in methods:
+            if method not in self.methods:
+                raise ValueError(f"method {method!r} is not among {self.methods}")
+            started = time.perf_counter()
+            policy = self._policy(method)
+            if isinstance(policy, CompilablePolicy):  # draws no noise: replies stay those of a fresh policy
+                policy.compile(obs, sizes if self.config.max_batch > 1 else ())
+            else:
                 batch = [_Request(obs, p, 1, max(1, self.horizon // 2), method, 0.0) for p in (None, prev)]
                 for size in sizes if self.config.max_batch > 1 else [1]:
                     for one in batch:
                         self._run([one] * size, 0.0)
+            log.info("warmed up %s in %.1f s", method, time.perf_counter() - started)
 
-        self._model.submit(compile_all).result()
+    def warm_up(self, obs: Any = None, methods: Sequence[str] | None = None) -> None:
+        """Compile before robots connect, so no request pays for a compilation: ``methods``
+        (default: every offered one) on ``obs`` (default: zeros of the observation spec)."""
+        if obs is None:
+            if self.observation_spec is None:
+                raise ValueError("warm_up needs an observation (obs=...) when the policy has no observation spec")
+            obs = example_observation(self.observation_spec)
+        self._model.submit(self._compile, obs, list(methods or self.methods)).result()
+
+    def _start_warm_up(self) -> None:
+        """At start: warm every offered method in the background; the server is ready once done."""
+        if not self.config.warmup:
+            self._warm.set()
+            return
+        if self.observation_spec is None:
+            log.warning("no observation spec: cannot warm up, each method compiles on its first request")
+            self._warm.set()
+            return
+        obs = example_observation(self.observation_spec)
+        started = time.perf_counter()
+
+        def done(job: concurrent.futures.Future) -> None:
+            self._warmup_error = job.exception()
+            if self._warmup_error is not None:
+                log.error("warm-up failed, the server stays unready: %r", self._warmup_error)
+                return
+            log.info("ready: %d methods warmed up in %.1f s", len(self.methods), time.perf_counter() - started)
+            self._warm.set()
+
+        self._model.submit(self._compile, obs, list(self.methods)).add_done_callback(done)
+
+    def not_ready_because(self) -> str | None:
+        """Why the server takes no traffic now (``None``: it does): warming up, or the model stuck."""
+        if self._warmup_error is not None:
+            return f"warm-up failed: {self._warmup_error!r:.200}"
+        if not self._warm.is_set():
+            return "warming up"
+        busy = self._model_busy_since
+        if busy is not None and time.monotonic() - busy > self.config.model_timeout_s:
+            return f"the model has not answered for over {self.config.model_timeout_s:g} s"
+        return None
+
+    def wait_ready(self, timeout: float | None = None) -> PolicyServer:
+        """Block until warm-up is done (``TimeoutError`` after ``timeout`` s; ``RuntimeError`` if it failed)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._warm.wait(0.05):
+            if self._warmup_error is not None:
+                raise RuntimeError("warm-up failed") from self._warmup_error
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"the server was not warmed up within {timeout} s")
+        return self
 
     # --- dynamic batching (event loop) ------------------------------------------------------
     async def _submit(self, request: _Request) -> dict[str, Any]:
@@ -226,7 +346,12 @@ class PolicyServer:
             self._dispatch(key, batch)
         elif len(batch) == 1:
             loop.call_later(self.config.batch_window_ms / 1e3, self._dispatch, key, batch)
-        return await request.reply
+        try:
+            return await asyncio.wait_for(request.reply, self.config.model_timeout_s)
+        except TimeoutError:
+            raise ModelTimeout(
+                f"the model did not answer within {self.config.model_timeout_s:g} s; try another replica"
+            ) from None
 
     def _dispatch(self, key: tuple[str, bool], batch: list[_Request]) -> None:
         if self._pending.get(key) is not batch:  # already sent when it filled up
@@ -248,7 +373,10 @@ class PolicyServer:
 
     # --- the network side (event loop) ------------------------------------------------------
     async def _health_and_auth(self, conn: ServerConnection, request: Request) -> Response | None:
+        unready = self.not_ready_because()
         if request.path == "/healthz":
+            if unready is not None:
+                return conn.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, f"not ready: {unready}\n")
             return conn.respond(http.HTTPStatus.OK, "ok\n")
         if self.config.token is not None:
             # bytes, not str: compare_digest refuses non-ASCII strings (a header may hold anything)
@@ -260,21 +388,47 @@ class PolicyServer:
             del response.headers["Content-Type"]  # respond() made it text/plain
             response.headers["Content-Type"] = "application/json"
             return response
+        if unready is not None:
+            self.refused_connections += 1
+            return conn.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, f"not ready: {unready}\n")
+        if len(self._server.connections) >= self.config.max_connections:
+            self.refused_connections += 1
+            log.warning("refused %s: %d connections open", conn.remote_address, self.config.max_connections)
+            return conn.respond(
+                http.HTTPStatus.SERVICE_UNAVAILABLE, f"too many connections (max {self.config.max_connections})\n"
+            )
         return None
 
-    async def _handle(self, conn: ServerConnection) -> None:
+    def _decode(self, frame: str | bytes) -> _Request:
+        """Decoder thread: a frame as a checked request."""
+        if not isinstance(frame, bytes):
+            raise RequestError("requests must be binary msgpack frames")
+        msg = wire.unpackb(frame, self.wire_limits)
+        return self._parse(msg, time.perf_counter())
+
+    async def _handle(self, conn: GuardedConnection) -> None:
         await conn.send(wire.packb(self.metadata()))
+        loop = asyncio.get_running_loop()
         try:
-            async for frame in conn:
+            while True:
+                try:
+                    frame = await receive(conn, self.config.idle_timeout_s, self.config.message_timeout_s)
+                except ConnectionTimeout as exc:
+                    self.timed_out_connections += 1
+                    log.info("closing %s: %s", conn.remote_address, exc)
+                    await conn.close(1008, str(exc))
+                    return
                 t0 = time.perf_counter()
                 try:
-                    if not isinstance(frame, bytes):
-                        raise RequestError("requests must be binary msgpack frames")
-                    msg = wire.unpackb(frame)
-                    t1 = time.perf_counter()
-                    reply = await self._submit(self._parse(msg, t1))
+                    request = await loop.run_in_executor(self._decoder, self._decode, frame)
+                    t1 = request.received
+                    reply = await self._submit(request)
                 except (wire.WireError, RequestError) as exc:  # the client's mistake: say what it was
                     log.warning("bad request from %s: %s", conn.remote_address, exc)
+                    await self._refuse(conn, str(exc))
+                    return
+                except ModelTimeout as exc:
+                    log.error("request from %s: %s", conn.remote_address, exc)
                     await self._refuse(conn, str(exc))
                     return
                 except Exception:  # a fault on this side: the detail stays in the log
@@ -302,16 +456,29 @@ class PolicyServer:
 
     async def _serve(self) -> None:
         self._loop = asyncio.get_running_loop()
+        if not is_loopback(self.config.host) and self.config.token is None:
+            log.warning(
+                "serving on %s without a token: anyone who can reach this address can use the model "
+                "(set RTC_SERVE_TOKEN, and --tls-cert/--tls-key on a shared network)",
+                self.config.host,
+            )
+        origins = [*self.config.allowed_origins, None] if self.config.allowed_origins else None  # None: no Origin
         async with serve(
             self._handle,
             self.config.host,
             self.config.port,
             process_request=self._health_and_auth,
-            max_size=self.config.max_message_bytes,
+            max_size=self.max_frame_bytes,
+            max_queue=1,  # one frame waiting per connection; then the server stops reading its socket
+            close_timeout=1.0,  # a client that does not answer the closing handshake is dropped after this
             compression=None,
+            origins=origins,
+            ssl=tls_context(self.config.tls_cert, self.config.tls_key),
+            create_connection=GuardedConnection,
         ) as server:
             self._server = server
             self.port = server.sockets[0].getsockname()[1]
+            self._start_warm_up()
             if threading.current_thread() is threading.main_thread():
                 # Ctrl-C and SIGTERM (docker stop, systemd) close the server from the loop: the
                 # clients get a close frame and every task ends. A KeyboardInterrupt from the default
@@ -319,7 +486,7 @@ class PolicyServer:
                 # with an exception nobody retrieves. This also overrides an inherited SIG_IGN.
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     self._loop.add_signal_handler(sig, server.close)
-            self._ready.set()
+            self._listening.set()
             await server.serve_forever()
 
     def serve_forever(self) -> None:
@@ -328,13 +495,20 @@ class PolicyServer:
         with contextlib.suppress(asyncio.CancelledError, KeyboardInterrupt):
             asyncio.run(self._serve())
 
-    def start(self) -> PolicyServer:
-        """Serve from a background thread (tests, benchmarks); ``port=0`` picks a free port."""
+    def start(self, wait_ready: bool = True, timeout: float = 600.0) -> PolicyServer:
+        """Serve from a background thread (tests, benchmarks); ``port=0`` picks a free port. With
+        ``wait_ready``, return once the warm-up is done (``wait_ready()`` waits later)."""
         self._thread = threading.Thread(target=self.serve_forever, name="rtc-serve", daemon=True)
         self._thread.start()
-        if not self._ready.wait(10):
+        if not self._listening.wait(10):
             raise RuntimeError("server did not start within 10 s")
-        return self
+        return self.wait_ready(timeout) if wait_ready else self
+
+    @property
+    def url(self) -> str:
+        """Where a client on this machine reaches the server (``ws://`` or ``wss://``)."""
+        host = "127.0.0.1" if self.config.host in ("", "0.0.0.0") else self.config.host
+        return f"{self.config.scheme}://{host}:{self.port}"
 
     def stop(self) -> None:
         if self._loop is not None and self._server is not None:
@@ -342,12 +516,17 @@ class PolicyServer:
         if self._thread is not None:
             self._thread.join(5)
         self._model.shutdown(wait=False, cancel_futures=True)
+        self._decoder.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> PolicyServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class ModelTimeout(TimeoutError):
+    """The model did not answer a request within ``model_timeout_s``."""
 
 
 @dataclasses.dataclass(eq=False)

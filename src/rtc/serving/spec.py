@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from rtc.serving.wire import Limits
+
 
 class RequestError(ValueError):
     """A request the client got wrong; its text goes back to the client."""
@@ -70,3 +72,54 @@ def check_observation(spec: ObservationSpec, value: Any, name: str = "state") ->
     if out.dtype.kind == "f" and not np.all(np.isfinite(out)):
         raise RequestError(f"{name} contains NaN or inf (or values too large for {spec.dtype})")
     return out
+
+
+def spec_from_wire(data: Any) -> ObservationSpec:
+    """The inverse of ``spec_to_wire`` (what a client reads from the metadata frame)."""
+    if isinstance(data, dict) and set(data) == {"shape", "dtype"} and isinstance(data["dtype"], str):
+        return ArraySpec(tuple(int(n) for n in data["shape"]), data["dtype"])
+    if not isinstance(data, dict):
+        raise ValueError(f"an observation spec is a map, got {type(data).__name__}")
+    return {str(k): spec_from_wire(v) for k, v in data.items()}
+
+
+def example_observation(spec: ObservationSpec) -> Any:
+    """Zeros of the spec's shapes and dtypes: what a server compiles its methods on at start."""
+    if isinstance(spec, ArraySpec):
+        return np.zeros(spec.shape, spec.dtype)
+    return {k: example_observation(v) for k, v in spec.items()}
+
+
+def _leaves(spec: ObservationSpec) -> list[ArraySpec]:
+    return [spec] if isinstance(spec, ArraySpec) else [leaf for v in spec.values() for leaf in _leaves(v)]
+
+
+def _widest_map(spec: ObservationSpec) -> int:
+    return 0 if isinstance(spec, ArraySpec) else max([len(spec), *(_widest_map(v) for v in spec.values())])
+
+
+# What a request holds besides the observation's arrays: the request and "rtc" maps, array maps,
+# keys, the method's name, dtype strings. Generous: it only has to stop frames far off the mark.
+_FRAME_OVERHEAD_BYTES = 4096
+_WIRE_MAP_LEN = 8  # the request map, the "rtc" map (4 fields), an array map (4 fields)
+_WIRE_STR_LEN = 256  # keys, method names, dtype strings
+
+
+def request_limits(spec: ObservationSpec, horizon: int, action_dim: int) -> tuple[int, Limits]:
+    """``(max_frame_bytes, wire.Limits)`` for a request to a policy with this spec: twice the
+    largest valid request (every leaf and the previous chunk at 8 bytes a number, the widest
+    types that cast to them) plus a fixed overhead, and msgpack limits no valid request reaches.
+    A frame over the size is refused by the WebSocket layer before it is read; a frame within it
+    cannot make the decoder build a large object."""
+    leaves = _leaves(spec)
+    numbers = [int(np.prod(leaf.shape)) for leaf in leaves] + [horizon * action_dim]
+    biggest = max(8 * n for n in numbers)
+    max_bytes = 2 * sum(8 * n for n in numbers) + _FRAME_OVERHEAD_BYTES
+    rank = max([2, *(len(leaf.shape) for leaf in leaves)])
+    limits = Limits(
+        max_str_len=_WIRE_STR_LEN,
+        max_bin_len=biggest,
+        max_array_len=rank,
+        max_map_len=max(_WIRE_MAP_LEN, _widest_map(spec)),
+    )
+    return max_bytes, limits

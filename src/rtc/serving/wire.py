@@ -7,6 +7,7 @@ complex arrays are refused on both sides: nothing on the wire can execute code (
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import msgpack
@@ -58,14 +59,31 @@ def _decode(obj: dict) -> Any:
     return obj
 
 
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """The largest string, bytes, array and map a frame may hold (msgpack's ``max_*_len``; -1:
+    msgpack's own default, the frame's length). Checked by msgpack while it decodes, before any
+    oversized object is built: a server derives them from what its policy accepts
+    (``rtc.serving.spec.request_limits``)."""
+
+    max_str_len: int = -1
+    max_bin_len: int = -1
+    max_array_len: int = -1
+    max_map_len: int = -1
+
+
 def packb(obj: Any) -> bytes:
     return msgpack.packb(obj, default=_encode)
 
 
-def unpackb(data: bytes) -> Any:
+def unpackb(data: bytes, limits: Limits = Limits()) -> Any:
     try:
-        return msgpack.unpackb(data, object_hook=_decode)
+        return msgpack.unpackb(data, object_hook=_decode, max_ext_len=0, **dataclasses.asdict(limits))
     except WireError:
         raise
+    except ValueError as exc:
+        if "exceeds max_" in str(exc):  # one of the limits: what a valid request never holds
+            raise WireError(f"the frame holds more than any request to this policy can ({exc})") from exc
+        raise WireError(f"malformed msgpack frame: {exc}") from exc
     except Exception as exc:  # msgpack raises several types for corrupt input
         raise WireError(f"malformed msgpack frame: {exc}") from exc
