@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import statistics
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -508,10 +509,65 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
     )
 
 
+def _fleet_section(soak: dict[str, Any]) -> list[str]:
+    """``fleet_soak.json``: the fault schedule, the robots' worst and typical numbers, the isolation check."""
+    cfg, rows = soak["settings"], soak["rows"]
+    iso = cfg["isolation"]
+
+    def spread(key: str) -> list[Any]:
+        values = [r[key] for r in rows]
+        return [min(values), statistics.median(values), max(values)]
+
+    statuses = sorted({r["status"] for r in rows})
+    rss = ", ".join(f"{k} {cfg['rss_start_mb'][k]:.0f} -> {cfg['rss_end_mb'][k]:.0f}" for k in cfg["rss_start_mb"])
+    cpus = f" on {cfg['cpus']} CPU core(s), replicas and robots together" if "cpus" in cfg else ""
+    return [
+        "## A fleet under faults",
+        f"{cfg['robots']} robots (`RealTimeController`, method rtc, {1 / cfg['dt']:g} Hz, H = {cfg['horizon']}, "
+        f"threads of {cfg['processes']} processes) against two `rtc serve --policy obstacle` replicas for "
+        f"{cfg['seconds']:g} s{cpus}, with faults injected on a schedule. " + _measured(soak),
+        f"**Dead controllers: {cfg['dead']} of {len(rows)}** (final statuses: {', '.join(statuses)}). "
+        f"Isolation: a probe client's requests to replica 1 took {iso['quiet_median_ms']:.1f} ms (median) before "
+        f"the hostile client and {iso['hostile_median_ms']:.1f} ms (median), {iso['hostile_max_ms']:.1f} ms (worst) "
+        f"during it, against the bound max(250 ms, 5x the quiet median) = {iso['bound_ms']:.0f} ms "
+        f"({'within' if iso['within_bound'] else 'over'}). RSS in MB, start -> end: {rss} (replica 1 is a new "
+        "process after its restart).",
+        _table(
+            ["per robot", "min", "median", "max"],
+            [
+                ["`get_action` p50 us", *spread("p50_us")],
+                ["`get_action` p99 us", *spread("p99_us")],
+                ["`get_action` max ms", *spread("max_ms")],
+                ["underruns (held steps)", *spread("underruns")],
+                ["longest gap between fresh chunks, s", *spread("max_gap_s")],
+                ["faults (failed inferences)", *spread("faults")],
+                ["failovers", *spread("failovers")],
+            ],
+        ),
+        "Held steps per phase of the schedule, all robots together (each robot takes "
+        f"{1 / cfg['dt']:g} steps a second):",
+        _table(
+            ["from s", "to s", "phase", "underruns", "share of the robots' steps"],
+            [
+                [
+                    p["from_s"],
+                    p["to_s"],
+                    p["phase"],
+                    p["underruns"],
+                    f"{p['underruns'] * cfg['dt'] / (p['to_s'] - p['from_s']) / len(rows):.1%}",
+                ]
+                for p in cfg["phases"]
+            ],
+        ),
+    ]
+
+
 def serving_page(timing_dir: Path = TIMING_RESULTS) -> str:
-    """Remote inference and the control loop: dynamic batching (``serve_batching.json``), the
-    transport's cost (``remote_overhead.json``), ``get_action``'s own cost with and without A2C2's
-    head (``runtime_get_action.json``) and a Python loop at 50 Hz (``control_loop_timing.json``)."""
+    """Remote inference and the control loop: a fleet under faults (``fleet_soak.json``), dynamic
+    batching (``serve_batching.json``), the transport's cost (``remote_overhead.json``),
+    ``get_action``'s own cost with and without A2C2's head (``runtime_get_action.json``) and a
+    Python loop at 50 Hz (``control_loop_timing.json``)."""
+    soak = _timing("fleet_soak", timing_dir)
     batching = _timing("serve_batching", timing_dir)
     remote = _timing("remote_overhead", timing_dir)
     loop = _timing("control_loop_timing", timing_dir)
@@ -529,6 +585,7 @@ def serving_page(timing_dir: Path = TIMING_RESULTS) -> str:
             [
                 "# Serving and the control loop",
                 GENERATED,
+                *_fleet_section(soak),
                 "## Dynamic batching",
                 f"`rtc serve` with RTC requests to the paper-size Mixer, N robots sending back to back, batching up to "
                 f"{settings['max_batch']} requests in a {settings['window_ms']} ms window against one request per call, "

@@ -148,7 +148,7 @@ def run(cfg: WallClockConfig, out_dir: Path, log: Any = print, models: Models | 
     state, _ = task.reset(jax.random.key(0))
     step_fn(jax.random.key(0), state, jnp.zeros(task.action_dim))  # compile the world before its clock starts
     _warn_long_latencies(cfg, models.horizon, log)
-    server = start_server(models, cfg.task) if cfg.remote else None
+    server = start_server(models, cfg.task, cfg.methods) if cfg.remote else None
     episodes: list[Episode] = []
     try:
         for method in cfg.methods:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -99,8 +100,9 @@ def local_policy(models: Models, method: str, latency_ms: float) -> LatencyInjec
     return LatencyInjected(models.compiled[method], latency_ms / 1e3)
 
 
-def start_server(models: Models, task_name: str) -> Any:
-    """One loopback ``PolicyServer`` for the whole run, with the task's observation spec."""
+def start_server(models: Models, task_name: str, methods: Sequence[str]) -> Any:
+    """One loopback ``PolicyServer`` for the whole run, with the task's observation spec, serving
+    (and warming up) the policy methods the run's ``methods`` use."""
     from rtc.serving.server import PolicyServer, ServerConfig
     from rtc.serving.spec import ArraySpec
 
@@ -110,8 +112,10 @@ def start_server(models: Models, task_name: str) -> Any:
         return VelocityPolicy(models.model_for(method), h, action_dim, method=method)
 
     spec = ArraySpec(tuple(models.obs0.shape), str(models.obs0.dtype))
+    served = tuple(dict.fromkeys(get_method(m).policy_method for m in methods))
+    config = ServerConfig(port=0, default_method=served[0])
     return PolicyServer(
-        factory, h, action_dim, f"bench-policy:{task_name}", ServerConfig(port=0), observation_spec=spec
+        factory, h, action_dim, f"bench-policy:{task_name}", config, observation_spec=spec, methods=served
     ).start()
 
 
