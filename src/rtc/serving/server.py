@@ -194,7 +194,10 @@ class PolicyServer:
         opts = msg.get("rtc") or {}
         if not isinstance(opts, dict):
             raise RequestError('"rtc" must be a map')
-        method = opts.get("method", self.config.default_method if "prev_chunk" in opts else "naive")
+        # a plain request (openpi's client, a first chunk) names no method: naive, where offered; any
+        # other method samples plainly too when it is given no previous chunk
+        plain = "naive" if "naive" in self.methods else self.config.default_method
+        method = opts.get("method", self.config.default_method if "prev_chunk" in opts else plain)
         if not isinstance(method, str) or method not in self.methods:
             raise RequestError(f"method must be one of {self.methods} (what this model can run), got {method!r:.60}")
         if self.observation_spec is None:
