@@ -196,6 +196,7 @@ def test_a_sigstopped_replica_is_abandoned_within_the_request_timeout(tmp_path):
         assert gaps.max() < timeout_s + 1.0, gaps.max()  # and nothing hangs on the stopped one later
         assert not policy.healthy[first]  # the health checks saw it
         assert health.status == "ok"
+        assert health.underruns < (timeout_s + 1.0) / 0.01, health.underruns  # held steps: one failover's worth
     finally:
         for proc in procs:
             proc.send_signal(signal.SIGCONT)
