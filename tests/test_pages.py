@@ -161,6 +161,18 @@ def test_the_timing_pages_follow_their_json(tmp_path, page):
         make(tmp_path / "timing")
 
 
+def test_the_fleet_section_follows_the_soak_json(tmp_path):
+    shutil.copytree(pages.TIMING_RESULTS, tmp_path / "timing")
+    path = tmp_path / "timing" / "fleet_soak.json"
+    payload = json.loads(path.read_text())
+    payload["settings"]["dead"] = 7
+    payload["rows"][0]["max_gap_s"] = 98.765
+    payload["settings"]["phases"][0]["underruns"] = 4321
+    path.write_text(json.dumps(payload))
+    page = pages.serving_page(tmp_path / "timing")
+    assert f"Dead controllers: 7 of {len(payload['rows'])}" in page and "| 98.77 |" in page and "| 4321 |" in page
+
+
 def test_the_bench_and_demo_pages_follow_their_files(tmp_path):
     for folder, make in ((pages.BENCH_RESULTS, pages.bench_page), (pages.DEMO_RESULTS, pages.demo_page)):
         copy = tmp_path / folder.name
