@@ -103,3 +103,11 @@ def test_policy_args_are_typed_and_checked():
         ServeOptions(policy="checkpoint").build()
     with pytest.raises(ValueError, match="horizon must be a positive int"):
         ServedModel(obstacle_field(16), 0, 2)
+
+
+def test_the_methods_allow_list_is_what_the_server_offers_and_warms():
+    served = build_factory("obstacle")
+    server = served.server(ServerConfig(port=0, methods=("naive",)))
+    assert server.methods == ("naive",) and server.config.default_method == "naive"
+    with pytest.raises(ValueError, match=r"methods \['training_time'\] cannot be served by this model"):
+        served.server(ServerConfig(port=0, methods=("naive", "training_time")))

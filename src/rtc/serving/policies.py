@@ -115,8 +115,9 @@ class Served(NamedTuple):
 
     def server(self, config: ServerConfig | None = None) -> PolicyServer:
         config = config or ServerConfig()
-        if config.default_method not in self.methods:  # e.g. a plain Policy served as "naive"
-            config = dataclasses.replace(config, default_method=self.methods[0])
+        offered = config.methods or self.methods
+        if config.default_method not in offered:  # e.g. a plain Policy served as "naive", or --methods naive
+            config = dataclasses.replace(config, default_method=offered[0])
         return PolicyServer(
             self.factory, self.horizon, self.action_dim, self.name, config, self.observation_spec, self.methods
         )
