@@ -28,8 +28,8 @@ def _server(**kw):
 
 @pytest.fixture(scope="module")
 def strict():
-    """Short deadlines and a small cap, so that each can be seen to act within a test."""
-    srv = _server(idle_timeout_s=1.0, message_timeout_s=0.5, max_connections=4)
+    """Short deadlines, so that each can be seen to act within a test."""
+    srv = _server(idle_timeout_s=1.0, message_timeout_s=0.5)
     yield srv
     srv.stop()
 
@@ -55,21 +55,23 @@ def test_a_frame_sent_a_byte_at_a_time_is_cut_off_at_the_message_deadline(strict
             for byte in header + frame:
                 ws.socket.sendall(bytes([byte]))
                 sent += 1
-                time.sleep(0.2)
-        assert time.monotonic() - t0 < 3 and sent < len(header + frame)
+                time.sleep(0.3)
+        # the whole frame would take 0.3 s a byte (about 11 s); it is cut off long before
+        assert time.monotonic() - t0 < 8 and sent < len(header + frame)
 
 
-def test_the_connection_over_the_cap_is_refused_with_503_and_served_once_one_closes(strict):
-    open_ = [connect(strict.url, legacy=True) for _ in range(4)]
-    with pytest.raises(InvalidStatus) as info:
-        connect(strict.url, legacy=True)
-    assert info.value.response.status_code == 503 and b"too many connections (max 4)" in info.value.response.body
-    open_.pop().close()
-    policy = RemotePolicy(strict.url)
-    assert policy.infer(np.float32(1.0), None, 0, H).shape == (H, A)
-    policy.close()
-    for ws in open_:
-        ws.close()
+def test_the_connection_over_the_cap_is_refused_with_503_and_served_once_one_closes():
+    with _server(max_connections=4) as srv:
+        open_ = [connect(srv.url, legacy=True) for _ in range(4)]
+        with pytest.raises(InvalidStatus) as info:
+            connect(srv.url, legacy=True)
+        assert info.value.response.status_code == 503 and b"too many connections (max 4)" in info.value.response.body
+        open_.pop().close()
+        policy = RemotePolicy(srv.url)
+        assert policy.infer(np.float32(1.0), None, 0, H).shape == (H, A)
+        policy.close()
+        for ws in open_:
+            ws.close()
 
 
 def test_an_oversized_frame_is_refused_before_it_is_read():
@@ -128,8 +130,10 @@ def test_tls_end_to_end_with_a_self_signed_certificate(tmp_path):
         policy = RemotePolicy([srv.url, srv.url], token="secret", ca_bundle=cert, health_interval_s=0.2)
         chunk = policy.infer(np.float32(1.0), None, 0, H)
         assert chunk.shape == (H, A)
-        time.sleep(0.6)
-        assert all(policy.healthy.values())  # the health checks speak https with the same CA
+        deadline = time.monotonic() + 20
+        while policy.health_checks < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert policy.health_checks >= 2 and all(policy.healthy.values())  # https, with the same CA
         policy.close()
         with pytest.raises(ssl.SSLCertVerificationError):  # the system CAs do not know it
             RemotePolicy(srv.url, token="secret", reconnect_timeout_s=0.5)

@@ -84,6 +84,7 @@ class RemoteDropped(ConnectionError):
 # HTTP statuses at the handshake that another try (or another replica) may not get: a server
 # warming up, stuck or full answers 503; anything else (401: a wrong token) will not change.
 _RETRYABLE_STATUS = (503,)
+HEALTH_TIMEOUT_S = 1.0  # a replica whose /healthz takes longer is taken for down
 
 
 class RemotePolicy:
@@ -143,6 +144,7 @@ class RemotePolicy:
             raise ValueError(f"health_interval_s must be > 0 (or None: no health checks), got {health_interval_s}")
         self._replica = random.Random(replica_seed).randrange(len(self.urls))
         self.healthy = {u: True for u in self.urls}  # what the last health check said of each replica
+        self.health_checks = 0  # rounds of health checks done
         self.method, self.token = method, token
         self.inject_latency_ms, self.reconnect_timeout_s, self.max_message_bytes = (
             inject_latency_ms,
@@ -188,15 +190,18 @@ class RemotePolicy:
         return f"{'https' if scheme == 'wss' else 'http'}://{rest.split('/', 1)[0]}/healthz"
 
     def _check_health(self, interval_s: float) -> None:
-        """Background thread: every replica's ``/healthz`` every ``interval_s`` (a reply later than
-        that is a replica down: a hung process accepts the connection and never answers)."""
+        """Background thread: every replica's ``/healthz`` every ``interval_s``; a reply later than
+        ``HEALTH_TIMEOUT_S`` (or than the interval, if longer) is a replica down: a hung process
+        accepts the connection and never answers."""
+        timeout = max(interval_s, HEALTH_TIMEOUT_S)
         while not self._closed.wait(interval_s):
             for url in self.urls:
                 try:
-                    with urllib.request.urlopen(self._health_url(url), timeout=interval_s, context=self._ssl) as r:
+                    with urllib.request.urlopen(self._health_url(url), timeout=timeout, context=self._ssl) as r:
                         self.healthy[url] = r.status == 200
                 except (OSError, urllib.error.URLError, ValueError):
                     self.healthy[url] = False
+            self.health_checks += 1
 
     def _connect(self, deadline: float) -> tuple[ClientConnection, dict[str, Any]]:
         """A connection to the replica in use, else to the next ones in turn, with backoff after
