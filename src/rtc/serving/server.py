@@ -60,6 +60,7 @@ import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
 import rtc
 from rtc.methods import POLICY_METHODS, servable
@@ -171,6 +172,7 @@ class PolicyServer:
         self._model_busy_since: float | None = None  # time.monotonic() when the running model call began
         self.port: int | None = None
         self.requests = 0
+        self._admitted: set[ServerConnection] = set()  # connections let in and not closed yet (event loop only)
         self.refused_connections = 0  # over the cap, or while not ready
         self.timed_out_connections = 0  # idle, or a message too slow
 
@@ -394,12 +396,16 @@ class PolicyServer:
         if unready is not None:
             self.refused_connections += 1
             return conn.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, f"not ready: {unready}\n")
-        if len(self._server.connections) >= self.config.max_connections:
+        # counted from admission, not from websockets' own set: a connection joins that only after
+        # its handshake, so back-to-back handshakes could all pass a check against it
+        self._admitted = {c for c in self._admitted if c.protocol.state is not State.CLOSED}
+        if len(self._admitted) >= self.config.max_connections:
             self.refused_connections += 1
             log.warning("refused %s: %d connections open", conn.remote_address, self.config.max_connections)
             return conn.respond(
                 http.HTTPStatus.SERVICE_UNAVAILABLE, f"too many connections (max {self.config.max_connections})\n"
             )
+        self._admitted.add(conn)
         return None
 
     def _decode(self, frame: str | bytes) -> _Request:
