@@ -77,3 +77,5 @@ nav:
       - "hard_lunar_lander, policy budget": notes/2026-12-21-hll-policy-budget.md
       - "Paper protocol, two levels": notes/2026-12-21-paper-protocol-two-levels.md
       - "mjc_swimmer, policy budget": notes/2026-12-21-swimmer-policy-budget.md
+      - "A fleet under faults": notes/2026-12-21-fleet-faults.md
+      - "The cost of a Kinetix step": notes/2026-12-21-kinetix-step-cost.md
