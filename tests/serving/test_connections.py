@@ -135,8 +135,10 @@ def test_tls_end_to_end_with_a_self_signed_certificate(tmp_path):
             time.sleep(0.05)
         assert policy.health_checks >= 2 and all(policy.healthy.values())  # https, with the same CA
         policy.close()
+        t0 = time.monotonic()
         with pytest.raises(ssl.SSLCertVerificationError):  # the system CAs do not know it
-            RemotePolicy(srv.url, token="secret", reconnect_timeout_s=0.5)
+            RemotePolicy(srv.url, token="secret", reconnect_timeout_s=30)
+        assert time.monotonic() - t0 < 10  # refused at once, not retried until the deadline
         with pytest.raises(InvalidMessage):  # plain ws:// to the TLS port: no WebSocket answer
             connect(srv.url.replace("wss://", "ws://"), open_timeout=2, legacy=True)
     with pytest.raises(ValueError, match="tls_cert and tls_key go together"):

@@ -229,6 +229,8 @@ class RemotePolicy:
                     _abandon(conn)
                     raise
                 return conn, metadata
+            except ssl.SSLCertVerificationError:
+                raise  # the server's certificate is not trusted: retrying will not help
             except InvalidStatus as exc:
                 if exc.response.status_code not in _RETRYABLE_STATUS:
                     raise  # e.g. 401: retrying will not help
