@@ -39,7 +39,7 @@ from websockets.sync.client import connect
 
 from rtc.runtime import RealTimeController
 from rtc.serving import RemotePolicy, wire
-from rtc.timing import add_json_argument, write_json
+from rtc.timing import add_json_argument, rss_mb, write_json
 
 H, A, DT = 16, 2, 0.02
 
@@ -48,11 +48,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _rss_mb(pid: int | str = "self") -> float:
-    with open(f"/proc/{pid}/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
 
 
 class Replica:
@@ -158,12 +153,12 @@ def _robots(indices: list[int], urls: list[str], end: float, nan_at: float, out:
     """A worker process: its robots as threads; their summaries and its RSS at start and end."""
     robots = [Robot(i, urls, end, nan_at if i == 0 else None) for i in indices]
     time.sleep(2.0)  # every controller started and warm
-    rss_start = _rss_mb()
+    rss_start = rss_mb()
     for robot in robots:
         robot.start()
     for robot in robots:
         robot.join(max(1.0, end - time.monotonic() + 30))
-    out.put(([r.summary() for r in robots], rss_start, _rss_mb()))
+    out.put(([r.summary() for r in robots], rss_start, rss_mb()))
 
 
 PROBE_HZ = 10.0  # a robot's request rate, not back to back: the probe must not be the load it measures
@@ -252,7 +247,7 @@ def main() -> None:
     attacker = ctx.Process(target=_hostile, args=(replicas[1].url, *hostile))
     for p in (*workers, probe, attacker):
         p.start()
-    rss_start = {f"replica {i}": _rss_mb(r.proc.pid) for i, r in enumerate(replicas)}
+    rss_start = {f"replica {i}": rss_mb(r.proc.pid) for i, r in enumerate(replicas)}
     events: list[tuple[float, str]] = []
 
     def at(fraction: float) -> None:
@@ -297,7 +292,7 @@ def main() -> None:
     for p in (*workers, probe, attacker):
         p.join(30)
     idle.join(30)
-    rss_end = {f"replica {i}": _rss_mb(r.proc.pid) for i, r in enumerate(replicas)}
+    rss_end = {f"replica {i}": rss_mb(r.proc.pid) for i, r in enumerate(replicas)}
     for r in replicas:
         r.stop()
     rss_start |= {f"robot process {k}": s for k, (s, _) in enumerate(worker_rss)}

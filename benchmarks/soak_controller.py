@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from rtc.runtime import RealTimeController
-from rtc.timing import percentiles
+from rtc.timing import percentiles, rss_mb
 
 H, A = 16, 2
 
@@ -29,11 +29,6 @@ class FastPolicy:
     def infer(self, obs, prev_chunk, inference_delay, execution_horizon):
         time.sleep(0.001)
         return np.tile(np.asarray(obs, np.float32).reshape(1, 1), (H, A))
-
-
-def rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
 
 
 def percentiles_us(samples: np.ndarray) -> str:

@@ -23,6 +23,12 @@ from typing import Any
 import numpy as np
 
 
+def rss_mb(pid: int | str = "self") -> float:
+    """A process's resident memory in MB (Linux ``/proc``): what the soaks compare at start and end."""
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
 def _wait(result: Any) -> Any:
     """Block on JAX arrays in ``result`` (a no-op for anything else, and when JAX is not loaded)."""
     if "jax" in sys.modules:

@@ -12,6 +12,7 @@ from websockets.sync.client import connect
 from rtc.serving import RemotePolicy, wire
 from rtc.serving.policies import build_factory
 from rtc.serving.server import ServerConfig
+from rtc.timing import rss_mb
 
 H, A = 16, 2
 
@@ -121,15 +122,10 @@ def test_the_server_still_answers_after_the_fuzzing(server):
     assert not internal, internal[:3]  # every malformed request was named as the client's mistake
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
-
-
 def test_a_storm_of_shapes_and_dtypes_compiles_nothing_and_grows_no_memory(server):
     policy = RemotePolicy(f"ws://127.0.0.1:{server.port}")
     policy.infer(np.float32(1.0), None, 0, H)  # the one compilation
-    before = _rss_mb()
+    before = rss_mb()
     for n in range(1, 101):
         for dtype in (np.float32, np.float64):
             with connect(f"ws://127.0.0.1:{server.port}") as ws:
@@ -140,4 +136,4 @@ def test_a_storm_of_shapes_and_dtypes_compiles_nothing_and_grows_no_memory(serve
                 assert "must be an array of shape ()" in reply or "more than any request to this policy" in reply
     for dtype in (np.float64, np.int32, np.uint8, np.float16):  # accepted, but converted: no new compilation
         assert policy.infer(np.array(1, dtype), None, 0, H).shape == (H, A)
-    assert _rss_mb() - before < 30, (before, _rss_mb())
+    assert rss_mb() - before < 30, (before, rss_mb())
