@@ -64,11 +64,10 @@ async def receive(conn: GuardedConnection, idle_timeout_s: float, message_timeou
 
 
 def tls_context(cert: str | None, key: str | None) -> ssl.SSLContext | None:
-    """A server TLS context from a certificate chain and its private key (both or neither)."""
-    if cert is None and key is None:
+    """A server TLS context from a certificate chain and its private key (``None`` without a
+    certificate; ``ServerConfig`` checks that the two are given together)."""
+    if cert is None:
         return None
-    if cert is None or key is None:
-        raise ValueError(f"tls_cert and tls_key go together, got tls_cert={cert!r}, tls_key={key!r}")
     context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
     context.minimum_version = ssl.TLSVersion.TLSv1_2
     context.load_cert_chain(cert, key)
