@@ -78,6 +78,8 @@ def test_a2c2_corrects_every_executed_action_on_the_wall_clock(tmp_path, monkeyp
 
     monkeypatch.setattr(models, "corrector_for", lambda method: counted)
     (e,) = wallclock.run(cfg, tmp_path, log=lambda *_: None, models=models)
-    assert len(calls) == e.steps - e.pauses > 0  # one correction per executed action
+    # one correction per action taken from a chunk; a held action (an underrun, when a slow
+    # machine lets the chunk run out) repeats the last corrected one and calls nothing
+    assert len(calls) == e.steps - e.pauses - e.underruns > 0
     (row,) = wallclock.agreement(cfg, [e], tmp_path, models)
     assert 0.0 <= row["sim"] <= 1.0

@@ -8,6 +8,7 @@ import pytest
 import rtc
 from rtc.analytic import NonlinearField
 from rtc.jax import sample_bid, sample_flow
+from rtc.jax.bid import forward_loss
 
 H, A, OBS, B, N = 8, 2, 3, 4, 6
 
@@ -52,14 +53,26 @@ def test_forward_contrast_with_weak_policy(setup):
         pos = s_c[np.argsort(bwd_s[:, b])[:k], b]
         neg = w_c[np.argsort(bwd_w[:, b])[:k], b]
         for j in range(N):
-            dpos = np.mean([np.linalg.norm(s_c[j, b] - q, axis=-1).sum() for q in pos])
-            dneg = np.mean([np.linalg.norm(s_c[j, b] - q, axis=-1).sum() for q in neg])
-            total[j, b] += dpos - dneg
+            # the official bid_action: summed over the K positives and negatives, divided by N
+            dpos = np.sum([np.linalg.norm(s_c[j, b] - q, axis=-1).sum() for q in pos])
+            dneg = np.sum([np.linalg.norm(s_c[j, b] - q, axis=-1).sum() for q in neg])
+            total[j, b] += (dpos - dneg) / N
     best = total.argmin(0)
     got = sample_bid(strong, obs, noise, prev, 2, 3, 5, mode_size=k, weak_velocity_fn=weak)
     np.testing.assert_allclose(got, s_c[best, np.arange(B)], atol=1e-5)
     # The contrast term changes the choice somewhere, or this test would not test it.
     assert not np.array_equal(best, bwd_s.argmin(0))
+
+
+def test_the_forward_contrast_is_summed_over_k_and_divided_by_n():
+    """Hand-computed: N = 3 candidates, K = 2, one step of one action dimension."""
+    strong = jnp.array([0.0, 2.0, 4.0]).reshape(3, 1, 1, 1)
+    weak = jnp.array([1.0, 3.0, 10.0]).reshape(3, 1, 1, 1)
+    strong_bwd = jnp.array([[0.1], [0.2], [0.9]])  # positives: strong 0 and 2
+    weak_bwd = jnp.array([[0.5], [0.1], [0.7]])  # negatives: weak 3 and 1
+    # candidate 0: (|0-0| + |0-2|) - (|0-3| + |0-1|) = -2; candidate 1: 2 - 2; candidate 2: 6 - 4
+    got = forward_loss(strong, weak, strong_bwd, weak_bwd, 2)
+    np.testing.assert_allclose(np.asarray(got)[:, 0], [-2 / 3, 0.0, 2 / 3], rtol=1e-6)
 
 
 def test_bid_keeps_the_previous_mode_more_than_chance(scenario):

@@ -34,7 +34,7 @@ from jax.sharding import Mesh
 from rtc.correction import Apply as CorrectionApply
 from rtc.correction import correct
 from rtc.jax import sample_chunk, sample_flow
-from rtc.methods import BID_SAMPLES, ENSEMBLE_DECAY, get_method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, ENSEMBLE_DECAY, get_method
 from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
@@ -139,7 +139,7 @@ def make_rollout_fn(
     action_dim: int,
     num_rollouts: int,
     bid_samples: int = BID_SAMPLES,
-    bid_mode_size: int = 3,
+    bid_mode_size: int = BID_MODE_SIZE,
     ensemble_decay: float = ENSEMBLE_DECAY,
     record_actions: bool = False,
     mesh: Mesh | None = None,

@@ -7,10 +7,13 @@ policy's. Choices, where the papers leave room:
 
 - backward loss: ``sum_i W_i ||a_i - prev_i||_2`` with W the ``"exp"`` prefix mask over the
   overlap, as in the RTC paper's own BID baseline (BID's paper uses a geometric decay);
-- forward loss: positives are the ``mode_size`` strong samples with the lowest backward loss,
-  negatives the ``mode_size`` weak samples with the lowest backward loss; the loss of a candidate
-  is its mean L2 distance (summed over the horizon) to the positives minus that to the negatives
-  (BID paper, eq. 6), added to the backward loss with weight 1;
+- forward loss: positives are the ``mode_size`` (K) strong samples with the lowest backward
+  loss, negatives the K weak samples with the lowest backward loss; a candidate's contrast is its
+  horizon-summed L2 distance to the positives minus that to the negatives, *summed* over the K
+  and divided by the number of candidates N, then added to the backward loss: the official
+  code's ``bid_action`` (``src/model.py``). The RTC paper does not write the normalisation; a
+  mean over K (what this module did before) weights the contrast N/K times more (16/3 at the
+  official N = 16) and picks other candidates;
 - the weak policy samples from the same noise as the strong one (common random numbers), so the
   contrast measures the policies, not the noise.
 """
@@ -24,6 +27,7 @@ import jax.numpy as jnp
 
 from rtc.jax.sampling import VelocityFn, sample_flow
 from rtc.masks import prefix_weights
+from rtc.methods import BID_MODE_SIZE
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_num_steps, check_shape
 
 
@@ -49,17 +53,17 @@ def _lowest(losses: jax.Array, chunks: jax.Array, k: int) -> jax.Array:
     return jnp.take_along_axis(chunks, idx[:, :, None, None], axis=0)
 
 
-def _mean_distance(chunks: jax.Array, refs: jax.Array) -> jax.Array:
-    """Mean over refs of the horizon-summed L2 distance: ``[n, b, H, A] x [k, b, H, A] -> [n, b]``."""
+def _summed_distance(chunks: jax.Array, refs: jax.Array) -> jax.Array:
+    """Horizon-summed L2 distance summed over refs: ``[n, b, H, A] x [k, b, H, A] -> [n, b]``."""
     dist = jnp.linalg.norm(chunks[:, None] - refs[None], axis=-1)  # [n, k, b, H]
-    return jnp.mean(jnp.sum(dist, axis=-1), axis=1)
+    return jnp.sum(dist, axis=(1, 3))
 
 
 def forward_loss(strong: jax.Array, weak: jax.Array, strong_bwd: jax.Array, weak_bwd: jax.Array, k: int) -> jax.Array:
-    """BID's contrast term for each strong candidate: ``[n, batch]``."""
+    """BID's contrast term for each of the N strong candidates, divided by N: ``[n, batch]``."""
     positives = _lowest(strong_bwd, strong, k)
     negatives = _lowest(weak_bwd, weak, k)
-    return _mean_distance(strong, positives) - _mean_distance(strong, negatives)
+    return (_summed_distance(strong, positives) - _summed_distance(strong, negatives)) / strong.shape[0]
 
 
 def sample_bid(
@@ -70,7 +74,7 @@ def sample_bid(
     inference_delay: Any,
     execution_horizon: Any,
     num_steps: Any,
-    mode_size: int = 3,
+    mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> jax.Array:
     """Bidirectional decoding. ``noise``: ``[num_samples, batch, horizon, action_dim]``.

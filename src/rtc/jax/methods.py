@@ -10,7 +10,7 @@ import jax
 from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
 from rtc.jax.training_time import sample_training_time
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method
 
 
 def sample_chunk(
@@ -25,7 +25,7 @@ def sample_chunk(
     shape: tuple[int, int, int],
     max_guidance_weight: Any = GUIDANCE_LIMIT,
     bid_samples: int = BID_SAMPLES,
-    bid_mode_size: int = 3,
+    bid_mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> jax.Array:
     """``[batch, horizon, action_dim]`` (``shape``) from the noise ``normal(key, shape)``

@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 
 
 @runtime_checkable
@@ -60,7 +60,7 @@ class VelocityPolicy:
         num_steps: int = 5,
         max_guidance_weight: float = GUIDANCE_LIMIT,
         bid_samples: int = BID_SAMPLES,
-        mode_size: int = 3,
+        mode_size: int = BID_MODE_SIZE,
         weak_velocity_fn: Callable[..., Any] | None = None,
         seed: int = 0,
     ) -> None:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 from rtc.torch import sampling
 
 
@@ -25,7 +25,7 @@ class TorchVelocityPolicy:
         num_steps: int = 5,
         max_guidance_weight: float = GUIDANCE_LIMIT,
         bid_samples: int = BID_SAMPLES,
-        mode_size: int = 3,
+        mode_size: int = BID_MODE_SIZE,
         weak_velocity_fn: sampling.VelocityFn | None = None,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -186,7 +186,7 @@ def sample_bid(
     inference_delay: int,
     execution_horizon: int,
     num_steps: int,
-    mode_size: int = 3,
+    mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> torch.Tensor:
     """Bidirectional decoding with the same selection rule as ``rtc.jax.sample_bid``."""
@@ -211,14 +211,15 @@ def sample_bid(
         idx = torch.topk(-loss.T, mode_size, dim=1).indices.T  # [k, b]
         return torch.take_along_dim(c, idx[:, :, None, None], dim=0)
 
-    def mean_dist(c: torch.Tensor, refs: torch.Tensor) -> torch.Tensor:
-        return torch.linalg.vector_norm(c[:, None] - refs[None], dim=-1).sum(-1).mean(1)
+    def summed_dist(c: torch.Tensor, refs: torch.Tensor) -> torch.Tensor:  # [n, b]
+        return torch.linalg.vector_norm(c[:, None] - refs[None], dim=-1).sum((1, 3))
 
     strong = many(velocity_fn)
     loss = backward(strong)
     if weak_velocity_fn is not None:
         weak = many(weak_velocity_fn)
-        loss = loss + mean_dist(strong, lowest(loss, strong)) - mean_dist(strong, lowest(backward(weak), weak))
+        contrast = summed_dist(strong, lowest(loss, strong)) - summed_dist(strong, lowest(backward(weak), weak))
+        loss = loss + contrast / n
     best = torch.argmin(loss, dim=0)
     return torch.take_along_dim(strong, best[None, :, None, None], dim=0)[0]
 
@@ -257,7 +258,7 @@ def sample_chunk(
     num_steps: int,
     max_guidance_weight: float = GUIDANCE_LIMIT,
     bid_samples: int = BID_SAMPLES,
-    bid_mode_size: int = 3,
+    bid_mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> torch.Tensor:
     """One chunk for a registered method (``rtc.methods``), as ``rtc.jax.sample_chunk``.
