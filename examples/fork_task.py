@@ -7,6 +7,10 @@ Run it through the whole benchmark (data, training recipe, sweep, claims, figure
 A damped cart under a noisy force must come to rest on one of two pads (left or right). The
 expert holds the cart in the middle for a while, then picks a pad at random per episode: a late
 multimodal decision, so chunks planned a few steps apart can disagree about the side.
+
+The optional robot model (``robot_obs``, ``robot_step``: the cart's own noise-free dynamics) is
+what lets ``vlash`` roll the cart's state forward over the delay; without it that one method is
+refused and every other runs.
 """
 
 from __future__ import annotations
@@ -40,8 +44,19 @@ class Fork:
     rest_speed: float = 0.15  # ... slower than this
     wait_steps: int = 8  # the expert decides after this many steps
 
+    robot_obs: tuple[int, ...] = (0, 1)  # the cart's position and velocity; the clock is not the robot's
+
     def _obs(self, s: ForkState) -> jax.Array:
         return jnp.stack([s.x, s.v, s.t / self.max_steps])
+
+    def _move(self, x: jax.Array, v: jax.Array, force: jax.Array) -> tuple[jax.Array, jax.Array]:
+        v = v + (self.force * force - self.damping * v) * self.dt
+        return x + v * self.dt, v
+
+    def robot_step(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The cart one noise-free step on; the clock entry as last observed."""
+        x, v = self._move(obs[0], obs[1], jnp.clip(action[0], -1.0, 1.0))
+        return obs.at[0].set(x).at[1].set(v)
 
     def reset(self, key: jax.Array) -> tuple[ForkState, jax.Array]:
         k_x, k_side = jax.random.split(key)
@@ -50,9 +65,7 @@ class Fork:
         return s, self._obs(s)
 
     def step(self, key: jax.Array, s: ForkState, action: jax.Array):
-        a = jnp.clip(action[0], -1.0, 1.0) + self.action_noise * jax.random.normal(key)
-        v = s.v + (self.force * a - self.damping * s.v) * self.dt
-        x = s.x + v * self.dt
+        x, v = self._move(s.x, s.v, jnp.clip(action[0], -1.0, 1.0) + self.action_noise * jax.random.normal(key))
         s = ForkState(x, v, s.side, s.t + 1)
         rest = (jnp.abs(jnp.abs(x) - self.pad) < self.tolerance) & (jnp.abs(v) < self.rest_speed)
         out = jnp.abs(x) > 1.2

@@ -35,7 +35,8 @@ def test_execution_only_methods_run_on_a_naive_policy():
 
 def test_servable_methods_need_what_the_model_has():
     assert "training_time" not in servable() and "bid_weak" not in servable()
-    assert "training_time" in servable(training_time=True)
+    assert "training_time" in servable("training_time") and "vlash" not in servable("training_time")
+    assert "vlash" in servable("vlash") and "training_time" not in servable("vlash")
     assert "bid_weak" in servable(weak_policy=True)
     assert {"naive", "rtc", "bid"} <= set(servable())
 

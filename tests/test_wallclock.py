@@ -68,7 +68,7 @@ def test_a2c2_corrects_every_executed_action_on_the_wall_clock(tmp_path, monkeyp
         task="obstacle", methods=("a2c2",), latencies_ms=(20.0,), dt=0.01, episodes=1, preset="smoke"
     )
     models = wallclock.load_models(cfg, tmp_path, log=lambda *_: None)
-    assert models.correction is not None and models.training_time is None
+    assert models.correction is not None and not models.twins
     calls = []
     head = models.corrector_for("a2c2")
 

@@ -21,6 +21,12 @@ Corrected methods (A2C2, ``rtc.correction``): a method with ``corrects`` set exe
 of that base method, and at every step adds a per-step correction head's residual computed from
 the latest observation. The chunk is the base method's (``policy_method`` is the base's); the
 head runs wherever the control loop runs.
+
+Forecasting methods (VLASH, ``rtc.jax.vlash``): the control loop rolls the robot's own part of
+the observation forward over the d actions committed during the delay (the task's robot model),
+a policy trained with random offsets samples the chunk that starts d steps on, and the committed
+prefix is placed before it. The roll-forward runs wherever the control loop runs (it knows what
+is in flight), so a server only sees the forecast observation.
 """
 
 from __future__ import annotations
@@ -37,7 +43,10 @@ ENSEMBLE_DECAY = 0.01  # temporal ensembling's weights exp(-decay * k), k = 0 fo
 BID_SAMPLES = 32  # BID's candidate chunks per decision (the paper's N; the official code's sweep uses 16)
 BID_MODE_SIZE = 3  # BID's positives and negatives per decision with a weak policy (the paper's K)
 
-Sampler = Literal["flow", "guided", "inpaint", "bid", "training_time"]
+Sampler = Literal["flow", "guided", "inpaint", "bid", "training_time", "vlash"]
+# The model a method samples from: the plain policy, or one trained for the method (the
+# training-time RTC twin, VLASH's offset-aware twin); ``BenchConfig.train_for`` says how.
+Model = Literal["base", "training_time", "vlash"]
 Jacobian = Literal["vjp", "identity"]
 Execution = Literal["switch", "ensemble", "synchronous"]
 
@@ -56,7 +65,7 @@ class Method:
     execution: Execution = "switch"
     dense: bool = False  # infer as often as possible (te_dense), else every s steps
     weak_policy: bool = False  # BID's forward contrast needs a weaker checkpoint of the policy
-    needs_training_time: bool = False  # only a model trained with training-time RTC can run it
+    model: Model = "base"  # the model it needs (``Model``)
     guided_steps: int | None = None  # guide only the first k Euler steps (None: all); the rest are plain
     corrects: str | None = None  # A2C2: the base method whose executed actions a correction head adjusts
 
@@ -64,6 +73,15 @@ class Method:
     def corrected(self) -> bool:
         """A per-step correction head adjusts every executed action (module doc)."""
         return self.corrects is not None
+
+    @property
+    def needs_training_time(self) -> bool:
+        return self.model == "training_time"
+
+    @property
+    def forecasts(self) -> bool:
+        """The control loop rolls the robot's state forward over the delay (module doc)."""
+        return self.sampler == "vlash"
 
     @property
     def uses_prev_chunk(self) -> bool:
@@ -121,7 +139,13 @@ REGISTRY: dict[str, Method] = {
             "training_time",
             "training-time RTC: the prefix is held at flow time 1 (a model trained for it)",
             "training_time",
-            needs_training_time=True,
+            model="training_time",
+        ),
+        Method(
+            "vlash",
+            "VLASH: the robot's state rolled forward over the delay, a policy trained with random offsets",
+            "vlash",
+            model="vlash",
         ),
     )
 }
@@ -157,11 +181,12 @@ def get_method(name: str, param: str = "method", among: tuple[str, ...] = METHOD
     return REGISTRY[name]
 
 
-def servable(training_time: bool = False, weak_policy: bool = False) -> tuple[str, ...]:
-    """The policy methods a model can run per request (execution is the client's business):
-    ``training_time`` only for a model trained for it, ``bid_weak`` only with a weak checkpoint."""
+def servable(model: Model = "base", weak_policy: bool = False) -> tuple[str, ...]:
+    """The policy methods a ``model`` (``Model``: what it was trained for) can run per request
+    (execution is the client's business): the methods that need that model, ``bid_weak`` only
+    with a weak checkpoint. A base policy serves every method but the trained twins'."""
     return tuple(
         name
         for name in POLICY_METHODS
-        if (training_time or not REGISTRY[name].needs_training_time) and (weak_policy or not REGISTRY[name].weak_policy)
+        if REGISTRY[name].model in ("base", model) and (weak_policy or not REGISTRY[name].weak_policy)
     )

@@ -12,6 +12,7 @@ from rtc.jax import sample_chunk
 from rtc.methods import METHODS, get_method
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
 from rtc.runtime import simulate
+from rtc.runtime.forecast import forecaster
 from rtc.tasks import Obstacle
 from rtc.testing import chunk_atol, perturb
 from rtc.timeline import first_start, inference_interval
@@ -97,7 +98,10 @@ def test_engine_matches_runtime_simulated_clock(policy, head, method, d, s):
     # tests/test_correction.py), so that the closed loop compares the protocol, not two float paths
     jitted = jax.jit(lambda o, a, k, dd: correct(head_apply, head_params, jnp.ravel(o), a, k, dd))
     fix = (lambda o, a, k, dd: np.asarray(jitted(jnp.asarray(o), a, k, dd))) if corrected else None
-    run = simulate(rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s, corrector=fix)
+    forecast = forecaster(TASK) if get_method(method).forecasts else None  # VLASH: the runtime's own roll-forward
+    run = simulate(
+        rt_policy, method, np.asarray(obs), env_step, len(engine_actions), d, s, corrector=fix, forecaster=forecast
+    )
     # same executed actions up to float32 rounding (one is compiled batched, the other per call); a
     # corrected method feeds every action's rounding back through the head and the world at every
     # step, so its tolerance grows with the steps and the actions' size (rtc.testing.chunk_atol)
@@ -203,3 +207,11 @@ def test_a_corrected_method_with_an_untrained_head_is_its_base_method(policy):
         np.testing.assert_array_equal(*runs)
     with pytest.raises(ValueError, match="needs correction"):
         make_rollout_fn(TASK, apply, "a2c2", H, TASK.action_dim, 4)
+
+
+def test_vlash_on_a_task_without_a_robot_model_is_refused_by_name(policy):
+    class Level:  # a Kinetix level has no robot model: its physics engine moves everything
+        name, obs_dim, action_dim, max_steps = "kinetix-level", 4, 2, 10
+
+    with pytest.raises(ValueError, match="task 'kinetix-level' has no robot model"):
+        make_rollout_fn(Level(), policy[0], "vlash", H, 2, 1)

@@ -128,3 +128,28 @@ def test_invalid_min_execution_horizon():
         _run(s_min=9)
     with pytest.raises(ValueError, match="method must be one of"):
         _run(method="fast")
+
+
+def test_vlash_starts_each_inference_from_the_forecast_over_the_committed_prefix():
+    """The policy sees what the forecaster made of (the observation, the d actions committed
+    during the delay); the warm-up, with nothing committed, sees the observation itself."""
+    seen = []
+
+    def forecaster(obs, committed):
+        seen.append(committed.copy())
+        return obs + 1000.0 + committed.sum()
+
+    policy, run = _run(method="vlash", d=2, s_min=3, steps=11, forecaster=forecaster)
+    assert policy.calls[0][0] == 0  # warm-up: the observation as seen
+    _obs, prev, d, _s = policy.calls[1]
+    np.testing.assert_allclose(seen[0], prev[:d])
+    np.testing.assert_allclose(seen[0], policy.chunk(0)[3:5])  # the 2 actions executed while it infers
+    assert _obs == 1000.0 + seen[0].sum()
+    assert [r.inference_delay for r in run.inferences[1:]] == [2, 2]
+
+
+def test_vlash_needs_a_forecaster_and_no_other_method_takes_one():
+    with pytest.raises(ValueError, match="method 'vlash' needs a forecaster"):
+        _run(method="vlash")
+    with pytest.raises(ValueError, match="method 'rtc' conditions on the observation as seen"):
+        _run(method="rtc", forecaster=lambda obs, committed: obs)

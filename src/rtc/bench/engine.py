@@ -33,12 +33,12 @@ from jax.sharding import Mesh
 
 from rtc.correction import Apply as CorrectionApply
 from rtc.correction import correct
-from rtc.jax import sample_chunk, sample_flow
+from rtc.jax import roll_forward, sample_chunk, sample_flow
 from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, ENSEMBLE_DECAY, get_method
 from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.sharding import check_divisible, split_leading
-from rtc.tasks.base import Task, hold
+from rtc.tasks.base import Task, hold, robot_model
 from rtc.timeline import executed_action, first_start, inference_interval
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
@@ -160,6 +160,7 @@ def make_rollout_fn(
     if spec.corrected and correction is None:
         raise ValueError(f"method {method!r} needs correction (a head's apply: rtc.correction.as_correction_fn)")
     check_divisible("num_rollouts", num_rollouts, mesh)
+    robot = robot_model(task) if spec.forecasts else None  # VLASH: a task without one is refused here
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
     synchronous, ensemble = spec.execution == "synchronous", spec.execution == "ensemble"
 
@@ -223,7 +224,8 @@ def make_rollout_fn(
         def infer(c: Carry, t: jax.Array) -> Carry:
             sched, world = c.schedule, c.world
             prev = shift_chunk(world.buf[:, sched.newest], t - sched.starts[sched.newest])
-            new = sample(params, weak, world.obs, jax.random.fold_in(k_policy, t), prev, d, every, beta, num_steps)
+            obs = world.obs if robot is None else roll_forward(robot.robot_step, world.obs, prev, d)
+            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev, d, every, beta, num_steps)
             slot = (sched.newest + 1) % k_buf
             sched = sched._replace(
                 starts=sched.starts.at[slot].set(t), lands=sched.lands.at[slot].set(t + lands_after), newest=slot

@@ -31,7 +31,7 @@ from rtc.methods import get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.progress import progress_bar
 from rtc.tasks import Task, get_task
-from rtc.tasks.base import expert_solve_rate
+from rtc.tasks.base import expert_solve_rate, robot_model
 from rtc.training import (
     Dataset,
     TrainConfig,
@@ -43,6 +43,7 @@ from rtc.training import (
     with_params,
 )
 from rtc.training.checkpoints import load_state, write_atomically
+from rtc.training.config import config_record
 from rtc.training.correction import base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
@@ -63,9 +64,7 @@ def _hash(made_by: dict[str, Any]) -> str:
 
 
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
-    return _hash(
-        {**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": dataclasses.asdict(train_cfg)}
-    )
+    return _hash({**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": config_record(train_cfg)})
 
 
 def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print, progress: bool = True) -> Dataset:
@@ -122,7 +121,10 @@ def policy_for(
 
     ``train_cfg`` overrides ``cfg.train`` (the training-time-RTC policy is trained with its own)."""
     train_cfg = train_cfg or cfg.train
-    kind = "training-time RTC policy" if train_cfg.training_time_max_delay else "policy"
+    kind = {"base": "policy", "training_time": "training-time RTC policy", "vlash": "VLASH policy"}[
+        train_cfg.trained_for
+    ]
+    robot_obs = robot_model(task).robot_obs if train_cfg.vlash_max_offset > 0 else None
     ckpt_dir = out_dir / "checkpoints" / f"{task.name}-{_fingerprint(cfg, task, train_cfg)}"
     strong_path, weak_path = ckpt_dir / "policy.msgpack", ckpt_dir / "weak.msgpack"
     if strong_path.exists() and weak_path.exists():
@@ -134,7 +136,15 @@ def policy_for(
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     resume = ckpt_dir / f"{strong_path.stem}-training.msgpack"  # the loop's state, every epoch, until done
     result: TrainResult = train(
-        data, task.obs_dim, task.action_dim, cfg.model, train_cfg, progress=progress, log=log, resume=resume
+        data,
+        task.obs_dim,
+        task.action_dim,
+        cfg.model,
+        train_cfg,
+        progress=progress,
+        log=log,
+        resume=resume,
+        robot_obs=robot_obs,
     )
     weak = with_params(result.model, result.weak)
     meta = {
@@ -217,7 +227,7 @@ def correction_for(
     """A2C2's correction head for ``strong`` (``rtc.training.correction``), trained now on the
     task's expert data and the policy's own chunks, or loaded from the policy's checkpoint folder."""
     made_by = {"correction": dataclasses.asdict(cfg.correction), "max_delay": max(cfg.delays), "n": cfg.num_flow_steps}
-    tag = hashlib.sha256(json.dumps(made_by, sort_keys=True).encode()).hexdigest()[:10]
+    tag = _hash(made_by)
     path = out_dir / "checkpoints" / f"{task.name}-{_fingerprint(cfg, task, cfg.train)}" / f"correction-{tag}.msgpack"
     head = CorrectionHead(task.obs_dim, task.action_dim, cfg.horizon, cfg.correction.head, rngs=nnx.Rngs(0))
     if path.exists():
@@ -275,13 +285,19 @@ def expert_quality(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print
 @dataclasses.dataclass
 class TaskPolicies:
     """What a task's cells run on: the policy (at the steps ``cfg.budget`` chose), BID's weak
-    snapshot, and the training-time twin and A2C2's head when a method needs them."""
+    snapshot, the twins trained for a method (``rtc.methods.Model``: training-time RTC, VLASH)
+    and A2C2's head, when a method needs them."""
 
     cfg: BenchConfig  # the preset with this task's training steps
     strong: FlowMixer
     weak: FlowMixer
-    training_time: FlowMixer | None = None
+    twins: dict[str, FlowMixer] = dataclasses.field(default_factory=dict)  # Model -> its policy
     correction: CorrectionHead | None = None
+
+    def model_for(self, method: str) -> FlowMixer:
+        """The policy ``method`` samples from."""
+        model = get_method(method).model
+        return self.strong if model == "base" else self.twins[model]
 
 
 def policies_for(
@@ -296,9 +312,8 @@ def policies_for(
     models = TaskPolicies(task_cfg, strong, weak)
     if any(get_method(m).corrected for m in methods):
         models.correction = correction_for(task_cfg, task, out_dir, strong, progress, log)
-    if any(get_method(m).needs_training_time for m in methods):
-        tt_cfg = dataclasses.replace(task_cfg.train, training_time_max_delay=max(cfg.delays))
-        models.training_time = policy_for(task_cfg, task, out_dir, progress, log, tt_cfg)[0]
+    for model in sorted({get_method(m).model for m in methods} - {"base"}):
+        models.twins[model] = policy_for(task_cfg, task, out_dir, progress, log, task_cfg.train_for(model))[0]  # type: ignore[arg-type]
     return models
 
 
@@ -373,10 +388,9 @@ def run_bench(
         apply, params = as_velocity_fn(models.strong, cfg.train.noise_schedule())
         _, weak_params = as_velocity_fn(models.weak)
         correction = None if models.correction is None else as_correction_fn(models.correction)
-        groups = [([c for c in cells if c.method != "training_time"], params)]
-        if models.training_time is not None:
-            tt_params = as_velocity_fn(models.training_time)[1]
-            groups.append(([c for c in cells if c.method == "training_time"], tt_params))
+        groups = [([c for c in cells if get_method(c.method).model == "base"], params)]
+        for model, twin in models.twins.items():
+            groups.append(([c for c in cells if get_method(c.method).model == model], as_velocity_fn(twin)[1]))
         bar = progress_bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()
         rows = []

@@ -6,7 +6,7 @@ import dataclasses
 
 from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT
+from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Model
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.training.correction import CorrectionTrainConfig
@@ -53,6 +53,15 @@ class BenchConfig:
             raise ValueError(
                 f"methods {trained} need a training-time flow policy; objective {self.train.objective!r} has none"
             )
+
+    def train_for(self, model: Model) -> TrainConfig:
+        """The recipe of the model a method samples from (``rtc.methods.Model``): the twins are
+        trained for the sweep's largest delay (training-time RTC's d_max, VLASH's offsets)."""
+        if model == "training_time":
+            return dataclasses.replace(self.train, training_time_max_delay=max(self.delays))
+        if model == "vlash":
+            return dataclasses.replace(self.train, vlash_max_offset=max(self.delays))
+        return self.train
 
     def cells(self, task: str) -> list[Cell]:
         """Every cell of this configuration for one task, without duplicates, in a stable order."""
@@ -129,7 +138,7 @@ SMOKE = BenchConfig(
     correction=CorrectionTrainConfig(steps=20, batch_size=128),
     transitions=2000,
     rollouts=16,
-    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time", "rtc_a2c2"),
+    methods=("naive", "rtc", "bid_weak", "te_dense", "synchronous", "training_time", "rtc_a2c2", "vlash"),
     delays=(0, 2),
     horizon_sweep_methods=("rtc",),
     betas=(1.0, 5.0),

@@ -10,6 +10,7 @@ import jax
 from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
 from rtc.jax.training_time import sample_training_time
+from rtc.jax.vlash import sample_vlash
 from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method
 
 
@@ -58,4 +59,6 @@ def sample_chunk(
         return sample_inpaint(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule)
     if method.sampler == "training_time":
         return sample_training_time(velocity_fn, obs, noise, prev_chunk, d, num_steps)
+    if method.sampler == "vlash":  # obs is the forecast one (rtc.jax.vlash.roll_forward, the caller's)
+        return sample_vlash(velocity_fn, obs, noise, prev_chunk, d, num_steps)
     raise ValueError(f"method {method.name!r}: unknown sampler {method.sampler!r}")

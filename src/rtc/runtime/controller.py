@@ -40,6 +40,7 @@ import numpy as np
 from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import Corrector, ExecutionState, Fallback, InferenceRecord, InferenceRequest, StepRecord
+from rtc.runtime.forecast import Forecaster
 from rtc.runtime.policy import BuiltForMethod, Policy
 from rtc.runtime.strategies import make_strategy
 
@@ -87,6 +88,9 @@ class RealTimeController:
             count everything.
         fallback: what a step executes when the chunk has run out (a fixed safe action
             ``[action_dim]``, or a function of the observation); default: hold the last action.
+        forecaster: for a forecasting method (``vlash``), the robot's state rolled forward over
+            the committed prefix (``rtc.runtime.forecast``); it runs when an inference starts,
+            robot-side, so a server sees only the forecast observation.
         fatal_errors: exception types that end the controller (every later ``get_action``
             raises ``InferenceFailed``); any other failure of an inference is a fault it
             recovers from.
@@ -108,6 +112,7 @@ class RealTimeController:
         corrector: Corrector | None = None,
         fallback: Fallback | None = None,
         fatal_errors: tuple[type[BaseException], ...] = (),
+        forecaster: Forecaster | None = None,
     ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0 seconds, got {dt}")
@@ -131,6 +136,7 @@ class RealTimeController:
             history=history,
             corrector=corrector,
             fallback=fallback,
+            forecaster=forecaster,
         )
         self._fatal_errors = tuple(fatal_errors)
         self._clock = clock

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from rtc.runtime.delay import DelayEstimator
+from rtc.runtime.forecast import Forecaster
 from rtc.runtime.strategies import Chunk, Strategy
 
 
@@ -98,16 +99,25 @@ class ExecutionState:
         history: int | None = None,
         corrector: Corrector | None = None,
         fallback: Fallback | None = None,
+        forecaster: Forecaster | None = None,
     ) -> None:
         """``history``: keep only the last this many step and inference records (``None``: all,
         as the simulated clock needs); ``step`` and ``inference_count`` count every one.
         ``corrector``: what a corrected strategy (A2C2) applies to every executed action
         (``rtc.correction.corrector`` of a trained head); required by those, refused by others.
-        ``fallback``: what an underrun executes instead of holding the last action."""
+        ``fallback``: what an underrun executes instead of holding the last action.
+        ``forecaster``: what a forecasting strategy (VLASH) rolls the observation forward with
+        over the committed prefix (``rtc.runtime.forecast``); required by those, refused by others."""
         if strategy.corrected and corrector is None:
             raise ValueError(f"method {strategy.name!r} needs a corrector (rtc.correction.corrector of a trained head)")
         if corrector is not None and not strategy.corrected:
             raise ValueError(f"method {strategy.name!r} executes its chunks as they are: it takes no corrector")
+        if strategy.forecasts and forecaster is None:
+            raise ValueError(
+                f"method {strategy.name!r} needs a forecaster (rtc.runtime.forecast: the robot's state over the delay)"
+            )
+        if forecaster is not None and not strategy.forecasts:
+            raise ValueError(f"method {strategy.name!r} conditions on the observation as seen: it takes no forecaster")
         if history is not None and history < 1:
             raise ValueError(f"history must be >= 1 (or None for unbounded), got {history}")
         if horizon < 2:
@@ -122,6 +132,7 @@ class ExecutionState:
         self.min_execution_horizon = min_execution_horizon
         self.estimator = estimator
         self.corrector = corrector
+        self.forecaster = forecaster
         if fallback is not None and not callable(fallback):
             fallback = np.asarray(fallback, dtype=float)
             if fallback.shape != (action_dim,) or not np.all(np.isfinite(fallback)):
@@ -171,6 +182,8 @@ class ExecutionState:
         if self.strategy.uses_prev_chunk and current is not None and remaining > 0:
             rest = current.actions[s_exec:]
             prev = np.concatenate([rest, np.repeat(rest[-1:], s_exec, axis=0)], axis=0)
+            if self.forecaster is not None:  # VLASH: what the robot will be when the chunk starts
+                obs = self.forecaster(obs, prev[:d])
         req = InferenceRequest(self._next_id, self.step, obs, prev, d, s, predicted, warmup)
         self._next_id += 1
         self._last_start = self.step

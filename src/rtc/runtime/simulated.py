@@ -21,6 +21,7 @@ import numpy as np
 from rtc.methods import ENSEMBLE_DECAY
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import Corrector, ExecutionState, InferenceRecord, StepRecord
+from rtc.runtime.forecast import Forecaster
 from rtc.runtime.policy import Policy
 from rtc.runtime.strategies import make_strategy
 
@@ -47,12 +48,14 @@ def simulate(
     delay_statistic: str | float = "max",
     ensemble_decay: float = ENSEMBLE_DECAY,
     corrector: Corrector | None = None,
+    forecaster: Forecaster | None = None,
 ) -> SimulatedRun:
     """Run ``num_steps`` actions of ``method`` against ``env_step(action) -> next_obs``.
 
     ``inference_delay``: steps each inference takes, fixed or ``start_step -> d``. The estimator
     starts at the first delay, so with a fixed d the prediction is always exactly d.
-    ``corrector``: the correction a corrected method (A2C2) applies at every step.
+    ``corrector``: the correction a corrected method (A2C2) applies at every step;
+    ``forecaster``: the roll-forward a forecasting method (VLASH) starts every inference from.
     """
     delay_of = inference_delay if callable(inference_delay) else (lambda _step: inference_delay)
     state = ExecutionState(
@@ -62,6 +65,7 @@ def simulate(
         min_execution_horizon,
         DelayEstimator(delay_buffer_size, delay_statistic, initial_delay=int(delay_of(0))),
         corrector=corrector,
+        forecaster=forecaster,
     )
 
     def infer(req: Any) -> np.ndarray:

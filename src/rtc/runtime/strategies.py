@@ -10,6 +10,8 @@ branches on the method.
 - ``synchronous``: the same, but ``get_action`` *pauses* until the next chunk exists.
 - ``switch`` with ``corrected`` (``a2c2``, ``rtc_a2c2``): the same chunks, each executed action
   adjusted by a correction head from the latest observation (``ExecutionState``'s ``corrector``).
+- ``switch`` with ``forecasts`` (``vlash``): the same, the observation an inference starts from
+  rolled forward over the committed prefix first (``ExecutionState``'s ``forecaster``).
 - ``ensemble`` (``te_sparse`` / ``te_dense``): temporal ensembling (ACT, Zhao et al. 2023): every
   arrived chunk that covers a step votes for it with weight ``exp(-decay * k)``, k = 0 for the
   oldest; sparse infers every s steps like RTC, dense as often as it can.
@@ -71,6 +73,7 @@ class Strategy(Protocol):
     policy_method: str | None  # the VelocityPolicy method it needs, None if any works
     ensembles: bool  # several arrived chunks stay alive and vote
     corrected: bool  # a correction head adjusts every executed action (A2C2)
+    forecasts: bool  # the observation is rolled forward over the committed prefix (VLASH)
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool: ...
 
@@ -87,6 +90,7 @@ class Switch:
     blocking: bool = False
     ensembles: bool = False
     corrected: bool = False
+    forecasts: bool = False
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
         return steps_since_start >= min_interval(False, min_execution_horizon)
@@ -107,6 +111,7 @@ class TemporalEnsemble:
     blocking: bool = False
     ensembles: bool = True
     corrected: bool = False
+    forecasts: bool = False
 
     def ready(self, steps_since_start: int, min_execution_horizon: int) -> bool:
         return steps_since_start >= min_interval(self.dense, min_execution_horizon)
@@ -127,4 +132,5 @@ def make_strategy(method: str, ensemble_decay: float = ENSEMBLE_DECAY) -> Strate
         policy_method,
         blocking=spec.execution == "synchronous",
         corrected=spec.corrected,
+        forecasts=spec.forecasts,
     )

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple, Protocol
 
 from rtc.imports import load_object
-from rtc.methods import servable
+from rtc.methods import Model, servable
 from rtc.runtime.policy import Policy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.serving.spec import ArraySpec, ObservationSpec
@@ -69,7 +69,9 @@ class ServedModel:
     backend: Literal["jax", "torch"] = "jax"
     num_steps: int = 5  # flow steps
     weak_velocity_fn: Callable[..., Any] | None = None  # an early checkpoint: serves bid_weak
-    training_time: bool = False  # trained for training-time RTC (per-token t): serves training_time
+    # what the field was trained for (rtc.methods.Model): "training_time" (per-token t) serves
+    # training_time, "vlash" (random offsets) serves vlash, besides every method of a base policy
+    trained_for: Model = "base"
     device: str = "cpu"  # torch only
 
     def __post_init__(self) -> None:
@@ -84,7 +86,7 @@ class ServedModel:
 
     @property
     def methods(self) -> tuple[str, ...]:
-        return servable(training_time=self.training_time, weak_policy=self.weak_velocity_fn is not None)
+        return servable(self.trained_for, weak_policy=self.weak_velocity_fn is not None)
 
     def policy(self, method: str) -> Policy:
         common = {"method": method, "num_steps": self.num_steps, "weak_velocity_fn": self.weak_velocity_fn}
@@ -133,7 +135,8 @@ def obstacle(num_steps: int = 5) -> ServedModel:
 
 def checkpoint(path: str, num_steps: int = 5) -> ServedModel:
     """A ``rtc bench`` checkpoint (``state`` = the task observation, ``[obs_dim]`` float32;
-    ``training_time`` only for a model trained for it; a diffusion policy through its conversion)."""
+    ``training_time`` and ``vlash`` only for a model trained for them; a diffusion policy through
+    its conversion)."""
     from rtc.models import MixerConfig, policy_velocity
     from rtc.training import TrainConfig, load_checkpoint
 
@@ -151,7 +154,7 @@ def checkpoint(path: str, num_steps: int = 5) -> ServedModel:
         ArraySpec((meta["obs_dim"],)),
         f"{meta['task']}:{file.name}",
         num_steps=num_steps,
-        training_time=train.training_time_max_delay > 0,
+        trained_for=train.trained_for,
     )
 
 

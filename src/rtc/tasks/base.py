@@ -11,6 +11,11 @@ A task is any object with ``obs_dim``, ``action_dim``, ``max_steps`` and three p
   which way round it decided to go).
 
 ``state`` is any pytree. A user's own task plugs in by providing the same attributes.
+
+Optionally, a robot model (what VLASH needs, ``rtc.jax.vlash``): ``robot_obs``, the indices of
+the observation that are the robot's own state, and ``robot_step(obs, action) -> obs``, pure and
+unbatched, that moves those entries one noise-free step under a commanded action and leaves the
+rest (the environment, as last observed) as it is. A task without them cannot run ``vlash``.
 """
 
 from __future__ import annotations
@@ -35,6 +40,25 @@ class Task(Protocol):
     def step(self, key: jax.Array, state: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]: ...
 
     def expert(self, key: jax.Array, state: Any) -> jax.Array: ...
+
+
+class RobotModel(Protocol):
+    robot_obs: tuple[int, ...]
+
+    def robot_step(self, obs: jax.Array, action: jax.Array) -> jax.Array: ...
+
+
+def robot_model(task: Any) -> RobotModel:
+    """``task`` itself when it has a robot model (module doc), else a clear error."""
+    if not (hasattr(task, "robot_obs") and callable(getattr(task, "robot_step", None))):
+        raise ValueError(
+            f"method 'vlash' rolls the robot's state forward over the delay: task {getattr(task, 'name', task)!r} "
+            "has no robot model (robot_obs and robot_step, rtc.tasks.base)"
+        )
+    dims = tuple(task.robot_obs)
+    if not dims or any(not 0 <= i < task.obs_dim for i in dims):
+        raise ValueError(f"robot_obs must be indices in [0, obs_dim = {task.obs_dim}), got {dims}")
+    return task
 
 
 def noisy(key: jax.Array, action: jax.Array, scale: float) -> jax.Array:

@@ -36,8 +36,18 @@ class Catch:
     half_width: float = 0.12
     commit_time: float = 0.8  # the expert waits in the middle until its ball is this close to landing
 
+    robot_obs: tuple[int, ...] = (0, 1)  # the paddle's x and vx; the balls are the environment
+
     def _obs(self, s: CatchState) -> jax.Array:
         return jnp.concatenate([s.paddle, s.balls.reshape(-1)])
+
+    def _move(self, paddle: jax.Array, force: jax.Array) -> jax.Array:
+        vx = paddle[1] + (self.force * force - self.damping * paddle[1]) * self.dt
+        return jnp.stack([jnp.clip(paddle[0] + vx * self.dt, -1.0, 1.0), vx])
+
+    def robot_step(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The paddle one noise-free step on; the balls as last observed (``rtc.tasks.base``)."""
+        return obs.at[:2].set(self._move(obs[:2], jnp.clip(action, -1.0, 1.0)[0]))
 
     def reset(self, key: jax.Array) -> tuple[CatchState, jax.Array]:
         k_x, k_y, k_v, k_t = jax.random.split(key, 4)
@@ -52,9 +62,8 @@ class Catch:
         return s, self._obs(s)
 
     def step(self, key: jax.Array, s: CatchState, action: jax.Array):
-        a = noisy(key, action, self.action_noise)[0]
-        vx = s.paddle[1] + (self.force * a - self.damping * s.paddle[1]) * self.dt
-        x = jnp.clip(s.paddle[0] + vx * self.dt, -1.0, 1.0)
+        paddle = self._move(s.paddle, noisy(key, action, self.action_noise)[0])
+        x = paddle[0]
         b = s.balls
         vy = b[:, 3] - self.gravity * self.dt
         moved = jnp.stack([b[:, 0] + b[:, 2] * self.dt, b[:, 1] + vy * self.dt, b[:, 2], vy], axis=-1)
@@ -62,7 +71,7 @@ class Catch:
         landing = (balls[:, 1] <= 0.0) & ~s.landed
         caught = s.caught | jnp.any(landing & (jnp.abs(balls[:, 0] - x) <= self.half_width))
         landed = s.landed | landing
-        s = CatchState(jnp.array([x, vx]), balls, landed, caught, s.target, s.t + 1)
+        s = CatchState(paddle, balls, landed, caught, s.target, s.t + 1)
         done = caught | jnp.all(landed) | (s.t >= self.max_steps)
         return s, self._obs(s), done, caught
 

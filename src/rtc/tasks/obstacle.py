@@ -39,8 +39,18 @@ class Obstacle:
     finish_x: float = 1.0
     speed: float = 1.0  # the expert's cruise speed
 
+    robot_obs: tuple[int, ...] = (0, 1, 2, 3)  # the point mass is the robot: the whole observation
+
     def _obs(self, s: ObstacleState) -> jax.Array:
         return jnp.concatenate([s.pos, s.vel])
+
+    def _move(self, pos: jax.Array, vel: jax.Array, force: jax.Array) -> tuple[jax.Array, jax.Array]:
+        vel = vel + (self.force * force - self.damping * vel) * self.dt
+        return pos + vel * self.dt, vel
+
+    def robot_step(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The point mass one noise-free step on (``rtc.tasks.base``'s robot model)."""
+        return jnp.concatenate(self._move(obs[:2], obs[2:4], jnp.clip(action, -1.0, 1.0)))
 
     def reset(self, key: jax.Array) -> tuple[ObstacleState, jax.Array]:
         k_pos, k_side = jax.random.split(key)
@@ -49,9 +59,7 @@ class Obstacle:
         return s, self._obs(s)
 
     def step(self, key: jax.Array, s: ObstacleState, action: jax.Array):
-        a = noisy(key, action, self.action_noise)
-        vel = s.vel + (self.force * a - self.damping * s.vel) * self.dt
-        pos = s.pos + vel * self.dt
+        pos, vel = self._move(s.pos, s.vel, noisy(key, action, self.action_noise))
         s = ObstacleState(pos, vel, s.side, s.t + 1)
         crashed = (jnp.linalg.norm(pos) < self.radius) | (jnp.abs(pos[1]) > 1.5)
         success = (pos[0] >= self.finish_x) & ~crashed

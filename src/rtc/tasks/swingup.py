@@ -37,8 +37,23 @@ class Swingup:
     friction: float = 0.1
     hold_steps: int = 15  # balanced this long = success
 
+    robot_obs: tuple[int, ...] = (0, 1, 2)  # the pendulum is the robot: the whole observation
+
+    def _obs_of(self, theta: jax.Array, omega: jax.Array) -> jax.Array:
+        return jnp.stack([jnp.cos(theta), jnp.sin(theta), omega / 5.0])
+
     def _obs(self, s: SwingState) -> jax.Array:
-        return jnp.stack([jnp.cos(s.theta), jnp.sin(s.theta), s.omega / 5.0])
+        return self._obs_of(s.theta, s.omega)
+
+    def _move(self, theta: jax.Array, omega: jax.Array, torque: jax.Array) -> tuple[jax.Array, jax.Array]:
+        alpha = -self.g_over_l * jnp.sin(theta) - self.friction * omega + torque * self.max_torque
+        omega = omega + alpha * self.dt
+        return theta + omega * self.dt, omega
+
+    def robot_step(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The pendulum one noise-free step on, from its observed angle and rate (``rtc.tasks.base``)."""
+        theta, omega = jnp.arctan2(obs[1], obs[0]), obs[2] * 5.0
+        return self._obs_of(*self._move(theta, omega, jnp.clip(action, -1.0, 1.0)[0]))
 
     def reset(self, key: jax.Array) -> tuple[SwingState, jax.Array]:
         k_th, k_dir = jax.random.split(key)
@@ -47,10 +62,7 @@ class Swingup:
         return s, self._obs(s)
 
     def step(self, key: jax.Array, s: SwingState, action: jax.Array):
-        u = noisy(key, action, self.action_noise)[0] * self.max_torque
-        alpha = -self.g_over_l * jnp.sin(s.theta) - self.friction * s.omega + u
-        omega = s.omega + alpha * self.dt
-        theta = s.theta + omega * self.dt
+        theta, omega = self._move(s.theta, s.omega, noisy(key, action, self.action_noise)[0])
         up = (jnp.abs(_wrap(theta - jnp.pi)) < 0.3) & (jnp.abs(omega) < 2.0)
         upright_for = jnp.where(up, s.upright_for + 1, 0)
         s = SwingState(theta, omega, s.first_push, upright_for, s.t + 1)

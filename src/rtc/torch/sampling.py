@@ -224,6 +224,25 @@ def sample_bid(
     return torch.take_along_dim(strong, best[None, :, None, None], dim=0)[0]
 
 
+def sample_vlash(
+    velocity_fn: VelocityFn,
+    forecast_obs: Any,
+    noise: torch.Tensor,
+    prev_chunk: torch.Tensor,
+    inference_delay: int,
+    num_steps: int,
+) -> torch.Tensor:
+    """VLASH, as ``rtc.jax.vlash.sample_vlash``: plain sampling from the forecast observation,
+    placed after the first d actions of ``prev_chunk``."""
+    check_chunk_ndim("noise", tuple(noise.shape))
+    check_shape("prev_chunk", tuple(prev_chunk.shape), tuple(noise.shape))
+    h = noise.shape[1]
+    if not 0 <= inference_delay <= h:
+        raise ValueError(f"inference_delay must satisfy 0 <= d <= horizon = {h}, got {inference_delay}")
+    new = sample_flow(velocity_fn, forecast_obs, noise, num_steps)
+    return torch.cat([prev_chunk[:, :inference_delay].to(new.dtype), new[:, : h - inference_delay]], dim=1)
+
+
 def _tile(obs: Any, n: int) -> Any:
     if isinstance(obs, torch.Tensor):
         return torch.cat([obs] * n, dim=0)
@@ -289,4 +308,6 @@ def sample_chunk(
         return sample_inpaint(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
     if method.sampler == "training_time":
         return sample_training_time(velocity_fn, obs, noise(), prev_chunk, d, num_steps)
+    if method.sampler == "vlash":  # obs is the forecast one (the control loop rolled it forward)
+        return sample_vlash(velocity_fn, obs, noise(), prev_chunk, d, num_steps)
     raise ValueError(f"method {method.name!r}: unknown sampler {method.sampler!r}")

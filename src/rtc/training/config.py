@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import optax
 
 from rtc.diffusion import NoiseSchedule
+from rtc.methods import Model
+
+# Fields added after caches keyed by the recipe existed, with the value that reproduces the older
+# recipe: ``config_record`` leaves them out at that value, so those caches keep their keys.
+LATER_SWITCHES = {"vlash_max_offset": 0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,6 +29,10 @@ class TrainConfig:
     seed: int = 0
     training_time_max_delay: int = 0  # > 0: training-time RTC with d ~ {0 .. this}; 0: plain flow matching
     delay_weighting: str = "exp"  # training-time RTC's P(d): "exp" (decreasing) or "uniform"
+    # > 0: VLASH's offset-aware training (rtc.training.offsets): per example an offset drawn
+    # uniformly from {0 .. this}, the robot's part of the observation and the target chunk taken
+    # that many steps later in the same episode; 0: plain training
+    vlash_max_offset: int = 0
     # "flow": flow matching; "diffusion": a DDPM noise-prediction policy on this schedule (Diffusion
     # Policy's: squared cosine, 100 steps), sampled through the exact conversion of rtc.diffusion
     objective: str = "flow"
@@ -41,7 +51,21 @@ class TrainConfig:
             raise ValueError(f"objective must be 'flow' or 'diffusion', got {self.objective!r}")
         if self.objective == "diffusion" and self.training_time_max_delay > 0:
             raise ValueError("training-time RTC (training_time_max_delay > 0) needs objective='flow'")
+        if self.training_time_max_delay < 0 or self.vlash_max_offset < 0:
+            raise ValueError(
+                f"training_time_max_delay and vlash_max_offset must be >= 0, "
+                f"got {self.training_time_max_delay} and {self.vlash_max_offset}"
+            )
+        if self.training_time_max_delay > 0 and self.vlash_max_offset > 0:
+            raise ValueError("a policy is trained for training-time RTC or for VLASH, not both")
         self.noise_schedule()  # a bad schedule name or step count fails here, not after data collection
+
+    @property
+    def trained_for(self) -> Model:
+        """What a policy trained with this recipe runs (``rtc.methods.Model``)."""
+        if self.training_time_max_delay > 0:
+            return "training_time"
+        return "vlash" if self.vlash_max_offset > 0 else "base"
 
     def noise_schedule(self) -> NoiseSchedule | None:
         """The diffusion objective's schedule (None for flow matching)."""
@@ -54,3 +78,13 @@ class TrainConfig:
         return optax.warmup_cosine_decay_schedule(
             0.0, self.learning_rate, warmup, max(self.steps, warmup + 1), self.learning_rate * self.final_lr_fraction
         )
+
+
+def config_record(cfg: TrainConfig) -> dict[str, Any]:
+    """``dataclasses.asdict(cfg)`` without the ``LATER_SWITCHES`` at their old value: what a
+    policy's cache is keyed by."""
+    record = dataclasses.asdict(cfg)
+    for name, old in LATER_SWITCHES.items():
+        if record[name] == old:
+            del record[name]
+    return record

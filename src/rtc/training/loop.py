@@ -27,6 +27,7 @@ from rtc.training.checkpoints import restore_state, with_params, write_atomicall
 from rtc.training.config import TrainConfig
 from rtc.training.data import Dataset
 from rtc.training.objectives import objective_loss
+from rtc.training.offsets import episode_last_index, offset_examples
 
 
 @nnx.jit(static_argnames=("cfg",))
@@ -86,11 +87,16 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     resume: Path | None = None,
+    robot_obs: tuple[int, ...] | None = None,
 ) -> TrainResult:
     """Fit ``FlowMixer`` to ``data`` with the recipe of the module docstring; deterministic under
     ``cfg.seed``. ``log`` gets one line per epoch (train and validation loss), at most ~12 lines.
     ``resume``: a file to go on from (when it exists) and to save the loop's state to after every
-    epoch; it must belong to the same data and configs (the caller keys its folder by them)."""
+    epoch; it must belong to the same data and configs (the caller keys its folder by them).
+    ``robot_obs``: the task's robot entries of the observation (``rtc.tasks.base``), which VLASH's
+    offset-aware training (``cfg.vlash_max_offset > 0``, ``rtc.training.offsets``) needs."""
+    if cfg.vlash_max_offset > 0 and not robot_obs:
+        raise ValueError("vlash_max_offset > 0 needs robot_obs: the task's robot model (rtc.tasks.base)")
     train_idx, val_idx = split_episodes(data, cfg.validation_fraction, cfg.seed)
     if len(train_idx) < cfg.batch_size:
         raise ValueError(f"dataset has {len(train_idx)} training examples, fewer than batch_size={cfg.batch_size}")
@@ -102,6 +108,17 @@ def train(
     obs, chunks = jnp.asarray(data.obs, jnp.float32), jnp.asarray(data.chunks, jnp.float32)
     val = val_idx[np.random.default_rng(cfg.seed).permutation(len(val_idx))[:2048]]
     val_key = jax.random.key(cfg.seed + 2)
+    last = episode_last_index(data.episode, len(data.obs)) if cfg.vlash_max_offset > 0 else None
+
+    def examples(idx: np.ndarray, draw: np.random.Generator) -> tuple[jax.Array, jax.Array]:
+        """The examples at ``idx``: as recorded, or at VLASH's random offsets drawn from ``draw``."""
+        if last is None:
+            return obs[idx], chunks[idx]
+        offsets = draw.integers(0, cfg.vlash_max_offset + 1, len(idx))
+        x, y = offset_examples(data.obs, data.chunks, last, idx, offsets, tuple(robot_obs or ()))
+        return jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
+
+    val_obs, val_chunks = examples(val, np.random.default_rng(cfg.seed + 3))
     rng, key = np.random.default_rng(cfg.seed), jax.random.key(cfg.seed + 1)
     steps_per_epoch = len(train_idx) // cfg.batch_size
     epochs = -(-cfg.steps // steps_per_epoch)
@@ -146,7 +163,7 @@ def train(
         for batch in perm.reshape(steps_per_epoch, cfg.batch_size)[: cfg.steps - step]:
             key, sub = jax.random.split(key)
             decay = jnp.float32(min(cfg.ema_decay, (1 + step) / (10 + step)))
-            loss, ema = _train_step(model, opt, ema, decay, obs[batch], chunks[batch], sub, cfg)
+            loss, ema = _train_step(model, opt, ema, decay, *examples(batch, rng), sub, cfg)
             epoch_loss.append(loss)
             step += 1
             if step == weak_step:
@@ -155,7 +172,7 @@ def train(
         losses.append(float(np.mean(jax.device_get(epoch_loss))))
         if len(val):
             evaluated = with_params(model, ema)
-            val_loss = _eval_loss(evaluated, obs[val], chunks[val], val_key, cfg)
+            val_loss = _eval_loss(evaluated, val_obs, val_chunks, val_key, cfg)
             val_losses.append(float(val_loss))
         bar.set_postfix(epoch=epoch, loss=f"{losses[-1]:.4f}", val=f"{val_losses[-1]:.4f}" if val_losses else "-")
         if resume is not None:

@@ -52,16 +52,23 @@ def run_episode(
     step_fn: Any,
     latency_ms: float = 0.0,
     corrector: Any = None,
+    forecaster: Any = None,
 ) -> Episode:
     """One wall-clock episode (``latency_ms``: what ``policy`` injects, for the record;
-    ``corrector``: a corrected method's per-step head, ``Models.corrector_for``).
+    ``corrector``: a corrected method's per-step head, ``Models.corrector_for``; ``forecaster``:
+    a forecasting method's roll-forward, ``Models.forecaster_for``).
 
     Deadline miss: a tick that starts more than a whole period after its scheduled time (the loop
     then runs late ticks back to back to catch up, as a fixed-rate robot loop does)."""
     k_reset, k_run = jax.random.split(key)
     state, obs = task.reset(k_reset)
     ctrl = RealTimeController(
-        policy, method=method, dt=cfg.dt, min_execution_horizon=cfg.min_execution_horizon, corrector=corrector
+        policy,
+        method=method,
+        dt=cfg.dt,
+        min_execution_horizon=cfg.min_execution_horizon,
+        corrector=corrector,
+        forecaster=forecaster,
     )
     ctrl.start(np.asarray(obs))  # warm-up: the first chunk exists before the clock starts
     last = None
@@ -153,7 +160,7 @@ def run(cfg: WallClockConfig, out_dir: Path, log: Any = print, models: Models | 
     try:
         for method in cfg.methods:
             policy_method = get_method(method).policy_method
-            corrector = models.corrector_for(method)
+            corrector, forecaster = models.corrector_for(method), models.forecaster_for(method)
             for latency in cfg.latencies_ms:
                 if server is None:
                     policy = local_policy(models, policy_method, latency)
@@ -163,7 +170,7 @@ def run(cfg: WallClockConfig, out_dir: Path, log: Any = print, models: Models | 
                 for ep in range(cfg.episodes):
                     key = jax.random.fold_in(jax.random.key(cfg.seed), ep)
                     first = len(getattr(policy, "timings", ()))
-                    e = run_episode(task, policy, method, cfg, key, step_fn, latency, corrector)
+                    e = run_episode(task, policy, method, cfg, key, step_fn, latency, corrector, forecaster)
                     cell.append(dataclasses.replace(e, breakdown=breakdown(e, policy, first)))
                 if hasattr(policy, "close"):
                     policy.close()

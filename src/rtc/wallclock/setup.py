@@ -18,15 +18,15 @@ from rtc.wallclock.config import WallClockConfig
 @dataclasses.dataclass
 class Models:
     """What a run needs: the task, the bench configuration its policy was trained with, the
-    policy, the training-time twin when a method needs it, and A2C2's correction head when a
-    corrected method runs. ``compiled`` keeps one compiled in-process ``VelocityPolicy`` per
-    method, reused across latencies."""
+    policy, the twins trained for a method (training-time RTC, VLASH) when one needs them, and
+    A2C2's correction head when a corrected method runs. ``compiled`` keeps one compiled
+    in-process ``VelocityPolicy`` per method, reused across latencies."""
 
     task: Any
     bench_cfg: Any  # rtc.bench.presets.BenchConfig
     policy: Any  # the flow model (rtc.models.FlowMixer)
     obs0: np.ndarray  # a first observation: the server's observation spec, the compile warm-up
-    training_time: Any = None
+    twins: dict[str, Any] = dataclasses.field(default_factory=dict)  # rtc.methods.Model -> its policy
     correction: Any = None  # rtc.correction.CorrectionHead, trained for ``policy`` (rtc bench's cache)
     compiled: dict[str, VelocityPolicy] = dataclasses.field(default_factory=dict, repr=False)
 
@@ -35,11 +35,19 @@ class Models:
         return self.bench_cfg.horizon
 
     def model_for(self, method: str) -> Any:
-        if not get_method(method).needs_training_time:
+        model = get_method(method).model
+        if model == "base":
             return self.policy
-        if self.training_time is None:
-            raise ValueError(f"method {method!r} needs the training-time model: load_models with it in cfg.methods")
-        return self.training_time
+        if model not in self.twins:
+            raise ValueError(f"method {method!r} needs the {model} model: load_models with it in cfg.methods")
+        return self.twins[model]
+
+    def forecaster_for(self, method: str) -> Any:
+        """VLASH's roll-forward of the robot's state over the delay (None for the other methods);
+        it runs in the controller, robot-side, with ``remote`` too (``rtc.runtime.forecaster``)."""
+        from rtc.runtime.forecast import forecaster
+
+        return forecaster(self.task) if get_method(method).forecasts else None
 
     def corrector_for(self, method: str) -> Any:
         """The per-step correction a corrected method adds in ``get_action`` (None for the others).
@@ -75,21 +83,22 @@ def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any,
 
 def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models:
     """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
-    training-time twin and the correction head only when a method in ``cfg.methods`` needs them."""
+    twins trained for a method and the correction head only when a method in ``cfg.methods``
+    needs them."""
     from rtc.bench.pipeline import budgeted, correction_for, policy_for
 
     task, bench_cfg = _task_and_bench(cfg, out_dir, log)
     bench_cfg = budgeted(bench_cfg, task, out_dir, progress=True, log=log)  # the steps rtc bench chose for it
     policy = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
-    training_time = None
-    if any(get_method(m).needs_training_time for m in cfg.methods):
-        tt = dataclasses.replace(bench_cfg.train, training_time_max_delay=max(bench_cfg.delays))
-        training_time = policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=tt)[0]
+    twins = {
+        model: policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=bench_cfg.train_for(model))[0]
+        for model in sorted({get_method(m).model for m in cfg.methods} - {"base"})
+    }
     correction = None
     if any(get_method(m).corrected for m in cfg.methods):
         correction = correction_for(bench_cfg, task, out_dir, policy, progress=True, log=log)
     obs0 = np.asarray(task.reset(jax.random.key(0))[1])
-    return Models(task, bench_cfg, policy, obs0, training_time, correction)
+    return Models(task, bench_cfg, policy, obs0, twins, correction)
 
 
 def local_policy(models: Models, method: str, latency_ms: float) -> LatencyInjected:
