@@ -83,3 +83,27 @@ def test_a2c2_corrects_every_executed_action_on_the_wall_clock(tmp_path, monkeyp
     assert len(calls) == e.steps - e.pauses - e.underruns > 0
     (row,) = wallclock.agreement(cfg, [e], tmp_path, models)
     assert 0.0 <= row["sim"] <= 1.0
+
+
+@pytest.mark.slow
+def test_vlash_runs_through_the_server_with_the_forecast_made_robot_side(tmp_path, monkeypatch):
+    """The offset-trained twin is served; the controller rolls the robot forward over each
+    inference's committed prefix before it sends the observation."""
+    cfg = wallclock.WallClockConfig(
+        task="obstacle", methods=("vlash",), latencies_ms=(20.0,), dt=0.01, episodes=1, preset="smoke", remote=True
+    )
+    models = wallclock.load_models(cfg, tmp_path, log=lambda *_: None)
+    assert set(models.twins) == {"vlash"} and models.model_for("vlash") is models.twins["vlash"]
+    committed = []
+    forecast = models.forecaster_for("vlash")
+
+    def counted(obs, actions):
+        committed.append(len(actions))
+        return forecast(obs, actions)
+
+    monkeypatch.setattr(models, "forecaster_for", lambda method: counted)
+    (e,) = wallclock.run(cfg, tmp_path, log=lambda *_: None, models=models)
+    assert e.pauses == 0 and len(committed) == len(e.observed_delays) > 0
+    assert max(committed) >= 2 and all(0 <= k <= models.horizon // 2 for k in committed)
+    (row,) = wallclock.agreement(cfg, [e], tmp_path, models)  # the engine's vlash at the delay it met
+    assert row["sim"] is None or 0.0 <= row["sim"] <= 1.0

@@ -111,3 +111,10 @@ def test_the_methods_allow_list_is_what_the_server_offers_and_warms():
     assert server.methods == ("naive",) and server.config.default_method == "naive"
     with pytest.raises(ValueError, match=r"methods \['training_time'\] cannot be served by this model"):
         served.server(ServerConfig(port=0, methods=("naive", "training_time")))
+
+
+def test_a_model_serves_the_trained_methods_it_was_trained_for_and_no_other():
+    field = lambda obs, x, t: x  # noqa: E731
+    base, vlash = ServedModel(field, 8, 2), ServedModel(field, 8, 2, trained_for="vlash")
+    assert "vlash" not in base.methods and "training_time" not in base.methods
+    assert "vlash" in vlash.methods and "training_time" not in vlash.methods and "rtc" in vlash.methods
