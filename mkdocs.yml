@@ -43,6 +43,7 @@ nav:
       - Diffusion policies: guides/diffusion.md
       - Training-time RTC: guides/training-time.md
       - "A2C2: a per-step correction": guides/a2c2.md
+      - "VLASH: the robot's future state": guides/vlash.md
       - The benchmark and your own task: guides/benchmark.md
       - Kinetix: guides/kinetix.md
       - The wall-clock protocol: guides/wall-clock.md

@@ -188,8 +188,11 @@ def test_the_bench_and_demo_pages_follow_their_files(tmp_path):
 
 def test_the_readmes_results_table_is_generated_from_the_rows():
     readme = (pages.ROOT / "README.md").read_text()
-    assert pages.readme_text(readme, pages.readme_block()) == readme, "README.md's results table is stale: make results"
+    assert pages.readme_wanted(readme) == readme, "README.md's generated tables are stale: make results"
     assert "| rtc |" in pages.readme_block()
+    from rtc.methods import METHODS
+
+    assert all(f"| `{m}` |" in pages.methods_block() for m in METHODS)
     with pytest.raises(ValueError, match="results:start"):
         pages.readme_text("# no block", "x")
 

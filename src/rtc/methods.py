@@ -130,7 +130,7 @@ REGISTRY: dict[str, Method] = {
             guided_steps=2,
         ),
         Method("inpaint", "Diffuser-style overwrite of the frozen prefix at every step", "inpaint", "hard"),
-        Method("bid", "bidirectional decoding: best of N samples (backward coherence, forward contrast)", "bid"),
+        Method("bid", "bidirectional decoding: of N samples, the most coherent with the previous chunk", "bid"),
         Method("bid_weak", "BID with the forward contrast against a weak checkpoint", "bid", weak_policy=True),
         Method("te_sparse", "temporal ensembling, a new chunk every s steps", execution="ensemble"),
         Method("te_dense", "temporal ensembling, a new chunk as often as possible", execution="ensemble", dense=True),

@@ -793,7 +793,12 @@ def cost_model_page(results_dir: Path = KINETIX_RESULTS) -> str:
     )
 
 
-README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
+def markers(name: str) -> tuple[str, str]:
+    """The comments around a generated block of the README."""
+    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+
+
+README_START, README_END = markers("results")
 README_METHODS = ("naive", "rtc", "training_time", "synchronous")  # the headline table's rows, where the rows have them
 
 
@@ -831,12 +836,27 @@ def readme_block(results_dir: Path = BENCH_RESULTS) -> str:
     )
 
 
-def readme_text(readme: str, block: str) -> str:
-    """``readme`` with its generated block (between ``README_START`` and ``README_END``) replaced."""
-    start, end = readme.find(README_START), readme.find(README_END)
+def methods_block() -> str:
+    """The README's table of methods, one row per ``rtc.methods`` entry (its summary)."""
+    from rtc.methods import REGISTRY
+
+    start, end = markers("methods")
+    rows = "\n".join(f"| `{m.name}` | {m.summary} |" for m in REGISTRY.values())
+    return f"{start}\n| method | what it does |\n| --- | --- |\n{rows}\n{end}"
+
+
+def readme_text(readme: str, block: str, name: str = "results") -> str:
+    """``readme`` with its generated block ``name`` (between ``markers(name)``) replaced by ``block``."""
+    first, last = markers(name)
+    start, end = readme.find(first), readme.find(last)
     if start < 0 or end < start:
-        raise ValueError(f"README.md has no {README_START} ... {README_END} block")
-    return readme[:start] + block + readme[end + len(README_END) :]
+        raise ValueError(f"README.md has no {first} ... {last} block")
+    return readme[:start] + block + readme[end + len(last) :]
+
+
+def readme_wanted(readme: str) -> str:
+    """``readme`` with every generated block rewritten."""
+    return readme_text(readme_text(readme, readme_block()), methods_block(), "methods")
 
 
 def cli_page() -> str:
@@ -924,12 +944,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {path.relative_to(ROOT)}")
     readme = ROOT / "README.md"
     text = readme.read_text()
-    wanted = readme_text(text, readme_block())
+    wanted = readme_wanted(text)
     if args.check and wanted != text:
         stale.append(readme)
     elif not args.check and wanted != text:
         readme.write_text(wanted)
-        print("wrote README.md's results table")
+        print("wrote README.md's generated tables")
     for path in stale:
         print(f"{path.relative_to(ROOT)} differs from what its files give: run `make results`", file=sys.stderr)
     return 1 if stale else 0
