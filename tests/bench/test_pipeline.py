@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rtc import cli
-from rtc.bench.presets import CPU, PAPER, SMOKE
+from rtc.bench.presets import CPU, LONG_CHUNK_METHODS, PAPER, PRESETS, SMOKE
 from rtc.testing import small_sweep
 
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
@@ -58,7 +58,7 @@ def test_a_users_task_runs_through_the_same_pipeline(tmp_path, capsys):
 
 
 def test_presets_grids_are_valid():
-    for cfg in (CPU, PAPER, SMOKE):
+    for cfg in PRESETS.values():
         for task in cfg.tasks:
             cells = cfg.cells(task)
             assert len(cells) == len(set(cells))
@@ -72,6 +72,16 @@ def test_presets_grids_are_valid():
     # the default job covers every claim: the mask ablations, Diffuser inpainting and the beta sweep
     cpu = {(c.method, c.beta) for c in CPU.cells("obstacle")}
     assert {("linear", 5.0), ("inpaint", 5.0), ("hard", 5.0), ("bid", 5.0), ("rtc", 20.0)} <= cpu
+    # the long-chunk presets: every method at s = max(d, 1) and s = H - d, d up to H / 2
+    for cfg in (PRESETS["long16"], PRESETS["long30"]):
+        h, cells = cfg.horizon, {(c.method, c.d, c.s) for c in cfg.cells("catch")}
+        assert cfg.model.horizon == h and max(cfg.delays) == h // 2
+        assert {(m, d, s) for m in LONG_CHUNK_METHODS for d in cfg.delays for s in (max(1, d), h - d)} == cells
+
+
+def test_the_sweeps_horizon_and_the_policys_are_one():
+    with pytest.raises(ValueError, match=r"horizon must equal model\.horizon .* got 16 and 8"):
+        dataclasses.replace(CPU, horizon=16)
 
 
 def test_long_horizon_methods_also_run_at_s_equal_h_minus_d():

@@ -44,6 +44,12 @@ class BenchConfig:
     def __post_init__(self) -> None:
         from rtc.methods import get_method
 
+        if self.model.horizon != self.horizon:
+            raise ValueError(
+                f"horizon must equal model.horizon (the policy's chunk is the sweep's H), got {self.horizon} "
+                f"and {self.model.horizon}: set both (--horizon and --model-horizon)"
+            )
+
         trained = [
             m
             for m in (*self.methods, *self.control_methods, *self.long_horizon_methods)
@@ -121,6 +127,7 @@ PAPER = BenchConfig(
         "training_time",
         "a2c2",
         "rtc_a2c2",
+        "vlash",
     ),
     control_methods=("naive", "rtc", "hard", "bid", "te_sparse"),
     full_horizon_grid=True,
@@ -146,4 +153,30 @@ SMOKE = BenchConfig(
     bid_samples=4,
 )
 
-PRESETS = {p.name: p for p in (CPU, PAPER, SMOKE)}
+# Long chunks, the protocol of the one public head-to-head of the asynchronous methods (arXiv
+# 2605.08168, on Kinetix): H = 16 and 30, d up to H / 2, every method at s = max(d, 1) and at
+# s = H - d; the cpu preset's data, recipe and budget otherwise.
+LONG_CHUNK_METHODS = ("naive", "rtc", "rtc_identity", "training_time", "a2c2", "vlash", "bid", "synchronous")
+
+
+def long_chunks(horizon: int, delays: tuple[int, ...]) -> BenchConfig:
+    return dataclasses.replace(
+        CPU,
+        name=f"long{horizon}",
+        horizon=horizon,
+        model=dataclasses.replace(CPU.model, horizon=horizon),
+        delays=delays,
+        methods=LONG_CHUNK_METHODS,
+        long_horizon_methods=LONG_CHUNK_METHODS,
+        horizon_sweep_methods=(),
+        betas=(GUIDANCE_LIMIT,),
+        schedule_methods=(),
+        control_tasks=(),
+        command=f"rtc bench --preset long{horizon}",
+    )
+
+
+LONG16 = long_chunks(16, (0, 2, 4, 6, 8))
+LONG30 = long_chunks(30, (0, 3, 6, 9, 12, 15))
+
+PRESETS = {p.name: p for p in (CPU, PAPER, SMOKE, LONG16, LONG30)}
