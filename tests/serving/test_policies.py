@@ -1,5 +1,6 @@
 """``rtc serve --policy module:factory``: a user's model served with every method."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,32 @@ def test_a_model_serves_the_trained_methods_it_was_trained_for_and_no_other():
     base, vlash = ServedModel(field, 8, 2), ServedModel(field, 8, 2, trained_for="vlash")
     assert "vlash" not in base.methods and "training_time" not in base.methods
     assert "vlash" in vlash.methods and "training_time" not in vlash.methods and "rtc" in vlash.methods
+
+
+def _state_of(obs):
+    return np.full(1, obs)  # the scalar observation is the robot state here
+
+
+def relative_factory() -> ServedModel:
+    from rtc.action_space import ActionSpace
+
+    space = ActionSpace.mean_std([0.1, -0.2], [2.0, 0.5], state_index=(None, 0))
+    return dataclasses.replace(factory(16), action_space=space, state_of=_state_of)
+
+
+def test_a_served_action_space_keeps_the_wire_in_robot_units():
+    """The robot sends its previous chunk and gets its chunk in robot units; the server converts
+    both once, relative to the new observation's state, as a local wrapped policy does."""
+    from rtc.action_space import ActionSpacePolicy
+
+    served = build_factory(f"{__file__}:relative_factory")
+    prev = np.linspace(-1.0, 1.0, 32, dtype=np.float32).reshape(16, 2)
+    with served.server(ServerConfig(port=0, methods=("rtc",))) as server:  # one method to warm up
+        remote = RemotePolicy(f"ws://127.0.0.1:{server.port}", method="rtc")
+        got = remote.infer(np.float32(0.7), prev, 3, 5)
+        remote.close()
+    space = relative_factory().action_space
+    local = ActionSpacePolicy(VelocityPolicy(obstacle_field(16), 16, 2, method="rtc"), space, _state_of)
+    np.testing.assert_allclose(got, local.infer(np.float32(0.7), prev, 3, 5), atol=1e-5)
+    with pytest.raises(ValueError, match="relative action_space needs state_of"):
+        dataclasses.replace(factory(16), action_space=space)

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple, Protocol
 
+from rtc.action_space import ActionSpace, ActionSpacePolicy
 from rtc.imports import load_object
 from rtc.methods import Model, servable
 from rtc.runtime.policy import Policy
@@ -73,6 +74,11 @@ class ServedModel:
     # training_time, "vlash" (random offsets) serves vlash, besides every method of a base policy
     trained_for: Model = "base"
     device: str = "cpu"  # torch only
+    # the model's action space when it is not the robot's (rtc.action_space): the wire stays in
+    # robot units, the previous chunk enters the model's space relative to the new observation's
+    # state (state_of(obs), needed for relative dimensions) and the chunk leaves it the same way
+    action_space: ActionSpace | None = None
+    state_of: Callable[[Any], Any] | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.velocity_fn):
@@ -83,12 +89,22 @@ class ServedModel:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if self.backend not in ("jax", "torch"):
             raise ValueError(f"backend must be 'jax' or 'torch', got {self.backend!r}")
+        if self.action_space is not None and self.action_space.action_dim != self.action_dim:
+            raise ValueError(
+                f"action_space has {self.action_space.action_dim} dimensions, action_dim is {self.action_dim}"
+            )
+        if self.action_space is not None and self.action_space.relative and self.state_of is None:
+            raise ValueError("a relative action_space needs state_of (an observation -> the robot state)")
 
     @property
     def methods(self) -> tuple[str, ...]:
         return servable(self.trained_for, weak_policy=self.weak_velocity_fn is not None)
 
     def policy(self, method: str) -> Policy:
+        built = self._policy(method)
+        return built if self.action_space is None else ActionSpacePolicy(built, self.action_space, self.state_of)
+
+    def _policy(self, method: str) -> Policy:
         common = {"method": method, "num_steps": self.num_steps, "weak_velocity_fn": self.weak_velocity_fn}
         if self.backend == "torch":
             from rtc.torch.policy import TorchVelocityPolicy

@@ -1,0 +1,67 @@
+"""The action-space contract: robot units on the wire, the model's space inside, the prefix
+re-anchored at the new observation's state."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rtc.action_space import EPS, ActionSpace, ActionSpacePolicy
+
+from .runtime.fakes import CountingPolicy
+
+# two joints relative to state entries 2 and 0, a gripper absolute
+SPACE = ActionSpace.mean_std([0.5, -1.0, 0.2], [2.0, 0.5, 1.0], state_index=(2, 0, None))
+
+
+def test_the_normalisations_are_openpis_formulas():
+    state = np.array([3.0, 9.0, 1.0])
+    chunk = np.array([[5.0, 4.0, 0.7]])
+    # joint 0 relative to state[2] = 1, joint 1 to state[0] = 3, the gripper absolute
+    want = [(5.0 - 1.0 - 0.5) / (2.0 + EPS), (4.0 - 3.0 + 1.0) / (0.5 + EPS), (0.7 - 0.2) / (1.0 + EPS)]
+    np.testing.assert_allclose(SPACE.to_model(chunk, state)[0], want, rtol=1e-12)
+    q = ActionSpace.quantile([-1.0], [3.0])
+    x = np.array([[[2.5]]])
+    np.testing.assert_allclose(q.to_model(x, None), 2 * (2.5 + 1.0) / (4.0 + EPS) - 1, rtol=1e-12)
+
+
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_to_robot_inverts_to_model_for_any_state(xp):
+    rng = np.random.default_rng(0)
+    chunk, state = xp.asarray(rng.normal(size=(4, 8, 3))), xp.asarray(rng.normal(size=(4, 3)))
+    back = SPACE.to_robot(SPACE.to_model(chunk, state, xp=xp), state, xp=xp)
+    np.testing.assert_allclose(np.asarray(back), np.asarray(chunk), atol=1e-5 * float(np.max(np.abs(chunk))))
+
+
+def test_the_prefix_is_re_anchored_at_the_new_state():
+    """The previous chunk's rest, converted with the new observation's state, is what the robot
+    executes once the new chunk is read back at that state; converted with the old state it is
+    off by how far the robot moved, on the relative dimensions only."""
+    old, new = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, -0.2])
+    rest = np.array([[1.0, 2.0, 0.9], [1.1, 2.1, 0.9]])
+    np.testing.assert_allclose(SPACE.to_robot(SPACE.to_model(rest, new), new), rest, atol=1e-12)
+    stale = SPACE.to_robot(SPACE.to_model(rest, old), new) - rest
+    np.testing.assert_allclose(stale, [[-0.2, 0.3, 0.0]] * 2, atol=1e-12)
+
+
+def test_a_wrapped_policy_guides_in_the_models_space_and_answers_in_robot_units():
+    inner = CountingPolicy(horizon=4, action_dim=3)
+    policy = ActionSpacePolicy(inner, SPACE, state_of=lambda obs: obs[:3])  # the state's entries of the obs
+    obs = np.array([0.3, 0.0, -0.2, 7.0], np.float32)
+    prev = np.ones((4, 3), np.float32)
+    chunk = policy.infer(obs, prev, 1, 2)
+    _, seen_prev, d, s = inner.calls[0]
+    np.testing.assert_allclose(seen_prev, SPACE.to_model(prev, obs[:3]), rtol=1e-6)
+    np.testing.assert_allclose(chunk, SPACE.to_robot(inner.chunk(0), obs[:3]), rtol=1e-6)
+    assert (d, s) == (1, 2) and policy.horizon == 4
+    assert policy.infer(obs, None, 0, 4).shape == (4, 3) and inner.calls[1][1] is None
+
+
+def test_bad_action_spaces_are_refused_by_name():
+    with pytest.raises(ValueError, match="scale finite and > 0"):
+        ActionSpace((0.0,), (0.0,))
+    with pytest.raises(ValueError, match="must each have action_dim = 2 entries"):
+        ActionSpace((0.0, 0.0), (1.0,))
+    with pytest.raises(ValueError, match="needs state_of"):
+        ActionSpacePolicy(CountingPolicy(action_dim=3), SPACE)
+    with pytest.raises(ValueError, match="action_space has 3 dimensions, the policy 2"):
+        ActionSpacePolicy(CountingPolicy(action_dim=2), SPACE, state_of=lambda o: o)
