@@ -12,9 +12,10 @@ visible, so the regression target is the *mean* of the modes: the head learns to
 chunk towards the middle, the failure temporal ensembling has. The script trains heads on the
 same data with three pairings and measures closed-loop solve rate against naive at every d:
 
-- ``one sample`` (``rtc bench``'s recipe): one policy sample per transition;
-- ``nearest of M``: M samples per transition, the one nearest the recorded expert chunk kept, so
-  the pair agrees on the mode and the head learns what staleness gets wrong within it;
+- ``one sample`` (the reference's pairing, ``base_samples = 1``): one policy sample per transition;
+- ``nearest of M`` (``rtc bench``'s, ``base_samples = M``): M samples per transition, the one
+  nearest the recorded expert chunk kept, so the pair agrees on the mode and the head learns what
+  staleness gets wrong within it;
 - ``reference size``: one sample, the reference implementation's head and budget
   (htrbao/a2c2-kinetix ``src/train_residual.py``: width 512, lr 1e-4, weight decay 1e-3, 16 epochs).
 
@@ -42,14 +43,7 @@ from rtc.jax import sample_flow
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn, bind
 from rtc.tasks import get_task
-from rtc.training.correction import CorrectionTrainConfig, base_chunks, train_correction
-
-
-def nearest_of(samples: list[np.ndarray], reference: np.ndarray) -> np.ndarray:
-    """Per row, the sample ``[N, H, A]`` nearest ``reference [N, H, A]`` (squared L2)."""
-    stacked = np.stack(samples)  # [M, N, H, A]
-    best = np.argmin(np.sum((stacked - reference[None]) ** 2, axis=(2, 3)), axis=0)
-    return stacked[best, np.arange(len(reference))]
+from rtc.training.correction import CorrectionTrainConfig, base_chunks, matched_base_chunks, train_correction
 
 
 def main() -> None:
@@ -68,16 +62,14 @@ def main() -> None:
     apply, params = as_velocity_fn(strong)
     shape = (cfg.horizon, task.action_dim)
 
-    def sampler(salt: int):
-        @jax.jit
-        def sample(obs: jax.Array, key: jax.Array) -> jax.Array:
-            noise = jax.random.normal(jax.random.fold_in(key, salt), (obs.shape[0], *shape))
-            return sample_flow(bind(apply, params), obs, noise, cfg.num_flow_steps)
-
-        return sample
+    @jax.jit
+    def sample(obs: jax.Array, key: jax.Array) -> jax.Array:
+        noise = jax.random.normal(key, (obs.shape[0], *shape))
+        return sample_flow(bind(apply, params), obs, noise, cfg.num_flow_steps)
 
     t0 = time.perf_counter()
-    draws = [base_chunks(sampler(j), data.obs) for j in range(args.samples)]
+    one = base_chunks(sample, data.obs)  # draw 0, which the nearest-of-M pairing starts from too
+    matched = matched_base_chunks(sample, data, args.samples)
     print(f"{args.samples} policy samples per transition in {time.perf_counter() - t0:.0f}s")
     stats = (np.asarray(strong.obs_mean[...]), np.asarray(strong.obs_std[...]))
     reference = CorrectionTrainConfig(
@@ -85,9 +77,9 @@ def main() -> None:
     )
     steps_16_epochs = 16 * (len(data.obs) // reference.batch_size)
     pairings = {
-        "one sample": (draws[0], cfg.correction),
-        f"nearest of {args.samples}": (nearest_of(draws, data.chunks), cfg.correction),
-        "reference size": (draws[0], dataclasses.replace(reference, steps=steps_16_epochs)),
+        "one sample": (one, cfg.correction),
+        f"nearest of {args.samples}": (matched, cfg.correction),
+        "reference size": (one, dataclasses.replace(reference, steps=steps_16_epochs)),
     }
     key = jax.random.key(cfg.seed + 7)
     naive = make_rollout_fn(task, apply, "naive", cfg.horizon, task.action_dim, args.rollouts)

@@ -104,3 +104,26 @@ def test_the_numpy_forward_pass_equals_the_flax_head():
     np.testing.assert_allclose(apply_weights(head_weights(head), obs, base, index, delay), want, rtol=1e-5, atol=1e-5)
     step = corrector(head)
     np.testing.assert_allclose(step(obs[3], base[3], int(index[3]), int(delay[3])), base[3] + want[3], atol=1e-5)
+
+
+def test_the_base_chunk_of_a_pair_is_the_sample_nearest_the_experts_chunk():
+    """Two modes (+1 and -1 everywhere), drawn by the key; the expert took +1 on the even rows
+    and -1 on the odd ones: the matched pairs agree with the expert on every row, one draw does
+    not."""
+    import jax
+
+    from rtc.training.correction import base_chunks, matched_base_chunks
+
+    def sample(obs, key):  # a per-row random mode
+        sign = jnp.where(jax.random.bernoulli(key, 0.5, (obs.shape[0], 1, 1)), 1.0, -1.0)
+        return jnp.ones((obs.shape[0], 4, 1)) * sign
+
+    n = 64
+    expert = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)[:, None, None] * np.ones((n, 4, 1))
+    data = Dataset(np.zeros((n, 2), np.float32), expert.astype(np.float32), 1.0)
+    one = base_chunks(sample, data.obs, batch=16)
+    assert 0.2 < np.mean(one[:, 0, 0] == expert[:, 0, 0]) < 0.8
+    matched = matched_base_chunks(sample, data, samples=16, batch=16)
+    np.testing.assert_array_equal(matched, expert)  # 16 fair draws all miss a row's mode with p = 2^-16
+    with pytest.raises(ValueError, match="base_samples must be >= 1"):
+        CorrectionTrainConfig(base_samples=0)

@@ -44,7 +44,7 @@ from rtc.training import (
 )
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.config import config_record
-from rtc.training.correction import base_chunks, train_correction
+from rtc.training.correction import matched_base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
 
@@ -242,7 +242,7 @@ def correction_for(
     def sample(obs: jax.Array, key: jax.Array) -> jax.Array:
         return sample_flow(bind(apply, params), obs, jax.random.normal(key, (obs.shape[0], *shape)), cfg.num_flow_steps)
 
-    base = base_chunks(sample, data.obs)
+    base = matched_base_chunks(sample, data, cfg.correction.base_samples)
     stats = (np.asarray(strong.obs_mean[...]), np.asarray(strong.obs_std[...]))
     log(f"[{task.name}] training the correction head ({cfg.correction.steps} steps of {cfg.correction.batch_size}):")
     result = train_correction(data, base, cfg.horizon, max(cfg.delays), cfg.correction, stats, progress)

@@ -13,10 +13,18 @@ and the head minimises ``|| base_k + head(...) - target ||^2``, so it learns wha
 gets wrong given what has been observed since. Choices where the paper is silent or does not fit
 a flow policy:
 
-- one base chunk per transition, sampled once with plain flow sampling (naive's chunks) before
+- one base chunk per transition, sampled with plain flow sampling (naive's chunks) before
   training: the head is a per-step MLP, so training costs far less than re-sampling chunks at
   every step would; the same head corrects RTC's chunks (``rtc_a2c2``), whose executed indices
   are the same and whose content is closer to the previous plan;
+- the base chunk is the nearest (squared L2) to the recorded expert chunk of ``base_samples``
+  policy samples at the transition's observation: the pair then agrees on the mode. The
+  reference implementation pairs one independent sample with the expert's actions; on a task
+  whose expert picks a mode per episode the sample takes the other mode about half the time
+  before the choice is visible, the regression target is the mean of the modes, and the head
+  learns to pull every chunk towards the middle (on obstacle: 0.49 solved at d = 0 against
+  naive's 0.95; ``benchmarks/a2c2_pairing.py`` measures both pairings, ``base_samples = 1`` is the
+  reference's);
 - delays drawn uniformly from ``0..max_delay`` and positions uniformly from ``d..H-1``;
 - the trajectory is the expert's (offline), as the flow policy's own data is;
 - AdamW with cosine decay, a budget in steps, a validation loss on held-out whole episodes after
@@ -53,10 +61,13 @@ class CorrectionTrainConfig:
     weight_decay: float = 1e-4
     validation_fraction: float = 0.1
     seed: int = 0
+    base_samples: int = 8  # policy samples per transition, the nearest to the expert's chunk kept (module doc)
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 1:
-            raise ValueError(f"steps and batch_size must be >= 1, got {self.steps} and {self.batch_size}")
+        if self.steps < 1 or self.batch_size < 1 or self.base_samples < 1:
+            raise ValueError(
+                f"steps, batch_size and base_samples must be >= 1, got {self.steps}, {self.batch_size} and {self.base_samples}"
+            )
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
 
@@ -83,15 +94,29 @@ def delayed_examples(data: Dataset, rows: np.ndarray, horizon: int, max_delay: i
     return CorrectionExamples(rows[inside], k[inside], d[inside])
 
 
-def base_chunks(sample: Any, obs: np.ndarray, batch: int = 2048) -> np.ndarray:
+def base_chunks(sample: Any, obs: np.ndarray, batch: int = 2048, draw: int = 0) -> np.ndarray:
     """``sample(obs [B, O], key) -> [B, H, A]`` (the base policy) over every row of ``obs``, in batches
-    (the last one padded, so one program compiles)."""
+    (the last one padded, so one program compiles); ``draw`` picks an independent set of keys."""
     out = []
     for start in range(0, len(obs), batch):
         part = obs[start : start + batch]
         padded = np.concatenate([part, np.repeat(part[-1:], batch - len(part), axis=0)]) if len(part) < batch else part
-        out.append(np.asarray(sample(jnp.asarray(padded), jax.random.key(start)))[: len(part)])
+        key = jax.random.fold_in(jax.random.key(start), draw)
+        out.append(np.asarray(sample(jnp.asarray(padded), key))[: len(part)])
     return np.concatenate(out)
+
+
+def matched_base_chunks(sample: Any, data: Dataset, samples: int, batch: int = 2048) -> np.ndarray:
+    """Per transition, of ``samples`` base chunks (``base_chunks`` draws), the one nearest the
+    recorded expert chunk ``data.chunks`` (squared L2): a pair that agrees on the mode (module doc)."""
+    best = base_chunks(sample, data.obs, batch)
+    best_dist = np.sum((best - data.chunks) ** 2, axis=(1, 2))
+    for draw in range(1, samples):
+        chunks = base_chunks(sample, data.obs, batch, draw)
+        dist = np.sum((chunks - data.chunks) ** 2, axis=(1, 2))
+        closer = dist < best_dist
+        best[closer], best_dist[closer] = chunks[closer], dist[closer]
+    return best
 
 
 def _inputs(data: Dataset, base: np.ndarray, ex: CorrectionExamples) -> tuple[jax.Array, ...]:
