@@ -57,6 +57,7 @@ nav:
       - Serving and the control loop: results/serving.md
       - "Cost model: the paper preset": results/cost-model.md
       - The analytic demo: results/demo.md
+      - "The follow-up methods: VLASH, A2C2": results/follow-ups.md
   - Reference:
       - CLI: reference/cli.md
       - API: reference/api.md
@@ -80,3 +81,4 @@ nav:
       - "mjc_swimmer, policy budget": notes/2026-12-21-swimmer-policy-budget.md
       - "A fleet under faults": notes/2026-12-21-fleet-faults.md
       - "The cost of a Kinetix step": notes/2026-12-21-kinetix-step-cost.md
+      - "The follow-up methods: VLASH, A2C2, BID": notes/2026-12-22-follow-up-methods.md

@@ -1,7 +1,7 @@
 """Why A2C2's head hurts at d = 0 on a multimodal task: what its training pairs ask of it.
 
 Run: ``.venv/bin/python benchmarks/a2c2_pairing.py --task obstacle --out ../sweeps/bench_vlash
-[--json docs/results/a2c2/pairing-obstacle.json]`` (the ``rtc bench`` cache of the task's
+[--json docs/results/follow-ups/a2c2-pairing-obstacle.json]`` (the ``rtc bench`` cache of the task's
 policy and data in ``--out``: trained there first if missing, as ``rtc bench`` would).
 
 The head learns ``base_k + head(obs_{t+k}, base_k, k, d) ~ expert_{t+k}``, where ``base`` is a
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -43,6 +42,7 @@ from rtc.jax import sample_flow
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn, bind
 from rtc.tasks import get_task
+from rtc.timing import add_json_argument, write_json
 from rtc.training.correction import CorrectionTrainConfig, base_chunks, matched_base_chunks, train_correction
 
 
@@ -52,7 +52,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--samples", type=int, default=8, help="M, policy samples per transition")
     parser.add_argument("--rollouts", type=int, default=512)
-    parser.add_argument("--json", type=Path)
+    add_json_argument(parser)
     args = parser.parse_args()
 
     task = get_task(args.task)
@@ -110,11 +110,9 @@ def main() -> None:
                 }
             )
             print(f"{name:<16} d={d}  a2c2 {success.mean():.3f}  naive {baseline[d].mean():.3f}  diff {e}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        record = {"task": task.name, "rollouts": args.rollouts, "samples": args.samples, "rows": rows}
-        args.json.write_text(json.dumps(record, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    written = write_json(args.json, "a2c2_pairing", rows, task=task.name, rollouts=args.rollouts, samples=args.samples)
+    if written is not None:
+        print(f"wrote {written}")
 
 
 if __name__ == "__main__":

@@ -429,6 +429,73 @@ def bench_page(results_dir: Path = BENCH_RESULTS) -> str:
     )
 
 
+FOLLOW_UPS = DOCS / "results" / "follow-ups"  # the follow-up methods' rows and ablations
+
+
+def _pairing_section(folder: Path) -> list[str]:
+    """A2C2's training pairs (``benchmarks/a2c2_pairing.py``'s files in ``folder``)."""
+    parts = []
+    for path in sorted(folder.glob("a2c2-pairing-*.json")):
+        payload = json.loads(path.read_text())
+        rows = [
+            [
+                r["pairing"],
+                r["d"],
+                f"{r['a2c2']:.3f}",
+                f"{r['naive']:.3f}",
+                f"{r['a2c2_minus_naive']:+.3f}",
+                f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
+                f"{r['pair_mse']:.3f}",
+            ]
+            for r in payload["rows"]
+        ]
+        settings = payload["settings"]
+        parts += [
+            f"## A2C2's training pairs on {settings['task']}",
+            "The head learns `base_k + head(obs_{t+k}, base_k, k, d) ~ expert_{t+k}`. Paired with one independent "
+            "policy sample, a chunk that took the other mode than the expert's episode asks the head for the mean of "
+            "the modes; paired with the nearest of M samples to the expert's chunk (`CorrectionTrainConfig."
+            "base_samples`, the default) the pair agrees on the mode. Closed-loop solve rate at s = max(d, 1), "
+            f"{settings['rollouts']} rollouts, paired against naive (95% interval); pair MSE: the training pairs' "
+            "mean squared distance between base chunk and expert chunk. " + _measured(payload),
+            _table(["pairing", "d", "a2c2", "naive", "a2c2 - naive", "95% interval", "pair MSE"], rows),
+        ]
+    return parts
+
+
+def _follow_up_sweep_section(folder: Path) -> list[str]:
+    """The follow-up methods beside naive and RTC on the fast suite (the ``rtc bench`` rows in
+    ``folder``, when there are any)."""
+    if not (folder / f"results-{BENCH_PRESET}.csv").exists():
+        return []
+    rows, experts = _level_rows(folder, BENCH_PRESET)
+    headline, _ = _roles(rows, experts)
+    head_rows = [r for r in rows if r["task"] in headline]
+    methods = list(dict.fromkeys(r["method"] for r in bench_report.main_grid(head_rows)))
+    groups = {"pooled": headline, **{t: (t,) for t in headline}}
+    return [
+        "## On the fast suite",
+        f"The {BENCH_PRESET} preset's policies, every method on the same rollouts; written by:",
+        _commands(folder),
+        "### Policies against their experts",
+        bench_report.quality_table(rows, experts),
+        "### Solve rate, pooled over the headline tasks",
+        "s = max(d, 1); 95% Wilson interval; throughput: successes per 1000 control periods.",
+        bench_report.summary_table(head_rows),
+        "### Every method against naive and against RTC",
+        "Paired over the same rollouts (same initial states and noise), 95% normal interval.",
+        bench_report.paired_table(rows, "naive", [m for m in methods if m != "naive"], groups),
+        bench_report.paired_table(rows, "rtc", [m for m in methods if m != "rtc"], groups),
+        *_long_horizon_section(head_rows, groups),
+    ]
+
+
+def follow_ups_page(folder: Path = FOLLOW_UPS) -> str:
+    """The follow-up methods (VLASH, A2C2, training-time RTC) in the harness: their rows and ablations."""
+    parts = ["# The follow-up methods", GENERATED, *_follow_up_sweep_section(folder), *_pairing_section(folder)]
+    return "\n\n".join(parts) + "\n"
+
+
 def bench_figures(results_dir: Path = BENCH_RESULTS) -> list[Path]:
     """Every figure the committed fast-suite rows allow, into ``results_dir`` (``rtc.bench.report.figures``)."""
     from rtc.bench.presets import PRESETS
@@ -920,6 +987,7 @@ PAGES: dict[Path, Callable[[], str]] = {
     DOCS / "results" / "demo.md": demo_page,
     DOCS / "results" / "serving.md": serving_page,
     DOCS / "results" / "kinetix.md": kinetix_page,
+    DOCS / "results" / "follow-ups.md": follow_ups_page,
     DOCS / "reference" / "cli.md": cli_page,
     DOCS / "reference" / "api.md": api_page,
 }

@@ -40,6 +40,7 @@ COLORS = {
     "rtc_first2": "salmon",
     "a2c2": "tab:green",
     "rtc_a2c2": "darkgreen",
+    "vlash": "steelblue",
 }
 
 
