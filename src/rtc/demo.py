@@ -18,6 +18,7 @@ import numpy as np
 import rtc
 from rtc.analytic import GaussianMixtureField, obstacle_field
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc
+from rtc.methods import FLOW_STEPS
 from rtc.plotting import pyplot, save
 
 METHODS = ("naive", "rtc", "hard", "inpaint", "bid")
@@ -28,7 +29,7 @@ class DemoConfig:
     horizon: int = 16  # H, actions per chunk
     inference_delay: int = 3  # d, actions that run while the next chunk is computed
     execution_horizon: int = 5  # s, actions executed from each chunk
-    num_steps: int = 5  # flow (Euler) steps, as in the paper
+    num_steps: int = FLOW_STEPS  # flow (Euler) steps, as in the paper
     batch: int = 512  # independent trials per method
     bid_samples: int = 16  # candidates per BID decision
     prev_mode: int = 2  # the previous chunk's mode: above the obstacle, highest clearance

@@ -6,7 +6,7 @@ import dataclasses
 
 from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
-from rtc.methods import BID_SAMPLES, GUIDANCE_LIMIT, Model
+from rtc.methods import BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, Model
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.training.correction import CorrectionTrainConfig
@@ -35,7 +35,7 @@ class BenchConfig:
     long_horizon_methods: tuple[str, ...] = ()  # also at the longest execution horizon, s = H - d, for every d
     betas: tuple[float, ...] = (GUIDANCE_LIMIT,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
     schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
-    num_flow_steps: int = 5  # n (paper: 5)
+    num_flow_steps: int = FLOW_STEPS  # n (paper: 5)
     bid_samples: int = BID_SAMPLES  # BID candidates per decision
     measure_experts: bool = True  # the experts closed and open loop for the quality table (Kinetix: minutes)
     seed: int = 0

@@ -16,7 +16,7 @@ from jax.sharding import Mesh
 from rtc.bench.claims import outcomes_to_hex
 from rtc.bench.engine import RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
-from rtc.methods import GUIDANCE_LIMIT, get_method
+from rtc.methods import FLOW_STEPS, GUIDANCE_LIMIT, get_method
 from rtc.tasks.base import Task
 
 
@@ -27,7 +27,7 @@ class Cell:
     d: int
     s: int
     beta: float = GUIDANCE_LIMIT
-    num_steps: int = 5
+    num_steps: int = FLOW_STEPS
     seed: int = 0
 
     def key(self) -> tuple[str, ...]:

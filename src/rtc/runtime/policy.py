@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 
 
 @runtime_checkable
@@ -57,7 +57,7 @@ class VelocityPolicy:
         horizon: int,
         action_dim: int,
         method: str = "rtc",
-        num_steps: int = 5,
+        num_steps: int = FLOW_STEPS,
         max_guidance_weight: float = GUIDANCE_LIMIT,
         bid_samples: int = BID_SAMPLES,
         mode_size: int = BID_MODE_SIZE,

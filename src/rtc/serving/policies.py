@@ -30,7 +30,7 @@ from typing import Any, Literal, NamedTuple, Protocol
 
 from rtc.action_space import ActionSpace, ActionSpacePolicy
 from rtc.imports import load_object
-from rtc.methods import Model, servable
+from rtc.methods import FLOW_STEPS, Model, servable
 from rtc.runtime.policy import Policy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.serving.spec import ArraySpec, ObservationSpec
@@ -44,7 +44,7 @@ class ServeOptions:
 
     policy: str = "obstacle"  # obstacle, checkpoint, or a factory: package.module:name or path/to/file.py:name
     checkpoint: str | None = None  # with policy=checkpoint: a policy.msgpack written by rtc bench
-    num_steps: int = 5  # flow steps (built-in policies)
+    num_steps: int = FLOW_STEPS  # flow steps (built-in policies)
     policy_arg: tuple[str, ...] = ()  # the factory's keyword arguments: key=value,key2=value2
 
     def build(self) -> Served:
@@ -68,7 +68,7 @@ class ServedModel:
     observation_spec: ObservationSpec | None = None  # None: any pytree of finite numbers
     name: str = "user-policy"
     backend: Literal["jax", "torch"] = "jax"
-    num_steps: int = 5  # flow steps
+    num_steps: int = FLOW_STEPS  # flow steps
     weak_velocity_fn: Callable[..., Any] | None = None  # an early checkpoint: serves bid_weak
     # what the field was trained for (rtc.methods.Model): "training_time" (per-token t) serves
     # training_time, "vlash" (random offsets) serves vlash, besides every method of a base policy
@@ -141,7 +141,7 @@ class Served(NamedTuple):
         )
 
 
-def obstacle(num_steps: int = 5) -> ServedModel:
+def obstacle(num_steps: int = FLOW_STEPS) -> ServedModel:
     """The analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = the phase, a float32 scalar;
     no training-time RTC: it was never trained for it)."""
     from rtc.analytic import obstacle_field
@@ -149,7 +149,7 @@ def obstacle(num_steps: int = 5) -> ServedModel:
     return ServedModel(obstacle_field(16), 16, 2, ArraySpec(()), "analytic-obstacle", num_steps=num_steps)
 
 
-def checkpoint(path: str, num_steps: int = 5) -> ServedModel:
+def checkpoint(path: str, num_steps: int = FLOW_STEPS) -> ServedModel:
     """A ``rtc bench`` checkpoint (``state`` = the task observation, ``[obs_dim]`` float32;
     ``training_time`` and ``vlash`` only for a model trained for them; a diffusion policy through
     its conversion)."""

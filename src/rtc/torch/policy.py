@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, POLICY_METHODS, get_method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, POLICY_METHODS, get_method
 from rtc.torch import sampling
 
 
@@ -22,7 +22,7 @@ class TorchVelocityPolicy:
         horizon: int,
         action_dim: int,
         method: str = "rtc",
-        num_steps: int = 5,
+        num_steps: int = FLOW_STEPS,
         max_guidance_weight: float = GUIDANCE_LIMIT,
         bid_samples: int = BID_SAMPLES,
         mode_size: int = BID_MODE_SIZE,
