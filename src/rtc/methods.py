@@ -40,6 +40,7 @@ from rtc.masks import Schedule
 # benchmark engine, its presets and its report read them from here.
 GUIDANCE_LIMIT = 5.0  # beta: the clip of RTC's guidance weight (the paper's Table 4)
 FLOW_STEPS = 5  # n, the Euler steps of flow sampling (the paper's)
+BETA_SWEEP = (1.0, 2.0, 5.0, 10.0, 20.0)  # the guidance clips of the paper's Figure 7
 ENSEMBLE_DECAY = 0.01  # temporal ensembling's weights exp(-decay * k), k = 0 for the oldest chunk (ACT's)
 BID_SAMPLES = 32  # BID's candidate chunks per decision (the paper's N; the official code's sweep uses 16)
 BID_MODE_SIZE = 3  # BID's positives and negatives per decision with a weak policy (the paper's K)

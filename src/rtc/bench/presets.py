@@ -6,7 +6,7 @@ import dataclasses
 
 from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
-from rtc.methods import BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, Model
+from rtc.methods import BETA_SWEEP, BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, Model
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.training.correction import CorrectionTrainConfig
@@ -105,7 +105,7 @@ CPU = BenchConfig(
     rollouts=512,
     methods=("naive", "rtc", "hard", "bid", "te_sparse", "synchronous"),
     horizon_sweep_methods=("naive", "rtc"),
-    betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+    betas=BETA_SWEEP,
     schedule_methods=("linear", "ones", "inpaint"),
     bid_samples=4,
 )
@@ -132,7 +132,7 @@ PAPER = BenchConfig(
     control_methods=("naive", "rtc", "hard", "bid", "te_sparse"),
     full_horizon_grid=True,
     horizon_sweep_methods=(),
-    betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+    betas=BETA_SWEEP,
     schedule_methods=("linear", "ones", "inpaint"),
 )
 

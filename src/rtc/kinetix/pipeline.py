@@ -43,6 +43,7 @@ from rtc.kinetix.ppo import (
     train_experts,
 )
 from rtc.kinetix.protocol import PAPER_ELIGIBLE_SOLVE_RATE, DataProtocol, demonstrators
+from rtc.methods import BETA_SWEEP
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.workunits import Shard, select
@@ -149,7 +150,7 @@ PRESETS = {
                 methods=("naive", "rtc", "hard", "bid", "bid_weak", "te_sparse", "te_dense", "synchronous"),
                 full_horizon_grid=True,
                 horizon_sweep_methods=(),
-                betas=(1.0, 2.0, 5.0, 10.0, 20.0),
+                betas=BETA_SWEEP,
                 schedule_methods=("linear", "ones", "inpaint"),
                 command="rtc kinetix run --preset paper",
             ),

@@ -38,7 +38,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
-from rtc.runtime.delay import DelayEstimator
+from rtc.runtime.delay import DELAY_BUFFER, DelayEstimator
 from rtc.runtime.execution import Corrector, ExecutionState, Fallback, InferenceRecord, InferenceRequest, StepRecord
 from rtc.runtime.forecast import Forecaster
 from rtc.runtime.policy import BuiltForMethod, Policy
@@ -102,7 +102,7 @@ class RealTimeController:
         method: str = "rtc",
         dt: float = 0.02,
         min_execution_horizon: int | None = None,
-        delay_buffer_size: int = 10,
+        delay_buffer_size: int = DELAY_BUFFER,
         delay_statistic: str | float = "max",
         initial_delay: int = 0,
         ensemble_decay: float = ENSEMBLE_DECAY,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import collections
 import math
 
+DELAY_BUFFER = 10  # b, the past delays the estimate looks at (the paper's Algorithm 1)
+
 
 class DelayEstimator:
     """Predicts the next inference delay d (in control steps) from the last ``buffer_size`` observations.
@@ -15,7 +17,7 @@ class DelayEstimator:
     (warm-up / compilation) inference, whose latency says nothing about the steady state.
     """
 
-    def __init__(self, buffer_size: int = 10, statistic: str | float = "max", initial_delay: int = 0) -> None:
+    def __init__(self, buffer_size: int = DELAY_BUFFER, statistic: str | float = "max", initial_delay: int = 0) -> None:
         if buffer_size < 1:
             raise ValueError(f"delay_buffer_size must be >= 1, got {buffer_size}")
         if statistic != "max" and not (isinstance(statistic, float) and 0.0 < statistic <= 1.0):

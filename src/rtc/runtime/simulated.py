@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from rtc.methods import ENSEMBLE_DECAY
-from rtc.runtime.delay import DelayEstimator
+from rtc.runtime.delay import DELAY_BUFFER, DelayEstimator
 from rtc.runtime.execution import Corrector, ExecutionState, InferenceRecord, StepRecord
 from rtc.runtime.forecast import Forecaster
 from rtc.runtime.policy import Policy
@@ -44,7 +44,7 @@ def simulate(
     num_steps: int,
     inference_delay: int | Callable[[int], int],
     min_execution_horizon: int,
-    delay_buffer_size: int = 10,
+    delay_buffer_size: int = DELAY_BUFFER,
     delay_statistic: str | float = "max",
     ensemble_decay: float = ENSEMBLE_DECAY,
     corrector: Corrector | None = None,
