@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rtc.action_space import ActionSpace, ActionSpacePolicy
 from rtc.bench.engine import make_rollout_fn, shift_chunk
 from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct
 from rtc.jax import sample_chunk
@@ -215,3 +216,49 @@ def test_vlash_on_a_task_without_a_robot_model_is_refused_by_name(policy):
 
     with pytest.raises(ValueError, match="task 'kinetix-level' has no robot model"):
         make_rollout_fn(Level(), policy[0], "vlash", H, 2, 1)
+
+
+SPACE = ActionSpace.mean_std([0.1, -0.2], [0.7, 1.3], state_index=(0, 1))  # forces relative to the velocity
+
+
+def _velocity(obs):
+    return obs[2:4]
+
+
+@pytest.mark.slow
+def test_an_action_space_in_the_engine_is_the_runtimes_wrapped_policy(policy):
+    """The policy samples in a relative, normalised space; the engine converts the prefix at the
+    new observation's state and the chunk back, as ``ActionSpacePolicy`` does on the runtime's
+    simulated clock: the same executed actions."""
+    apply, params = policy
+    key, d, s = jax.random.key(7), 2, 3
+    fn = make_rollout_fn(TASK, apply, "rtc", H, 2, 1, record_actions=True, action_space=SPACE, state_of=_velocity)
+    _, actions, running = fn(params, params, key, d, s, 5.0, 5)
+    engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
+    k_reset, k_policy, k_env = jax.random.split(key, 3)
+    state, obs = TASK.reset(jax.random.split(k_reset, 1)[0])
+    box = {"state": state, "t": 0}
+
+    def env_step(action):
+        k = jax.random.split(jax.random.fold_in(k_env, box["t"]), 1)[0]
+        box["state"], o, _, _ = TASK.step(k, box["state"], jnp.asarray(action))
+        box["t"] += 1
+        return np.asarray(o)
+
+    wrapped = ActionSpacePolicy(EngineNoisePolicy(apply, params, k_policy, s, "rtc"), SPACE, _velocity)
+    run = simulate(wrapped, "rtc", np.asarray(obs), env_step, len(engine_actions), d, s)
+    # the conversion feeds each chunk's rounding back through the world's velocity into the next
+    # (float64 in the wrapper, float32 in the engine): a tolerance growing with the steps
+    atol = chunk_atol(engine_actions, len(engine_actions), per_step=1e-5)
+    np.testing.assert_allclose(run.actions, engine_actions, rtol=1e-4, atol=atol)
+    other = {
+        a: np.asarray(
+            make_rollout_fn(
+                TASK, apply, "rtc", H, 2, 1, record_actions=True, action_space=SPACE, state_of=_velocity, anchor=a
+            )(params, params, key, d, s, 5.0, 5)[1][:, 0]
+        )
+        for a in ("old", "none")
+    }
+    assert all(not np.allclose(o[: len(engine_actions)], engine_actions, atol=1e-3) for o in other.values())
+    with pytest.raises(ValueError, match="anchor must be 'new', 'old' or 'none'"):
+        make_rollout_fn(TASK, apply, "rtc", H, 2, 1, action_space=SPACE, state_of=_velocity, anchor="start")

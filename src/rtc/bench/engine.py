@@ -25,12 +25,13 @@ Noise: inference at step t draws from ``fold_in(policy_key, t)``, the environmen
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh
 
+from rtc.action_space import ActionSpace
 from rtc.correction import Apply as CorrectionApply
 from rtc.correction import correct
 from rtc.jax import roll_forward, sample_chunk, sample_flow
@@ -67,6 +68,8 @@ def shift_chunk(chunk: jax.Array, by: jax.Array) -> jax.Array:
     return jnp.take(chunk, idx, axis=1)
 
 
+Anchor = Literal["new", "old", "none"]  # make_rollout_fn's: where the prefix enters an action space
+
 _NEVER = 1 << 30  # a start / landing time no step reaches
 
 
@@ -90,6 +93,7 @@ class World(NamedTuple):
     last: jax.Array  # [N, A]
     done: jax.Array  # [N]
     success: jax.Array  # [N]
+    anchor: jax.Array  # [N, S]: the robot state the newest chunk was planned from (an action space's)
 
 
 class Stats(NamedTuple):
@@ -145,6 +149,9 @@ def make_rollout_fn(
     mesh: Mesh | None = None,
     skip_finished: bool = True,
     correction: CorrectionApply | None = None,
+    action_space: ActionSpace | None = None,
+    state_of: Callable[[jax.Array], jax.Array] | None = None,
+    anchor: Anchor = "new",
 ) -> Callable[..., Any]:
     """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None) -> RolloutStats``
     (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])``
@@ -155,12 +162,37 @@ def make_rollout_fn(
     ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
     scalars stay replicated. ``skip_finished``: once every rollout has ended, skip the model and
     the physics for the remaining steps (the same statistics; ``False`` only to measure it,
-    ``benchmarks/engine_skip_finished.py``)."""
+    ``benchmarks/engine_skip_finished.py``).
+
+    ``action_space``: the policy samples in that space (``rtc.action_space``), relative to
+    ``state_of(obs)`` (unbatched); the world and the buffer stay in robot units. ``anchor`` says
+    which state the previous chunk's rest enters the model's space relative to: ``"new"`` the
+    new observation's (what ``ActionSpacePolicy`` does), ``"old"`` the state its own chunk was
+    planned from, ``"none"`` not converted at all: the last two are the mistakes the contract
+    prevents, kept to measure them (``benchmarks/action_space_anchoring.py``)."""
     spec = get_method(method)
     if spec.corrected and correction is None:
         raise ValueError(f"method {method!r} needs correction (a head's apply: rtc.correction.as_correction_fn)")
     check_divisible("num_rollouts", num_rollouts, mesh)
     robot = robot_model(task) if spec.forecasts else None  # VLASH: a task without one is refused here
+    if anchor not in ("new", "old", "none"):
+        raise ValueError(f"anchor must be 'new', 'old' or 'none', got {anchor!r}")
+    if action_space is not None and action_space.relative and state_of is None:
+        raise ValueError("a relative action_space needs state_of (an observation -> the robot state)")
+    if action_space is not None and spec.forecasts:
+        raise ValueError(
+            "method 'vlash' with an action_space is not supported: the chunk's reference state is ambiguous"
+        )
+    states = (lambda obs: jnp.zeros((n, 0))) if state_of is None else jax.vmap(state_of)
+
+    def to_robot(chunk: jax.Array, ref: jax.Array) -> jax.Array:
+        return chunk if action_space is None else action_space.to_robot(chunk, ref, xp=jnp)
+
+    def to_model(prev: jax.Array, new_ref: jax.Array, old_ref: jax.Array) -> jax.Array:
+        if action_space is None or anchor == "none":
+            return prev
+        return action_space.to_model(prev, new_ref if anchor == "new" else old_ref, xp=jnp)
+
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
     synchronous, ensemble = spec.execution == "synchronous", spec.execution == "ensemble"
 
@@ -192,11 +224,12 @@ def make_rollout_fn(
         lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
-        first = sample_flow(
-            bind(apply, params),
-            obs,
-            jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)),
-            num_steps,
+        ref = states(obs)
+        first = to_robot(
+            sample_flow(
+                bind(apply, params), obs, jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)), num_steps
+            ),
+            ref,
         )
         zeros = jnp.zeros(n)
         carry = Carry(
@@ -213,6 +246,7 @@ def make_rollout_fn(
                 last=first[:, 0],
                 done=jnp.zeros(n, bool),
                 success=jnp.zeros(n, bool),
+                anchor=ref,
             ),
             Stats(Smoothness.init(n, a, xp=jnp), zeros, zeros, zeros, zeros, zeros),
         )
@@ -225,12 +259,15 @@ def make_rollout_fn(
             sched, world = c.schedule, c.world
             prev = shift_chunk(world.buf[:, sched.newest], t - sched.starts[sched.newest])
             obs = world.obs if robot is None else roll_forward(robot.robot_step, world.obs, prev, d)
-            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev, d, every, beta, num_steps)
+            ref = states(world.obs)
+            prev_m = to_model(prev, ref, world.anchor)
+            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev_m, d, every, beta, num_steps)
+            new = to_robot(new, ref)
             slot = (sched.newest + 1) % k_buf
             sched = sched._replace(
                 starts=sched.starts.at[slot].set(t), lands=sched.lands.at[slot].set(t + lands_after), newest=slot
             )
-            return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new)))
+            return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new), anchor=ref))
 
         def act(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
             inferring = (t >= second) & ((t - second) % every == 0)
