@@ -490,9 +490,44 @@ def _follow_up_sweep_section(folder: Path) -> list[str]:
     ]
 
 
+def _anchoring_section(folder: Path) -> list[str]:
+    """RTC in a policy's own action space (``benchmarks/action_space_anchoring.py``'s file)."""
+    path = folder / "action-space-anchoring.json"
+    if not path.exists():
+        return []
+    payload = json.loads(path.read_text())
+    rows = [
+        [
+            r["variant"],
+            r["d"],
+            f"{r['success']:.3f}",
+            f"{r['minus_reanchored']:+.3f}",
+            f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
+            f"{r['jump_mean']:.3f}",
+        ]
+        for r in payload["rows"]
+    ]
+    return [
+        "## RTC in a policy's own action space: where the prefix is anchored",
+        "A policy trained on obstacle in a relative, normalised action space (each force relative to the velocity "
+        "its chunk was planned from, mean/std normalised: `rtc.action_space`), run by the engine with the previous "
+        "chunk's rest converted at the new observation's state (the contract, `ActionSpacePolicy`), at the state "
+        "its own chunk was planned from, or not converted; naive has no prefix. s = max(d, 1), "
+        f"{payload['settings']['rollouts']} rollouts, paired against the re-anchored RTC (95% interval); jump: "
+        "the mean chunk-boundary jump. " + _measured(payload),
+        _table(["variant", "d", "solve rate", "minus re-anchored", "95% interval", "jump"], rows),
+    ]
+
+
 def follow_ups_page(folder: Path = FOLLOW_UPS) -> str:
     """The follow-up methods (VLASH, A2C2, training-time RTC) in the harness: their rows and ablations."""
-    parts = ["# The follow-up methods", GENERATED, *_follow_up_sweep_section(folder), *_pairing_section(folder)]
+    parts = [
+        "# The follow-up methods, and policies in their own action space",
+        GENERATED,
+        *_follow_up_sweep_section(folder),
+        *_pairing_section(folder),
+        *_anchoring_section(folder),
+    ]
     return "\n\n".join(parts) + "\n"
 
 
