@@ -432,23 +432,23 @@ def bench_page(results_dir: Path = BENCH_RESULTS) -> str:
 FOLLOW_UPS = DOCS / "results" / "follow-ups"  # the follow-up methods' rows and ablations
 
 
+def _cells(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> list[list[str]]:
+    """A result file's rows as table cells: ``columns`` are (key, format spec); the spec ``"ci"``
+    writes a ``[low, high]`` pair as a signed interval."""
+
+    def cell(value: Any, spec: str) -> str:
+        return f"[{value[0]:+.3f}, {value[1]:+.3f}]" if spec == "ci" else format(value, spec)
+
+    return [[cell(r[key], spec) for key, spec in columns] for r in rows]
+
+
 def _pairing_section(folder: Path) -> list[str]:
     """A2C2's training pairs (``benchmarks/a2c2_pairing.py``'s files in ``folder``)."""
     parts = []
     for path in sorted(folder.glob("a2c2-pairing-*.json")):
         payload = json.loads(path.read_text())
-        rows = [
-            [
-                r["pairing"],
-                r["d"],
-                f"{r['a2c2']:.3f}",
-                f"{r['naive']:.3f}",
-                f"{r['a2c2_minus_naive']:+.3f}",
-                f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
-                f"{r['pair_mse']:.3f}",
-            ]
-            for r in payload["rows"]
-        ]
+        columns = [("pairing", ""), ("d", ""), ("a2c2", ".3f"), ("naive", ".3f"), ("a2c2_minus_naive", "+.3f")]
+        rows = _cells(payload["rows"], [*columns, ("ci95", "ci"), ("pair_mse", ".3f")])
         settings = payload["settings"]
         parts += [
             f"## A2C2's training pairs on {settings['task']}",
@@ -496,17 +496,8 @@ def _anchoring_section(folder: Path) -> list[str]:
     if not path.exists():
         return []
     payload = json.loads(path.read_text())
-    rows = [
-        [
-            r["variant"],
-            r["d"],
-            f"{r['success']:.3f}",
-            f"{r['minus_reanchored']:+.3f}",
-            f"[{r['ci95'][0]:+.3f}, {r['ci95'][1]:+.3f}]",
-            f"{r['jump_mean']:.3f}",
-        ]
-        for r in payload["rows"]
-    ]
+    columns = [("variant", ""), ("d", ""), ("success", ".3f"), ("minus_reanchored", "+.3f"), ("ci95", "ci")]
+    rows = _cells(payload["rows"], [*columns, ("jump_mean", ".3f")])
     return [
         "## RTC in a policy's own action space: where the prefix is anchored",
         "A policy trained on obstacle in a relative, normalised action space (each force relative to the velocity "

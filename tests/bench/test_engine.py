@@ -55,6 +55,22 @@ class EngineNoisePolicy:
         return np.asarray(chunk[0])
 
 
+def engine_world(key):
+    """The engine's first observation, its world stepped with the engine's keys
+    (``env_step(action) -> obs``), and its policy key, for the runtime's simulated clock."""
+    k_reset, k_policy, k_env = jax.random.split(key, 3)
+    state, obs = TASK.reset(jax.random.split(k_reset, 1)[0])
+    box = {"state": state, "t": 0}
+
+    def env_step(action):
+        k = jax.random.split(jax.random.fold_in(k_env, box["t"]), 1)[0]
+        box["state"], o, _, _ = TASK.step(k, box["state"], jnp.asarray(action))
+        box["t"] += 1
+        return np.asarray(o)
+
+    return obs, env_step, k_policy
+
+
 # every method, and the corner cases of the schedule: d = 0, d = s, s = H - d
 CASES = [(m, 2, 3) for m in METHODS] + [("rtc", 0, 1), ("hard", 3, 4), ("rtc", 3, 5), ("te_dense", 0, 1)]
 
@@ -83,15 +99,7 @@ def test_engine_matches_runtime_simulated_clock(policy, head, method, d, s):
     _, actions, running = fn(params, params, key, d, s, 5.0, 5, head_params if corrected else None)
     engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
 
-    k_reset, k_policy, k_env = jax.random.split(key, 3)
-    state, obs = TASK.reset(jax.random.split(k_reset, 1)[0])
-    box = {"state": state, "t": 0}
-
-    def env_step(action):
-        k = jax.random.split(jax.random.fold_in(k_env, box["t"]), 1)[0]
-        box["state"], o, _, _ = TASK.step(k, box["state"], jnp.asarray(action))
-        box["t"] += 1
-        return np.asarray(o)
+    obs, env_step, k_policy = engine_world(key)
 
     every = int(inference_interval(get_method(method).dense, d, s))
     rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
@@ -235,15 +243,7 @@ def test_an_action_space_in_the_engine_is_the_runtimes_wrapped_policy(policy):
     fn = make_rollout_fn(TASK, apply, "rtc", H, 2, 1, record_actions=True, action_space=SPACE, state_of=_velocity)
     _, actions, running = fn(params, params, key, d, s, 5.0, 5)
     engine_actions = np.asarray(actions[:, 0])[np.asarray(running[:, 0])]
-    k_reset, k_policy, k_env = jax.random.split(key, 3)
-    state, obs = TASK.reset(jax.random.split(k_reset, 1)[0])
-    box = {"state": state, "t": 0}
-
-    def env_step(action):
-        k = jax.random.split(jax.random.fold_in(k_env, box["t"]), 1)[0]
-        box["state"], o, _, _ = TASK.step(k, box["state"], jnp.asarray(action))
-        box["t"] += 1
-        return np.asarray(o)
+    obs, env_step, k_policy = engine_world(key)
 
     wrapped = ActionSpacePolicy(EngineNoisePolicy(apply, params, k_policy, s, "rtc"), SPACE, _velocity)
     run = simulate(wrapped, "rtc", np.asarray(obs), env_step, len(engine_actions), d, s)
