@@ -148,3 +148,16 @@ def test_a_served_action_space_keeps_the_wire_in_robot_units():
     np.testing.assert_allclose(got, local.infer(np.float32(0.7), prev, 3, 5), atol=1e-5)
     with pytest.raises(ValueError, match="relative action_space needs state_of"):
         dataclasses.replace(factory(16), action_space=space)
+
+
+def test_the_unmodified_openpi_client_gets_robot_units_from_a_relative_policy():
+    from openpi_client.websocket_client_policy import WebsocketClientPolicy
+
+    from rtc.action_space import ActionSpacePolicy
+
+    served = build_factory(f"{__file__}:relative_factory")
+    with served.server(ServerConfig(port=0, methods=("naive",), default_method="naive")) as server:
+        got = WebsocketClientPolicy(host="127.0.0.1", port=server.port).infer({"state": np.float32(0.7)})["actions"]
+    space = relative_factory().action_space
+    local = ActionSpacePolicy(VelocityPolicy(obstacle_field(16), 16, 2, method="naive"), space, _state_of)
+    np.testing.assert_allclose(got, local.infer(np.float32(0.7), None, 0, 16), atol=1e-5)
