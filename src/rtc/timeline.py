@@ -32,6 +32,12 @@ from rtc.methods import ENSEMBLE_DECAY
 _NEVER = 1 << 30  # a chunk start no step reaches
 
 
+def headline_horizon(inference_delay: int) -> int:
+    """The shortest execution horizon real-time operation allows, ``s = max(1, d)``: the paper's
+    Figure-5 protocol and every sweep's headline cell."""
+    return max(1, inference_delay)
+
+
 def min_interval(dense: bool, min_execution_horizon: Any) -> Any:
     """The fewest steps between two inference starts (module doc)."""
     return 1 if dense else min_execution_horizon

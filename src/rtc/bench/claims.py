@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from rtc.methods import GUIDANCE_LIMIT
+from rtc.timeline import headline_horizon
 
 MARGIN = 0.05
 Z95 = 1.959963984540054
@@ -132,10 +133,12 @@ class Outcomes:
 
     def main(self, task: str, method: str, d: int, beta: float = GUIDANCE_LIMIT) -> np.ndarray | None:
         """The Figure-5 cell: s = max(1, d)."""
-        return self.success.get((task, method, d, max(1, d), beta))
+        return self.success.get((task, method, d, headline_horizon(d), beta))
 
     def delays(self, task: str, method: str) -> list[int]:
-        return sorted({k[2] for k in self.success if k[0] == task and k[1] == method and k[3] == max(1, k[2])})
+        return sorted(
+            {k[2] for k in self.success if k[0] == task and k[1] == method and k[3] == headline_horizon(k[2])}
+        )
 
 
 def _diff_over(
@@ -256,7 +259,10 @@ def claim_g(out: Outcomes, tasks: Sequence[str]) -> ClaimResult:
         means, ses = [], []
         for t in tasks:
             cells = [
-                (out.acc[(t, "rtc", d, max(1, d), beta)], out.acc[(t, "rtc", d, max(1, d), GUIDANCE_LIMIT)])
+                (
+                    out.acc[(t, "rtc", d, headline_horizon(d), beta)],
+                    out.acc[(t, "rtc", d, headline_horizon(d), GUIDANCE_LIMIT)],
+                )
                 for d in have
             ]
             means.append(float(np.mean([a[0] - b[0] for a, b in cells])))

@@ -8,6 +8,7 @@ from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
 from rtc.methods import BETA_SWEEP, BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, Model
 from rtc.models import MixerConfig
+from rtc.timeline import headline_horizon
 from rtc.training import TrainConfig
 from rtc.training.correction import CorrectionTrainConfig
 
@@ -73,14 +74,14 @@ class BenchConfig:
         """Every cell of this configuration for one task, without duplicates, in a stable order."""
         if task in self.control_tasks:
             return [
-                Cell(task, m, d, max(1, d), seed=self.seed, num_steps=self.num_flow_steps)
+                Cell(task, m, d, headline_horizon(d), seed=self.seed, num_steps=self.num_flow_steps)
                 for m in self.control_methods
                 for d in self.delays
             ]
         h, out = self.horizon, []
         for method in (*self.methods, *self.schedule_methods, *self.long_horizon_methods):
             for d in self.delays:
-                horizons = valid_horizons(d, h) if self.full_horizon_grid else [max(1, d)]
+                horizons = valid_horizons(d, h) if self.full_horizon_grid else [headline_horizon(d)]
                 out += [Cell(task, method, d, s, seed=self.seed, num_steps=self.num_flow_steps) for s in horizons]
         for method in self.long_horizon_methods:
             out += [Cell(task, method, d, h - d, seed=self.seed, num_steps=self.num_flow_steps) for d in self.delays]

@@ -19,6 +19,7 @@ from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.plotting import pyplot, save
+from rtc.timeline import headline_horizon
 
 DEFAULT_BETA = GUIDANCE_LIMIT  # the beta of the main grid
 # one colour per registered method (a test checks that none is missing or shared), so a figure
@@ -63,7 +64,7 @@ def load(csv_path: Path) -> list[dict[str, Any]]:
 
 def main_grid(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The Figure-5-left cells: s = max(1, d), the default beta."""
-    return [r for r in rows if r["s"] == max(1, r["d"]) and r["beta"] == DEFAULT_BETA]
+    return [r for r in rows if r["s"] == headline_horizon(r["d"]) and r["beta"] == DEFAULT_BETA]
 
 
 def pooled(
@@ -156,7 +157,7 @@ def figures(
         p = out_dir / "fig5_solve_vs_horizon.png"
         _per_task_figure(sweep, "s", f"Solve rate vs execution horizon (d = {horizon_sweep_delay})", p)
         written.append(p)
-    beta_rows = [r for r in rows if r["method"] == "rtc" and r["s"] == max(1, r["d"])]
+    beta_rows = [r for r in rows if r["method"] == "rtc" and r["s"] == headline_horizon(r["d"])]
     if len({r["beta"] for r in beta_rows}) > 1:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
         stats = pooled(beta_rows, lambda r: (f"d={r['d']}", r["beta"]))
@@ -253,7 +254,7 @@ def paired_gains(
     (decoding every row's rollouts once, not once per call)."""
     out = outcomes if outcomes is not None else claims.Outcomes(rows)
     tasks = tuple(tasks)
-    s_of = horizon_of or (lambda d: max(1, d))
+    s_of = horizon_of or headline_horizon
     gains = {}
     for d in sorted({r["d"] for r in main_grid(rows)}):
         key = (d, s_of(d), DEFAULT_BETA)

@@ -18,6 +18,7 @@ from rtc.bench.engine import RolloutStats, make_rollout_fn
 from rtc.bench.stats import wilson_interval
 from rtc.methods import FLOW_STEPS, GUIDANCE_LIMIT, get_method
 from rtc.tasks.base import Task
+from rtc.timeline import headline_horizon
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +56,7 @@ COLUMNS = (
 
 def valid_horizons(d: int, horizon: int) -> range:
     """Execution horizons the paper allows for delay d: ``max(1, d) <= s <= H - d``."""
-    return range(max(1, d), horizon - d + 1)
+    return range(headline_horizon(d), horizon - d + 1)
 
 
 def summarise(cell: Cell, stats: RolloutStats, seconds: float) -> dict[str, Any]:
