@@ -68,6 +68,14 @@ class ActionSpace:
         half = [(float(hi) - float(lo) + EPS) / 2 for lo, hi in zip(q01, q99, strict=True)]
         return cls(tuple(float(lo) + h for lo, h in zip(q01, half, strict=True)), tuple(half), tuple(state_index))
 
+    def check_use(self, action_dim: int, state_of: Any) -> None:
+        """What every user of the space needs: its dimensions are the policy's, and a relative
+        space has ``state_of`` (an observation -> the state its dimensions are relative to)."""
+        if self.action_dim != action_dim:
+            raise ValueError(f"action_space has {self.action_dim} dimensions, the policy {action_dim}")
+        if self.relative and state_of is None:
+            raise ValueError("a relative action_space needs state_of (an observation -> the robot state)")
+
     @property
     def action_dim(self) -> int:
         return len(self.shift)
@@ -106,10 +114,7 @@ class ActionSpacePolicy:
     (``state_of(obs)``); the chunk goes back to robot units relative to that same state."""
 
     def __init__(self, policy: Any, action_space: ActionSpace, state_of: StateOf | None = None) -> None:
-        if action_space.action_dim != policy.action_dim:
-            raise ValueError(f"action_space has {action_space.action_dim} dimensions, the policy {policy.action_dim}")
-        if action_space.relative and state_of is None:
-            raise ValueError("a relative action space needs state_of (an observation -> the robot state)")
+        action_space.check_use(policy.action_dim, state_of)
         self.policy, self.action_space, self.state_of = policy, action_space, state_of
         self.horizon, self.action_dim = policy.horizon, policy.action_dim
         self.method = getattr(policy, "method", None)

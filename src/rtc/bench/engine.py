@@ -177,8 +177,8 @@ def make_rollout_fn(
     robot = robot_model(task) if spec.forecasts else None  # VLASH: a task without one is refused here
     if anchor not in ("new", "old", "none"):
         raise ValueError(f"anchor must be 'new', 'old' or 'none', got {anchor!r}")
-    if action_space is not None and action_space.relative and state_of is None:
-        raise ValueError("a relative action_space needs state_of (an observation -> the robot state)")
+    if action_space is not None:
+        action_space.check_use(action_dim, state_of)
     if action_space is not None and spec.forecasts:
         raise ValueError(
             "method 'vlash' with an action_space is not supported: the chunk's reference state is ambiguous"

@@ -294,11 +294,6 @@ class TaskPolicies:
     twins: dict[str, FlowMixer] = dataclasses.field(default_factory=dict)  # Model -> its policy
     correction: CorrectionHead | None = None
 
-    def model_for(self, method: str) -> FlowMixer:
-        """The policy ``method`` samples from."""
-        model = get_method(method).model
-        return self.strong if model == "base" else self.twins[model]
-
 
 def policies_for(
     cfg: BenchConfig, task: Task, out_dir: Path, methods: set[str], progress: bool, log: Any = print

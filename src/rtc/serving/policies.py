@@ -89,12 +89,8 @@ class ServedModel:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if self.backend not in ("jax", "torch"):
             raise ValueError(f"backend must be 'jax' or 'torch', got {self.backend!r}")
-        if self.action_space is not None and self.action_space.action_dim != self.action_dim:
-            raise ValueError(
-                f"action_space has {self.action_space.action_dim} dimensions, action_dim is {self.action_dim}"
-            )
-        if self.action_space is not None and self.action_space.relative and self.state_of is None:
-            raise ValueError("a relative action_space needs state_of (an observation -> the robot state)")
+        if self.action_space is not None:
+            self.action_space.check_use(self.action_dim, self.state_of)
 
     @property
     def methods(self) -> tuple[str, ...]:
