@@ -56,6 +56,35 @@ def test_a_wrapped_policy_guides_in_the_models_space_and_answers_in_robot_units(
     assert policy.infer(obs, None, 0, 4).shape == (4, 3) and inner.calls[1][1] is None
 
 
+class _Batched(CountingPolicy):
+    """Answers a batch as its rows one by one would, and counts the batched calls."""
+
+    batches = 0
+
+    def infer_batch(self, obs, prev_chunks, delays, horizons):
+        self.batches += 1
+        prevs = prev_chunks or [None] * len(obs)
+        return np.stack([self.infer(*row) for row in zip(obs, prevs, delays, horizons, strict=True)])
+
+
+@pytest.mark.parametrize("inner_cls", [_Batched, CountingPolicy])
+def test_a_batch_is_converted_row_by_row_with_each_requests_own_state(inner_cls):
+    """The server batches concurrent requests through ``infer_batch``: each row enters and leaves
+    the model's space at its own observation's state (passing the wrapped policy's batch call
+    through would answer in the model's space)."""
+    batched = ActionSpacePolicy(inner_cls(horizon=4, action_dim=3), SPACE, state_of=lambda obs: obs[:3])
+    single = ActionSpacePolicy(inner_cls(horizon=4, action_dim=3), SPACE, state_of=lambda obs: obs[:3])
+    obs = [np.array([0.3, 0.0, -0.2, 7.0]), np.array([-1.0, 2.0, 0.5, 0.0])]
+    prevs = [np.ones((4, 3)), np.full((4, 3), 2.0)]
+    chunks = batched.infer_batch(obs, prevs, [1, 1], [2, 2])
+    expected = [single.infer(o, p, 1, 2) for o, p in zip(obs, prevs, strict=True)]
+    np.testing.assert_allclose(chunks, expected, rtol=1e-6)
+    for (_, seen, _, _), o, p in zip(batched.policy.calls, obs, prevs, strict=True):
+        np.testing.assert_allclose(seen, SPACE.to_model(p, o[:3]), rtol=1e-6)
+    assert getattr(batched.policy, "batches", 1) == 1
+    assert batched.infer_batch(obs, None, [0, 0], [4, 4]).shape == (2, 4, 3)
+
+
 def test_bad_action_spaces_are_refused_by_name():
     with pytest.raises(ValueError, match="scale finite and > 0"):
         ActionSpace((0.0,), (0.0,))

@@ -119,14 +119,44 @@ class ActionSpacePolicy:
         self.horizon, self.action_dim = policy.horizon, policy.action_dim
         self.method = getattr(policy, "method", None)
 
+    def _state(self, obs: Any) -> np.ndarray | None:
+        return None if self.state_of is None else np.asarray(self.state_of(obs), np.float64)
+
+    def _prev_to_model(self, prev_chunk: Any, state: np.ndarray | None) -> np.ndarray | None:
+        if prev_chunk is None:
+            return None
+        return self.action_space.to_model(np.asarray(prev_chunk, np.float64), state).astype(np.float32)
+
+    def _to_robot(self, chunk: Any, state: np.ndarray | None) -> np.ndarray:
+        return self.action_space.to_robot(np.asarray(chunk, np.float64), state).astype(np.float32)
+
     def infer(self, obs: Any, prev_chunk: Any, inference_delay: int, execution_horizon: int) -> np.ndarray:
-        state = None if self.state_of is None else np.asarray(self.state_of(obs), np.float64)
-        space = self.action_space
-        prev = None if prev_chunk is None else space.to_model(np.asarray(prev_chunk, np.float64), state)
-        chunk = self.policy.infer(
-            obs, None if prev is None else prev.astype(np.float32), inference_delay, execution_horizon
+        state = self._state(obs)
+        chunk = self.policy.infer(obs, self._prev_to_model(prev_chunk, state), inference_delay, execution_horizon)
+        return self._to_robot(chunk, state)
+
+    def infer_batch(
+        self,
+        obs: Sequence[Any],
+        prev_chunks: Sequence[Any] | None,
+        inference_delays: Sequence[int],
+        execution_horizons: Sequence[int],
+    ) -> np.ndarray:
+        """Several requests in one call (the server's dynamic batching), each converted with its
+        own observation's state; one at a time when the wrapped policy does not batch. Written
+        here, not passed through: the wrapped policy's own would answer in the model's space."""
+        states = [self._state(o) for o in obs]
+        prevs = (
+            None
+            if prev_chunks is None
+            else [self._prev_to_model(p, st) for p, st in zip(prev_chunks, states, strict=True)]
         )
-        return space.to_robot(np.asarray(chunk, np.float64), state).astype(np.float32)
+        if hasattr(self.policy, "infer_batch"):
+            chunks = self.policy.infer_batch(obs, prevs, inference_delays, execution_horizons)
+        else:
+            rows = zip(obs, prevs or [None] * len(obs), inference_delays, execution_horizons, strict=True)
+            chunks = [self.policy.infer(*row) for row in rows]
+        return np.stack([self._to_robot(c, st) for c, st in zip(chunks, states, strict=True)])
 
     def __getattr__(self, name: str) -> Any:  # compile, close, timings, ... of the wrapped policy
         if name == "policy":  # not set yet: no recursion

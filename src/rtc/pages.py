@@ -510,12 +510,51 @@ def _anchoring_section(folder: Path) -> list[str]:
     ]
 
 
+def _method_cost_section(folder: Path) -> list[str]:
+    """What each method costs per chunk and per control step (``benchmarks/method_cost.py``'s file),
+    beside what it buys on the fast suite's follow-up rows (pooled gain over naive at the same d)."""
+    path = folder / "method-cost.json"
+    if not path.exists():
+        return []
+    payload = json.loads(path.read_text())
+    d = payload["settings"]["delay"]
+    gains: dict[str, claims.Estimate] = {}
+    if (folder / f"results-{BENCH_PRESET}.csv").exists():
+        rows, experts = _level_rows(folder, BENCH_PRESET)
+        headline, _ = _roles(rows, experts)
+        out = claims.Outcomes(rows)
+        for method in dict.fromkeys(r["method"] for r in rows):
+            gain = bench_report.paired_gains(rows, method, "naive", headline, outcomes=out).get(d)
+            if gain is not None and method != "naive":
+                gains[method] = gain
+    columns = [("method", ""), ("batch", ""), ("chunk_ms", ".2f"), ("chunk_x_naive", ".2f")]
+    columns += [("chunk_flops_x_naive", ".2f"), ("s", ""), ("step_ms", ".3f"), ("step_x_naive", ".2f")]
+    table = _cells(payload["rows"], [*columns, ("step_flops_x_naive", ".2f")])
+    for cells, r in zip(table, payload["rows"], strict=True):
+        gain = gains.get(r["method"])
+        cells.append(f"{r['head_us']:.0f}" if r["head_us"] else "-")
+        cells.append("-" if gain is None else f"{gain.mean:+.3f} [{gain.low:+.3f}, {gain.high:+.3f}]")
+    head = ["method", "batch", "chunk ms", "x naive", "flops x naive", "steps per chunk", "per step ms"]
+    return [
+        "## What each method costs, beside what it buys",
+        f"Per chunk and per control step at d = {d}, s = max(1, d) ({payload['settings']['task']}, the cpu "
+        "preset's Mixer, untrained weights): latency timed alternately with naive's chunk, flops from XLA's cost "
+        "analysis of the whole chunk (VLASH's roll-forward and BID's "
+        f"{payload['settings']['bid_samples']} candidates included); per step: the chunk over the steps it "
+        "serves, plus A2C2's head, whose latency is the runtime's NumPy forward in `get_action`. Buys: the "
+        "method minus naive, pooled over the headline tasks on the rows above (paired, 95% interval; - where "
+        "those rows do not have it). " + _measured(payload),
+        _table([*head, "x naive", "flops x naive", "head us", "buys (minus naive)"], table),
+    ]
+
+
 def follow_ups_page(folder: Path = FOLLOW_UPS) -> str:
     """The follow-up methods (VLASH, A2C2, training-time RTC) in the harness: their rows and ablations."""
     parts = [
         "# The follow-up methods, and policies in their own action space",
         GENERATED,
         *_follow_up_sweep_section(folder),
+        *_method_cost_section(folder),
         *_pairing_section(folder),
         *_anchoring_section(folder),
     ]

@@ -169,6 +169,70 @@ def test_the_fallback_runs_when_the_chunk_is_used_up_while_the_policy_fails():
         RealTimeController(policy, fallback=np.zeros(3))
 
 
+def test_a_forecast_that_fails_is_a_failed_inference_the_controller_recovers_from():
+    """VLASH's forecast runs with the model, in the inference thread: one that raises (a bad
+    frame) or returns NaN is a fault like a failed model call, never an exception in get_action."""
+    threads = []
+
+    def forecaster(obs, committed):
+        threads.append(threading.current_thread().name)
+        if obs[0] < 0:
+            raise RuntimeError("joint state out of range")
+        return obs * np.nan if obs[0] == 5 else obs + committed.sum()
+
+    policy = CountingPolicy(horizon=8)
+    ctrl = RealTimeController(policy, method="vlash", dt=0.002, min_execution_horizon=2, forecaster=forecaster)
+    with ctrl.start(np.zeros(1)):
+        for frame in [np.array([-1.0])] * 20 + [np.array([5.0])] * 20:
+            assert np.all(np.isfinite(ctrl.get_action(frame)))
+            time.sleep(0.003)
+        health = ctrl.health
+        swapped = ctrl.inference_count
+        deadline = time.monotonic() + 10
+        while ctrl.inference_count < swapped + 3 and time.monotonic() < deadline:
+            ctrl.get_action(np.ones(1))
+            time.sleep(0.003)
+        recovered = ctrl.health
+    assert health.faults >= 2 and "NaN or inf" in health.last_fault
+    assert all(name == "rtc-inference" for name in threads), set(threads)
+    assert ctrl.inference_count >= swapped + 3 and recovered.status == "ok"
+    assert all(np.isfinite(np.asarray(obs, float)).all() for obs, *_ in policy.calls)  # no NaN reached the model
+
+
+def test_a_correction_that_fails_on_a_bad_frame_runs_the_uncorrected_action(caplog):
+    """A2C2's head reads every step's observation on the robot's thread: a NaN frame (NaN
+    correction) or one it raises on costs that step's correction, counted, never a NaN command."""
+
+    def corrector(obs, base, index, delay):
+        if obs[0] < 0:
+            raise ValueError("observation out of range")
+        return base + obs[0]
+
+    policy = CountingPolicy(horizon=8)
+    ctrl = RealTimeController(policy, method="a2c2", dt=0.002, min_execution_horizon=2, corrector=corrector)
+    with ctrl.start(np.zeros(1)), caplog.at_level("WARNING", logger="rtc.runtime"):
+        frames = [1.0] * 5 + [np.nan] * 10 + [-1.0] * 10 + [1.0] * 5
+        actions = [ctrl.get_action(np.array([f])) for f in frames if time.sleep(0.002) is None]
+        health = ctrl.health
+    assert np.all(np.isfinite(actions))
+    corrected = [(f, a, s) for f, a, s in zip(frames, actions, ctrl.steps, strict=True) if not s.underrun]
+    assert health.step_faults == sum(not f > 0 for f, _, _ in corrected) > 0  # an underrun holds: no correction
+    for frame, action, step in corrected:
+        base = policy.chunk(step.chunk_id)[step.index]
+        np.testing.assert_allclose(action, base + (frame if frame > 0 else 0.0))  # uncorrected on a bad frame
+    assert sum("corrector failed" in r.getMessage() for r in caplog.records) <= 2 + (20).bit_length()
+
+
+def test_a_fallback_function_that_fails_holds_the_last_action():
+    policy = CountingPolicy(horizon=8, fail_on=range(1, 10_000))
+    ctrl = RealTimeController(policy, method="rtc", dt=0.002, min_execution_horizon=2, fallback=lambda obs: 1 / 0)
+    with ctrl.start(np.zeros(1)):
+        actions = [ctrl.get_action(np.zeros(1)) for _ in range(20) if time.sleep(0.003) is None]
+        health = ctrl.health
+    assert all(np.array_equal(a, policy.chunk(0)[-1]) for a in actions[8:])
+    assert health.step_faults == 12 and "ZeroDivisionError" in repr(ctrl._state.last_step_fault)
+
+
 def test_close_never_hangs_on_a_stuck_policy():
     policy = CountingPolicy(horizon=8, latency_s=5.0)
     ctrl = RealTimeController(policy, method="rtc", dt=0.01, min_execution_horizon=2, close_timeout_s=0.2)

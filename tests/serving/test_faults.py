@@ -94,7 +94,12 @@ def test_a_model_that_hangs_past_its_deadline_is_answered_with_an_error_and_repo
             ws.send(wire.packb({"state": np.float32(1.0), "rtc": {"method": "rtc"}}))
             reply = ws.recv(timeout=10)
             assert "did not answer within 0.5 s" in reply and time.monotonic() - t0 < 1.5
-        assert "has not answered" in srv.not_ready_because()  # /healthz says 503 now: clients go elsewhere
+        # /healthz says 503 now (clients go elsewhere): the model's deadline counts from when the
+        # call began, a little after the request's (the batch window), so allow for that gap
+        stuck = time.monotonic() + 1.0
+        while srv.not_ready_because() is None and time.monotonic() < stuck:
+            time.sleep(0.02)
+        assert "has not answered" in (srv.not_ready_because() or "")
         Hangs.hang.clear()
         deadline = time.monotonic() + 10
         while srv.not_ready_because() is not None and time.monotonic() < deadline:

@@ -14,16 +14,20 @@ one lock the two share an ``ExecutionState`` (the same core as the simulated clo
   first ``get_action`` waits for it (the only wait outside ``synchronous``, which by definition
   pauses after every s actions).
 - A failed inference is a *fault*, not the end: an exception from the policy (a server outage,
-  an observation it refuses, a timeout) or a chunk of the wrong shape or with NaN is logged,
-  counted in ``health``, and nothing is swapped in; the robot keeps executing what is left of
-  the current chunk, then holds its last action (or executes ``fallback``), and the next
-  inference starts at the next ``get_action`` after a short backoff (doubling from 50 ms to 1 s
-  while the faults go on), so fresh chunks resume as soon as the policy answers again. Only an
+  an observation it refuses, a timeout, a VLASH forecast that fails) or a chunk of the wrong
+  shape or with NaN is logged, counted in ``health``, and nothing is swapped in; the robot keeps
+  executing what is left of the current chunk, then holds its last action (or executes
+  ``fallback``), and the next inference starts at the next ``get_action`` after a short backoff
+  (doubling from 50 ms to 1 s while the faults go on), so fresh chunks resume as soon as the policy answers again. Only an
   exception of a type in ``fatal_errors`` (or one that is not an ``Exception``, such as
   ``KeyboardInterrupt``) ends the thread; then every later ``get_action`` raises a fresh
   ``InferenceFailed`` chained to it (``__cause__`` is the original with its own traceback), so
-  the traceback does not grow with each call as a re-raised object's would. ``close()`` waits at
-  most ``close_timeout_s`` for the thread (it is a daemon: a model stuck in a kernel cannot hang exit).
+  the traceback does not grow with each call as a re-raised object's would. What runs on the
+  robot's thread from each step's observation (A2C2's correction, a fallback function) cannot
+  fail a step either: the uncorrected action (the last action) runs instead, counted in
+  ``health.step_faults`` (``ExecutionState``).
+- ``close()`` waits at most ``close_timeout_s`` for the thread (it is a daemon: a model stuck in
+  a kernel cannot hang exit).
 """
 
 from __future__ import annotations
@@ -65,6 +69,7 @@ class ControllerHealth:
     last_fault: str | None  # repr of the latest fault
     steps_since_fresh_chunk: int | None  # control steps since the latest chunk was swapped in
     underruns: int  # steps that held (or fell back) because the chunk had run out
+    step_faults: int  # steps whose correction (A2C2) or fallback function failed: the uncorrected action ran
 
 
 class RealTimeController:
@@ -89,8 +94,9 @@ class RealTimeController:
         fallback: what a step executes when the chunk has run out (a fixed safe action
             ``[action_dim]``, or a function of the observation); default: hold the last action.
         forecaster: for a forecasting method (``vlash``), the robot's state rolled forward over
-            the committed prefix (``rtc.runtime.forecast``); it runs when an inference starts,
-            robot-side, so a server sees only the forecast observation.
+            the committed prefix (``rtc.runtime.forecast``); it runs in the inference thread,
+            robot-side, before the policy is called, so a server sees only the forecast
+            observation and a forecast that fails is one failed inference.
         fatal_errors: exception types that end the controller (every later ``get_action``
             raises ``InferenceFailed``); any other failure of an inference is a fault it
             recovers from.
@@ -231,6 +237,7 @@ class RealTimeController:
                 None if self._last_fault is None else repr(self._last_fault),
                 None if last_swap is None else self._state.step - last_swap,
                 self._state.underruns,
+                self._state.step_faults,
             )
 
     # --- records ---------------------------------------------------------------------------
@@ -272,7 +279,9 @@ class RealTimeController:
 
     def _run_policy(self, req: InferenceRequest) -> tuple[np.ndarray, float]:
         t0 = self._clock()
-        chunk = self.policy.infer(req.obs, req.prev_chunk, req.inference_delay, req.execution_horizon)
+        chunk = self.policy.infer(
+            self._state.policy_obs(req), req.prev_chunk, req.inference_delay, req.execution_horizon
+        )
         return np.asarray(chunk), self._clock() - t0
 
     def _finish(self, req: InferenceRequest, chunk: np.ndarray, latency: float) -> None:

@@ -23,6 +23,9 @@ Choices where Algorithm 1 is silent (and the inputs can violate ``d <= s <= H - 
   user's ``fallback``: a safe action, or a function of the observation); if a newer chunk has
   meanwhile landed already used up (latency > H dt), its last action is held;
 - an inference that failed (``abandon``) swaps nothing in; the next may start at the next step;
+- a correction or a fallback function that raises or returns a non-finite action (a NaN frame)
+  executes the uncorrected action (the last action), counted in ``step_faults``; a forecast
+  (VLASH) runs with the policy (``policy_obs``), so its failure is a failed inference;
 - the rest of the current chunk is right-padded to ``[H, action_dim]`` by repeating its last
   action (those entries are outside the overlap: a policy must ignore them).
 """
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import logging
 import math
 from collections.abc import Callable
 from typing import Any
@@ -41,17 +45,20 @@ from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.forecast import Forecaster
 from rtc.runtime.strategies import Chunk, Strategy
 
+log = logging.getLogger("rtc.runtime")
+
 
 @dataclasses.dataclass(frozen=True)
 class InferenceRequest:
     chunk_id: int
     start_step: int  # the step whose observation conditions the chunk
-    obs: Any
+    obs: Any  # as observed at start_step (``ExecutionState.policy_obs`` gives what the policy sees)
     prev_chunk: np.ndarray | None  # [H, A]: rest of the current chunk (padded); None if unused
     inference_delay: int  # d handed to the policy
     execution_horizon: int  # s handed to the policy
     predicted_delay: int  # the estimator's raw prediction
     warmup: bool  # the first inference: no previous chunk, not recorded as a delay
+    committed: np.ndarray | None = None  # [d, A]: what a forecasting strategy rolls obs forward over
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +150,9 @@ class ExecutionState:
         self.chunks: list[Chunk] = []
         self.in_flight: InferenceRequest | None = None
         self.underruns = 0
+        self.step_faults = 0  # steps whose correction or fallback failed (``_guarded``)
+        self.last_step_fault: Exception | None = None
+        self._step_fault_run = 0
         self.inferences: collections.deque[InferenceRecord] = collections.deque(maxlen=history)
         self.steps: collections.deque[StepRecord] = collections.deque(maxlen=history)
         self.inference_count = 0
@@ -182,14 +192,26 @@ class ExecutionState:
         if self.strategy.uses_prev_chunk and current is not None and remaining > 0:
             rest = current.actions[s_exec:]
             prev = np.concatenate([rest, np.repeat(rest[-1:], s_exec, axis=0)], axis=0)
-            if self.forecaster is not None:  # VLASH: what the robot will be when the chunk starts
-                obs = self.forecaster(obs, prev[:d])
-        req = InferenceRequest(self._next_id, self.step, obs, prev, d, s, predicted, warmup)
+        committed = prev[:d] if self.forecaster is not None and prev is not None else None
+        req = InferenceRequest(self._next_id, self.step, obs, prev, d, s, predicted, warmup, committed)
         self._next_id += 1
         self._last_start = self.step
         self.in_flight = req
         self._retry = False
         return req
+
+    def policy_obs(self, req: InferenceRequest) -> Any:
+        """The observation the policy is called with: as observed, or (VLASH) what the robot will
+        be when the chunk starts. Whoever runs the policy calls it, so the forecast runs in the
+        inference thread with the model (never in ``get_action``) and a forecast that raises, or
+        comes back with NaN or inf, is one failed inference like a failed model call."""
+        if req.committed is None:
+            return req.obs
+        obs = self.forecaster(req.obs, req.committed)
+        values = np.asarray(obs)
+        if values.dtype.kind in "fc" and not np.all(np.isfinite(values)):
+            raise ValueError("the forecaster returned an observation with NaN or inf")
+        return obs
 
     def abandon(self, req: InferenceRequest) -> None:
         """The inference for ``req`` failed: nothing is swapped in, the delay is not recorded, and
@@ -241,6 +263,31 @@ class ExecutionState:
         self.inference_count += 1
         return record
 
+    def _guarded(self, name: str, fn: Callable[..., Any], default: np.ndarray, *args: Any) -> np.ndarray:
+        """``fn(*args)``, the action a user's function computes on the robot's thread from the latest
+        observation (a correction, a fallback); ``default`` if it raises or returns anything but a
+        finite ``[action_dim]`` action. One bad frame (a NaN observation) then costs that step's
+        correction, never a NaN command or an exception in the robot's loop: counted in
+        ``step_faults`` and logged (the first of a run of them, then at 2, 4, 8, ...)."""
+        try:
+            out = np.asarray(fn(*args), dtype=float)
+            if out.shape == (self.action_dim,) and np.all(np.isfinite(out)):
+                self._step_fault_run = 0
+                return out
+            fault: Exception = ValueError(
+                f"{name} must return a finite action of shape ({self.action_dim},), got {out!r:.80}"
+            )
+        except Exception as exc:  # any failure of the user's function is one step's fault
+            fault = exc
+        self.step_faults += 1
+        self.last_step_fault = fault
+        self._step_fault_run += 1
+        n = self._step_fault_run
+        if n & (n - 1) == 0:
+            instead = "the uncorrected action" if name == "corrector" else "the last action"
+            log.warning("%s failed at step %d (%d in a row), executing %s: %r", name, self.step, n, instead, fault)
+        return default
+
     def next_action(self, time: float = math.nan, obs: Any = None) -> StepRecord:
         """The action for the current step; advances the step. Holds the last action on an underrun.
         ``obs``: the latest observation, which a corrected strategy's corrector reads (required then)."""
@@ -255,12 +302,10 @@ class ExecutionState:
             chunk = self.chunks[-1]
             fresh = self._last_chunk is None or chunk.chunk_id != self._last_chunk.chunk_id
             action = chunk.actions[-1] if fresh or self._last_action is None else self._last_action
-            if self.fallback is not None:
-                action = self.fallback(obs) if callable(self.fallback) else self.fallback
-                if np.shape(action) != (self.action_dim,):
-                    raise ValueError(
-                        f"fallback must return an action of shape ({self.action_dim},), got {action!r:.80}"
-                    )
+            if callable(self.fallback):
+                action = self._guarded("fallback", self.fallback, action, obs)
+            elif self.fallback is not None:
+                action = self.fallback
         else:
             action, chunk = picked
             if self.corrector is not None:
@@ -268,7 +313,10 @@ class ExecutionState:
                     raise ValueError(
                         f"method {self.strategy.name!r} corrects every action from the latest obs: pass obs"
                     )
-                action = self.corrector(obs, action, self.step - chunk.start_step, chunk.inference_delay)
+                position = self.step - chunk.start_step
+                action = self._guarded(
+                    "corrector", self.corrector, action, obs, action, position, chunk.inference_delay
+                )
         action = np.array(action, copy=True)
         jump = math.nan
         if self._last_chunk is not None and chunk.chunk_id != self._last_chunk.chunk_id:

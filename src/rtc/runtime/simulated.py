@@ -69,7 +69,7 @@ def simulate(
     )
 
     def infer(req: Any) -> np.ndarray:
-        return policy.infer(req.obs, req.prev_chunk, req.inference_delay, req.execution_horizon)
+        return policy.infer(state.policy_obs(req), req.prev_chunk, req.inference_delay, req.execution_horizon)
 
     warm = state.begin(obs)
     state.finish(warm, infer(warm))

@@ -235,6 +235,9 @@ class PolicyServer:
         done = time.perf_counter()
         replies: list[dict[str, Any] | Exception] = []
         for request, chunk in zip(batch, chunks, strict=True):
+            if isinstance(chunk, Exception):
+                replies.append(chunk)
+                continue
             chunk = np.asarray(chunk, dtype=np.float32)
             if chunk.shape != (self.horizon, self.action_dim):
                 replies.append(
@@ -261,11 +264,26 @@ class PolicyServer:
         return self._policies[method]
 
     def _infer(self, batch: list[_Request]) -> list[Any]:
+        """The batch's chunks, or for a request the model failed on, the exception it raised. A
+        batched call that raises is answered again one request at a time, so the one robot whose
+        input the model cannot take gets the error and the others their chunks."""
         policy = self._policy(batch[0].method)
         if len(batch) > 1 and isinstance(policy, BatchedPolicy):
             prevs = None if batch[0].prev is None else [r.prev for r in batch]
-            return list(policy.infer_batch([r.obs for r in batch], prevs, [r.d for r in batch], [r.s for r in batch]))
-        return [policy.infer(r.obs, r.prev, r.d, r.s) for r in batch]
+            try:
+                return list(
+                    policy.infer_batch([r.obs for r in batch], prevs, [r.d for r in batch], [r.s for r in batch])
+                )
+            except Exception as exc:
+                log.warning("a batch of %d failed (%r); answering its requests one at a time", len(batch), exc)
+        return [self._infer_one(policy, r) for r in batch]
+
+    @staticmethod
+    def _infer_one(policy: Policy, request: _Request) -> Any:
+        try:
+            return policy.infer(request.obs, request.prev, request.d, request.s)
+        except Exception as exc:
+            return exc
 
     def _compile(self, obs: Any, methods: Sequence[str]) -> None:
         """Model thread: each method on ``obs``, plain and guided, at every padded batch size up to
@@ -283,7 +301,9 @@ class PolicyServer:
                 batch = [_Request(obs, p, 1, max(1, self.horizon // 2), method, 0.0) for p in (None, prev)]
                 for size in sizes if self.config.max_batch > 1 else [1]:
                     for one in batch:
-                        self._run([one] * size, 0.0)
+                        failed = [r for r in self._run([one] * size, 0.0) if isinstance(r, Exception)]
+                        if failed:  # a model that fails on the example observation is not ready
+                            raise failed[0]
             log.info("warmed up %s in %.1f s", method, time.perf_counter() - started)
 
     def warm_up(self, obs: Any = None, methods: Sequence[str] | None = None) -> None:
