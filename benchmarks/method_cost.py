@@ -10,9 +10,11 @@ follow-ups page. Per method, at delay d and the headline execution horizon s = m
 - **per chunk**: XLA's flops of the whole compiled chunk (VLASH's roll-forward over the committed
   prefix included; BID's N candidates and their selection; a corrected method's base chunk) and
   the median latency, timed alternately with naive's chunk in the same run;
-- **per control step**: what the robot's loop pays on average, chunk / s (te_dense: a chunk every
-  step) plus, for A2C2, the head at every step: its flops (XLA) and the latency of the NumPy
-  forward the runtime runs in ``get_action`` (``rtc.correction.corrector``), timed per call.
+- **per control step** of the batch's robots: the chunk over the steps it serves, chunk / s
+  (te_dense: a chunk every step), plus, for A2C2, the head of every robot at every step: its
+  flops (XLA, the batch's) and the latency of the NumPy forward the runtime runs robot-side in
+  ``get_action`` (``rtc.correction.corrector``, one robot's, timed per call) times the robots.
+  Ratios are to naive's chunk timed in the same pair, so a drifting machine does not skew them.
 
 Left out: ``bid_weak`` (BID plus one weak-policy pass per candidate: its cost is bid's with the
 weak network's forwards added; it needs a weak checkpoint to run at all).
@@ -104,22 +106,21 @@ def bench(batch: int, d: int, repeats: int, bid_samples: int) -> list[dict]:
     }
     head_flops, head_us = head_cost(task, batch, 200 * repeats)
     naive_flops = flops(compiled["naive"])
-    rows, naive_ms = [], []
+    rows = []
+    naive_step_flops = flops(compiled["naive"]) / s
     for name in METHODS:
         method = get_method(name)
-        base_ms, ms = interleaved_ms(compiled["naive"], args, compiled[name], args, repeats)
-        naive_ms.append(base_ms)
+        naive_ms, ms = interleaved_ms(compiled["naive"], args, compiled[name], args, repeats)
         per_step = 1 if method.dense else s  # control steps per chunk
+        heads_ms = batch * head_us / 1e3 if method.corrects else 0.0  # every robot runs its own head
+        step_ms = ms / per_step + heads_ms
         step_flops = flops(compiled[name]) / per_step + (head_flops if method.corrects else 0.0)
         rows.append(
-            {"method": name, "batch": batch, "d": d, "s": per_step, "chunk_ms": ms, "chunk_x_naive": ms / base_ms}
+            {"method": name, "batch": batch, "d": d, "s": per_step, "chunk_ms": ms, "chunk_x_naive": ms / naive_ms}
             | {"chunk_flops": flops(compiled[name]), "chunk_flops_x_naive": flops(compiled[name]) / naive_flops}
-            | {"step_ms": ms / per_step + (head_us / 1e3 if method.corrects else 0.0), "step_flops": step_flops}
-            | {"head_us": head_us if method.corrects else 0.0}
+            | {"step_ms": step_ms, "step_x_naive": step_ms / (naive_ms / s), "step_flops": step_flops}
+            | {"step_flops_x_naive": step_flops / naive_step_flops, "head_us": head_us if method.corrects else 0.0}
         )
-    for row in rows:  # per step against naive's, naive's own latency the median of all its timings
-        row["step_x_naive"] = row["step_ms"] / (float(np.median(naive_ms)) / s)
-        row["step_flops_x_naive"] = row["step_flops"] / (naive_flops / s)
     return rows
 
 

@@ -540,8 +540,9 @@ def _method_cost_section(folder: Path) -> list[str]:
         f"Per chunk and per control step at d = {d}, s = max(1, d) ({payload['settings']['task']}, the cpu "
         "preset's Mixer, untrained weights): latency timed alternately with naive's chunk, flops from XLA's cost "
         "analysis of the whole chunk (VLASH's roll-forward and BID's "
-        f"{payload['settings']['bid_samples']} candidates included); per step: the chunk over the steps it "
-        "serves, plus A2C2's head, whose latency is the runtime's NumPy forward in `get_action`. Buys: the "
+        f"{payload['settings']['bid_samples']} candidates included); per control step of the batch's robots: the "
+        "chunk over the steps it serves, plus A2C2's head on every robot (head us: one robot's, the runtime's NumPy "
+        "forward in `get_action`); ratios against naive's chunk timed in the same pair. Buys: the "
         "method minus naive, pooled over the headline tasks on the rows above (paired, 95% interval; - where "
         "those rows do not have it). " + _measured(payload),
         _table([*head, "x naive", "flops x naive", "head us", "buys (minus naive)"], table),
