@@ -61,7 +61,7 @@ nav:
   - Reference:
       - CLI: reference/cli.md
       - API: reference/api.md
-  - Notes:
+  - Lab notebook:
       - notes/index.md
       - Kinetix findings to 2026-12-17: notes/2026-12-17-kinetix-cpu-findings.md
       - The test suite's time: notes/2026-12-17-test-suite-time.md
@@ -82,3 +82,4 @@ nav:
       - "A fleet under faults": notes/2026-12-21-fleet-faults.md
       - "The cost of a Kinetix step": notes/2026-12-21-kinetix-step-cost.md
       - "The follow-up methods: VLASH, A2C2, BID": notes/2026-12-22-follow-up-methods.md
+      - "The last faults of one bad frame": notes/2026-12-23-fleet-last-faults.md
