@@ -2,6 +2,7 @@
 learns what a stale chunk gets wrong from the latest observation."""
 
 import flax.nnx as nnx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -16,7 +17,13 @@ from rtc.correction import (
     time_features,
 )
 from rtc.training import Dataset
-from rtc.training.correction import CorrectionTrainConfig, delayed_examples, train_correction
+from rtc.training.correction import (
+    CorrectionTrainConfig,
+    correction_record,
+    delayed_examples,
+    pick_closed_loop,
+    train_correction,
+)
 
 H = 8
 
@@ -81,11 +88,54 @@ def test_the_head_learns_what_a_stale_chunk_misses_on_held_out_episodes():
         train_correction(data, base, H, -1, cfg, progress=False)
 
 
+def test_closed_loop_selection_keeps_the_best_mean_not_behind_no_correction_anywhere():
+    """By hand: candidate 1 is best on average (0.875) but 0.10 behind the zero head at d = 0 (margin
+    0.05): refused; candidate 3 (0.75) is behind at d = 0 too; of 0 (0.60) and 2 (0.74), 2."""
+    scores = [{0: 0.9, 1: 0.3}, {0: 0.8, 1: 0.95}, {0: 0.88, 1: 0.6}, {0: 0.5, 1: 1.0}]
+    assert pick_closed_loop(scores, margin=0.05) == 2
+    assert pick_closed_loop(scores, margin=0.5) == 1  # nothing refused: the best mean (0.875)
+    assert pick_closed_loop([{0: 0.5}, {0: 0.5}], margin=0.05) == 0  # a tie keeps no correction
+    with pytest.raises(ValueError, match="same delays"):
+        pick_closed_loop([{0: 0.5}, {1: 0.5}], margin=0.05)
+
+
+def test_closed_loop_selection_rolls_out_the_zero_head_and_evenly_spaced_epochs():
+    """The score (a closed loop, here a stand-in that reads the head's size) decides which
+    head is kept, whatever the validation loss says; a harmful head is never kept."""
+    data, base = _stale_chunks()
+    cfg = CorrectionTrainConfig(head=CorrectionConfig(16, 1), steps=200, batch_size=128, selection="closed_loop")
+
+    def size(head):
+        return float(sum(np.abs(np.asarray(v)).sum() for v in jax.tree.leaves(nnx.state(head, nnx.Param))))
+
+    prefers_none = train_correction(data, base, H, 4, cfg, progress=False, score=lambda h: {0: -size(h), 2: 0.0})
+    epochs = len(prefers_none.val_losses) - 1
+    assert sorted(prefers_none.scores) == sorted({0, *np.linspace(1, epochs, 4).round().astype(int).tolist()})
+    assert prefers_none.best_epoch == 0 and prefers_none.val_losses[-1] < prefers_none.base_val_loss
+    apply, params = as_correction_fn(prefers_none.head)
+    obs, actions = jnp.ones((3, 2)), jnp.ones((3, 2))
+    np.testing.assert_array_equal(correct(apply, params, obs, actions, jnp.arange(3), jnp.ones(3, int)), actions)
+    prefers_last = train_correction(data, base, H, 4, cfg, progress=False, score=lambda h: {0: size(h)})
+    assert prefers_last.best_epoch == epochs
+    with pytest.raises(ValueError, match="needs score"):
+        train_correction(data, base, H, 4, cfg, progress=False)
+
+
+def test_a_heads_cache_key_is_unchanged_by_the_selection_switches_at_their_defaults():
+    record = correction_record(CorrectionTrainConfig())
+    assert "selection" not in record and record["base_samples"] == 8
+    assert correction_record(CorrectionTrainConfig(selection="closed_loop"))["selection"] == "closed_loop"
+
+
 def test_bad_settings_are_named():
     with pytest.raises(ValueError, match="width and depth"):
         CorrectionConfig(0, 2)
     with pytest.raises(ValueError, match="validation_fraction"):
         CorrectionTrainConfig(validation_fraction=0.0)
+    with pytest.raises(ValueError, match="selection must be"):
+        CorrectionTrainConfig(selection="loss")
+    with pytest.raises(ValueError, match="selection_candidates and selection_rollouts"):
+        CorrectionTrainConfig(selection_rollouts=0)
 
 
 def test_the_numpy_forward_pass_equals_the_flax_head():

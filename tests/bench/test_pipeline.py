@@ -164,3 +164,27 @@ def test_demonstrations_are_collected_once_and_shared_by_every_training_budget(t
     assert (first.expert_success, first.episodes) == (again.expert_success, again.episodes)
     pipeline.demonstrations(dataclasses.replace(cfg, seed=1), task, tmp_path, said.append)
     assert "collecting" in said[-2] and len(list((tmp_path / "demonstrations").glob("obstacle-*.npz"))) == 2
+
+
+@pytest.mark.slow
+def test_a_head_selected_in_closed_loop_is_the_one_its_rule_picks_from_held_out_rollouts(tmp_path):
+    """--correction-selection closed_loop: the zero head and the candidate epochs are rolled out
+    as a2c2 at every delay of the sweep on held-out episodes, and the kept head is the rule's."""
+    from rtc.bench import pipeline
+    from rtc.tasks import get_task
+    from rtc.training.correction import pick_closed_loop
+
+    task = get_task("obstacle")
+    correction = dataclasses.replace(SMOKE.correction, selection="closed_loop", selection_rollouts=16)
+    cfg = dataclasses.replace(SMOKE, correction=correction)
+    said = []
+    strong, _ = pipeline.policy_for(cfg, task, tmp_path, False, said.append)
+    pipeline.correction_for(cfg, task, tmp_path, strong, False, said.append)
+    (meta_path,) = tmp_path.glob("checkpoints/obstacle-*/correction-*.json")
+    meta = json.loads(meta_path.read_text())
+    scores = {int(e): {int(d): v for d, v in by_d.items()} for e, by_d in meta["scores"].items()}
+    assert 0 in scores and len(scores) >= 2 and all(set(s) == set(cfg.delays) for s in scores.values())
+    assert all(0.0 <= v <= 1.0 for s in scores.values() for v in s.values())
+    epochs = list(scores)
+    assert meta["best_epoch"] == epochs[pick_closed_loop([scores[e] for e in epochs], correction.selection_margin)]
+    assert any("head at epoch 0: a2c2 closed loop d=0" in line for line in said)

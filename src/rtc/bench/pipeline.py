@@ -27,11 +27,12 @@ from rtc.bench.presets import BenchConfig
 from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, done_keys, read_rows, run_cells
 from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
-from rtc.methods import get_method
+from rtc.methods import GUIDANCE_LIMIT, get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.progress import progress_bar
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import expert_solve_rate, robot_model
+from rtc.timeline import headline_horizon
 from rtc.training import (
     Dataset,
     TrainConfig,
@@ -44,7 +45,7 @@ from rtc.training import (
 )
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.config import config_record
-from rtc.training.correction import matched_base_chunks, train_correction
+from rtc.training.correction import Score, correction_record, matched_base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
 
@@ -226,7 +227,7 @@ def correction_for(
 ) -> CorrectionHead:
     """A2C2's correction head for ``strong`` (``rtc.training.correction``), trained now on the
     task's expert data and the policy's own chunks, or loaded from the policy's checkpoint folder."""
-    made_by = {"correction": dataclasses.asdict(cfg.correction), "max_delay": max(cfg.delays), "n": cfg.num_flow_steps}
+    made_by = {"correction": correction_record(cfg.correction), "max_delay": max(cfg.delays), "n": cfg.num_flow_steps}
     tag = _hash(made_by)
     path = out_dir / "checkpoints" / f"{task.name}-{_fingerprint(cfg, task, cfg.train)}" / f"correction-{tag}.msgpack"
     head = CorrectionHead(task.obs_dim, task.action_dim, cfg.horizon, cfg.correction.head, rngs=nnx.Rngs(0))
@@ -245,11 +246,16 @@ def correction_for(
     base = matched_base_chunks(sample, data, cfg.correction.base_samples)
     stats = (np.asarray(strong.obs_mean[...]), np.asarray(strong.obs_std[...]))
     log(f"[{task.name}] training the correction head ({cfg.correction.steps} steps of {cfg.correction.batch_size}):")
-    result = train_correction(data, base, cfg.horizon, max(cfg.delays), cfg.correction, stats, progress)
+    score = closed_loop_score(cfg, task, apply, params) if cfg.correction.selection == "closed_loop" else None
+    result = train_correction(data, base, cfg.horizon, max(cfg.delays), cfg.correction, stats, progress, score)
+    for epoch, by_d in result.scores.items():
+        kept = " (kept)" if epoch == result.best_epoch else ""
+        log(f"[{task.name}] head at epoch {epoch}: a2c2 closed loop {_per_delay(by_d)}{kept}")
     meta = {
         "made_by": made_by,
         "val_losses": result.val_losses,
         "best_epoch": result.best_epoch,
+        "scores": {str(e): {str(d): v for d, v in by_d.items()} for e, by_d in result.scores.items()},
         "versions": versions(),
     }
     save_checkpoint(path, result.head, meta)
@@ -258,6 +264,37 @@ def correction_for(
         f"{result.base_val_loss:.4f} uncorrected -> {min(result.val_losses):.4f} (epoch {result.best_epoch})"
     )
     return result.head
+
+
+def closed_loop_score(cfg: BenchConfig, task: Task, apply: Any, params: Any) -> Score:
+    """A head -> a2c2's closed-loop success at each of the sweep's delays (s = max(1, d)), on the
+    budget check's held-out episodes (``HELD_OUT_KEY``, never the sweep's): what
+    ``selection="closed_loop"`` ranks candidate heads by (``rtc.training.correction``)."""
+    from rtc.bench.engine import make_rollout_fn
+
+    head_apply, _ = as_correction_fn(
+        CorrectionHead(task.obs_dim, task.action_dim, cfg.horizon, cfg.correction.head, rngs=nnx.Rngs(0))
+    )
+    rollout = make_rollout_fn(
+        task, apply, "a2c2", cfg.horizon, task.action_dim, cfg.correction.selection_rollouts, correction=head_apply
+    )
+    key = jax.random.key(cfg.seed + HELD_OUT_KEY)
+
+    def score(head: CorrectionHead) -> dict[int, float]:
+        head_params = as_correction_fn(head)[1]
+
+        def solved(d: int) -> float:
+            s = headline_horizon(d)
+            stats = rollout(params, params, key, d, s, GUIDANCE_LIMIT, cfg.num_flow_steps, head_params)
+            return float(np.mean(stats.success))
+
+        return {d: solved(d) for d in cfg.delays}
+
+    return score
+
+
+def _per_delay(by_d: dict[int, float]) -> str:
+    return ", ".join(f"d={d} {v:.3f}" for d, v in by_d.items())
 
 
 def expert_quality(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print) -> dict[str, Any]:

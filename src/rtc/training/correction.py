@@ -30,13 +30,20 @@ a flow policy:
 - AdamW with cosine decay, a budget in steps, a validation loss on held-out whole episodes after
   every epoch, and the head kept at its best validation loss (a small network on ~10^5 examples
   can overfit; the zero-initialised head is the first candidate, so training never returns a
-  head worse on held-out data than no correction at all).
+  head worse on held-out data than no correction at all);
+- or (``selection="closed_loop"``) the head kept by what it does in closed loop: the zero head and
+  ``selection_candidates`` evenly spaced epochs are each rolled out (``score``: the caller's
+  closed-loop success per delay, on episodes the sweep does not use) and ``pick_closed_loop``
+  keeps the best mean success over the delays among the candidates not behind the zero head (no
+  correction: the base method) at any delay by more than ``selection_margin``. A one-step error
+  says nothing of what a correction does to the states it leads to.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Literal
 
 import flax.nnx as nnx
 import jax
@@ -48,6 +55,17 @@ from rtc.correction import CorrectionConfig, CorrectionHead
 from rtc.progress import progress_bar
 from rtc.training.data import Dataset
 from rtc.training.loop import obs_statistics, split_episodes
+
+Selection = Literal["validation", "closed_loop"]
+# a head -> its closed-loop success per delay (d -> solve rate), on episodes the sweep does not use
+Score = Callable[[CorrectionHead], dict[int, float]]
+# added later: at these values not part of a head's cache key (``correction_record``)
+LATER_SWITCHES = {
+    "selection": "validation",
+    "selection_candidates": 4,
+    "selection_rollouts": 128,
+    "selection_margin": 0.05,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,14 +80,47 @@ class CorrectionTrainConfig:
     validation_fraction: float = 0.1
     seed: int = 0
     base_samples: int = 8  # policy samples per transition, the nearest to the expert's chunk kept (module doc)
+    selection: Selection = "validation"  # which epoch's head is kept (module doc)
+    selection_candidates: int = 4  # closed loop: epochs rolled out, besides the zero head
+    selection_rollouts: int = 128  # closed loop: episodes per delay and candidate
+    selection_margin: float = 0.05  # closed loop: how far a candidate may fall behind no correction at one delay
 
     def __post_init__(self) -> None:
+        if self.selection not in ("validation", "closed_loop"):
+            raise ValueError(f"selection must be 'validation' or 'closed_loop', got {self.selection!r}")
+        if self.selection_candidates < 1 or self.selection_rollouts < 1 or self.selection_margin < 0:
+            raise ValueError(
+                "selection_candidates and selection_rollouts must be >= 1 and selection_margin >= 0, got "
+                f"{self.selection_candidates}, {self.selection_rollouts} and {self.selection_margin}"
+            )
         if self.steps < 1 or self.batch_size < 1 or self.base_samples < 1:
             raise ValueError(
                 f"steps, batch_size and base_samples must be >= 1, got {self.steps}, {self.batch_size} and {self.base_samples}"
             )
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
+
+
+def correction_record(cfg: CorrectionTrainConfig) -> dict[str, Any]:
+    """``dataclasses.asdict(cfg)`` without the ``LATER_SWITCHES`` at their old value: what a head's
+    cache is keyed by, so heads trained before the switches existed are found again."""
+    record = dataclasses.asdict(cfg)
+    for name, old in LATER_SWITCHES.items():
+        if record[name] == old:
+            del record[name]
+    return record
+
+
+def pick_closed_loop(scores: list[dict[int, float]], margin: float) -> int:
+    """The index of the candidate to keep: ``scores[0]`` is the zero head's (no correction), each
+    ``d -> closed-loop success``. The best mean success over the delays among the candidates
+    whose success is at least the zero head's minus ``margin`` at every delay; the earlier one on
+    a tie (the zero head first)."""
+    base = scores[0]
+    if any(set(s) != set(base) for s in scores):
+        raise ValueError(f"every candidate must be scored at the same delays, got {[sorted(s) for s in scores]}")
+    allowed = [i for i, s in enumerate(scores) if all(s[d] >= base[d] - margin for d in base)]
+    return max(allowed, key=lambda i: (float(np.mean(list(scores[i].values()))), -i))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,8 +206,9 @@ _eval = nnx.jit(_loss)
 class CorrectionResult:
     head: CorrectionHead  # at its best validation loss
     val_losses: list[float]  # held-out loss before training (the base alone) and after every epoch
-    best_epoch: int  # 0: no epoch beat the uncorrected base on held-out data
+    best_epoch: int  # the kept head's epoch; 0: the zero head (no correction) was kept
     base_val_loss: float  # the uncorrected base's held-out loss (the head's starting point)
+    scores: dict[int, dict[int, float]] = dataclasses.field(default_factory=dict)  # closed loop: epoch -> d -> success
 
 
 def train_correction(
@@ -167,10 +219,12 @@ def train_correction(
     cfg: CorrectionTrainConfig,
     obs_stats: tuple[np.ndarray, np.ndarray] | None = None,
     progress: bool = True,
+    score: Score | None = None,
 ) -> CorrectionResult:
     """Fit a head to ``data`` given the base policy's chunks ``base [N, H, A]`` (one per
     transition, ``base_chunks``), for delays ``0..max_delay`` (the sweep's); ``obs_stats``: the base policy's observation statistics (the
-    training rows' own when ``None``). Deterministic under ``cfg.seed``."""
+    training rows' own when ``None``); ``score``: what ``selection="closed_loop"`` ranks the
+    candidate heads by (module doc). Deterministic under ``cfg.seed``."""
     if max_delay < 0:
         raise ValueError(f"max_delay must be >= 0, got {max_delay}")
     if base.shape[:2] != (len(data.obs), horizon):
@@ -191,6 +245,11 @@ def train_correction(
     epochs = -(-cfg.steps // steps_per_epoch)
     val_losses = [float(_eval(head, *val))]
     best, best_epoch = jax.tree.map(jnp.copy, nnx.state(head)), 0
+    closed_loop = cfg.selection == "closed_loop"
+    if closed_loop and score is None:
+        raise ValueError("selection='closed_loop' needs score (a head -> its closed-loop success per delay)")
+    candidates = {0: best} if closed_loop else {}
+    keep_at = set(np.linspace(1, epochs, min(cfg.selection_candidates, epochs)).round().astype(int).tolist())
     rng, step = np.random.default_rng(cfg.seed), 0
     bar = progress_bar(cfg.steps, "correction head", progress)
     for epoch in range(1, epochs + 1):
@@ -200,9 +259,19 @@ def train_correction(
             step += 1
             bar.update(1)
         val_losses.append(float(_eval(head, *val)))
-        if val_losses[-1] < min(val_losses[:-1]):
+        if closed_loop and epoch in keep_at:
+            candidates[epoch] = jax.tree.map(jnp.copy, nnx.state(head))
+        if not closed_loop and val_losses[-1] < min(val_losses[:-1]):
             best, best_epoch = jax.tree.map(jnp.copy, nnx.state(head)), epoch
         bar.set_postfix(epoch=epoch, val=f"{val_losses[-1]:.4f}")
     bar.close()
+    scores: dict[int, dict[int, float]] = {}
+    if closed_loop:
+        for epoch, state in candidates.items():
+            nnx.update(head, state)
+            scores[epoch] = score(head)
+        epochs_scored = list(scores)
+        best_epoch = epochs_scored[pick_closed_loop([scores[e] for e in epochs_scored], cfg.selection_margin)]
+        best = candidates[best_epoch]
     nnx.update(head, best)
-    return CorrectionResult(head, val_losses, best_epoch, val_losses[0])
+    return CorrectionResult(head, val_losses, best_epoch, val_losses[0], scores)
