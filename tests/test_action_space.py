@@ -85,6 +85,32 @@ def test_a_batch_is_converted_row_by_row_with_each_requests_own_state(inner_cls)
     assert batched.infer_batch(obs, None, [0, 0], [4, 4]).shape == (2, 4, 3)
 
 
+def test_a2c2s_head_corrects_robot_units_on_the_robots_side():
+    """The head runs in get_action on what the policy answered, after the wrapper's conversion:
+    its base action and so its residual are in robot units (the A2C2 guide says so)."""
+    import time
+
+    from rtc.runtime import RealTimeController
+
+    seen = []
+
+    def corrector(obs, base, index, delay):
+        seen.append((base.copy(), index))
+        return base
+
+    inner = CountingPolicy(horizon=4, action_dim=3)
+    policy = ActionSpacePolicy(inner, SPACE, state_of=lambda obs: obs[:3])
+    obs = np.array([0.3, 0.0, -0.2, 7.0])
+    with RealTimeController(policy, method="a2c2", dt=0.002, min_execution_horizon=2, corrector=corrector) as ctrl:
+        for _ in range(3):
+            ctrl.get_action(obs)
+            time.sleep(0.003)
+    first = ctrl.steps[0]
+    robot_chunk = SPACE.to_robot(inner.chunk(first.chunk_id), obs[:3])
+    np.testing.assert_allclose(seen[0][0], robot_chunk[first.index], rtol=1e-6)
+    assert not np.allclose(seen[0][0], inner.chunk(first.chunk_id)[first.index])  # not the model's units
+
+
 def test_bad_action_spaces_are_refused_by_name():
     with pytest.raises(ValueError, match="scale finite and > 0"):
         ActionSpace((0.0,), (0.0,))
