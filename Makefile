@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install -q --no-deps openpi-client==0.1.2
 	touch $(STAMP)
 
-run: $(STAMP)  ## the main job on its built-in default: the benchmark's CPU preset
+run: $(STAMP)  ## the main job on its built-in default: the benchmark's headline preset (rtc bench --preset cpu: everything)
 	$(VENV)/bin/rtc bench
 
 PYTEST := $(PY) -m pytest -q --durations=15 -n auto --maxprocesses 4 --dist loadfile --no-loadscope-reorder

@@ -53,7 +53,7 @@ _EXPERT_SHARD_HELP = {
 
 @dataclasses.dataclass(frozen=True)
 class BenchCommand:
-    preset: str = "cpu"
+    preset: str = "headline"  # rtc.bench.presets.DEFAULT_PRESET (a test checks they agree)
     tasks: tuple[str, ...] | None = None
     task: tuple[str, ...] = ()
     executor: Literal["local", "ray"] = "local"
@@ -380,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Every subcommand's options come from config dataclasses (``rtc.flags``): the subcommand's
     own config (a flag replaces that field of the chosen preset) and the small option dataclasses
     above (where to write, progress bars, devices, which preset)."""
-    from rtc.bench.presets import PRESETS
+    from rtc.bench.presets import DEFAULT_PRESET, PRESETS
     from rtc.demo import DemoConfig
     from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
     from rtc.kinetix.pipeline import KinetixPreset
@@ -406,7 +406,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_flags(bench, BenchCommand, help_of=_HELP)
     add_config_flags(bench, ShardOptions, help_of=_HELP)
     add_config_flags(
-        bench, type(PRESETS["cpu"]), shown=PRESETS["cpu"], shown_as="cpu preset", skip=("name", "tasks", "command")
+        bench,
+        type(PRESETS[DEFAULT_PRESET]),
+        shown=PRESETS[DEFAULT_PRESET],
+        shown_as=f"{DEFAULT_PRESET} preset",
+        skip=("name", "tasks", "command"),
     )
     add_config_flags(bench, RunOptions, help_of=_HELP)
     bench.set_defaults(func=_bench)

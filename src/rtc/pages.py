@@ -1015,7 +1015,7 @@ def cli_page() -> str:
         "# Command-line reference",
         f"{GENERATED}\n<!-- {CLI_PYTHON}{python_version()} (argparse's layout differs between versions) -->",
         "One entry point, `rtc`; every field of a subcommand's config dataclass is a flag (`rtc.flags`), "
-        "and a flag replaces that field of the chosen preset (the help shows the `cpu` preset's values).",
+        "and a flag replaces that field of the chosen preset (the help shows the default preset's values).",
     ]
     for name, parser in commands(build_parser(), "rtc")[1:]:
         parser.formatter_class = fixed

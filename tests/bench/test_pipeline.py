@@ -34,6 +34,11 @@ def test_bench_smoke_end_to_end_and_resume(tmp_path, capsys):
     assert "| obstacle | headline |" in summary and "| swingup | control |" in summary
     assert "(a) RTC >= naive at every d" in summary and "(control) RTC = naive" in summary
     assert "| method |" in out
+    assert (
+        "## Where this run's time went" in summary and "| obstacle | policy (data, training, budget check) |" in summary
+    )
+    stages = json.loads((tmp_path / "timings-smoke.json").read_text())["stages"]
+    assert {s["task"] for s in stages} == {"obstacle", "swingup"} and all(s["seconds"] >= 0 for s in stages)
 
     cli.main(["bench", "--preset", "smoke", "--out", str(tmp_path), "--no-progress"])
     again = capsys.readouterr().out
@@ -77,6 +82,22 @@ def test_presets_grids_are_valid():
         h, cells = cfg.horizon, {(c.method, c.d, c.s) for c in cfg.cells("catch")}
         assert cfg.model.horizon == h and max(cfg.delays) == h // 2
         assert {(m, d, s) for m in LONG_CHUNK_METHODS for d in cfg.delays for s in (max(1, d), h - d)} == cells
+
+
+def test_the_default_job_is_the_headline_a_subset_of_the_cpu_presets_cells_on_its_policies():
+    """`rtc bench` (make run) runs the headline preset: the paper's methods and baselines at
+    d = 0..4 on the headline tasks, every cell one of the cpu preset's (the committed pages), on
+    the same policies (the same data, model and recipe), so its rows are the cpu preset's rows."""
+    from rtc.bench.presets import DEFAULT_PRESET, HEADLINE
+
+    assert DEFAULT_PRESET == HEADLINE.name == cli.BenchCommand().preset
+    assert HEADLINE.tasks == CPU.tasks and not HEADLINE.control_tasks
+    for task in HEADLINE.tasks:
+        cells = set(HEADLINE.cells(task))
+        assert cells <= set(CPU.cells(task)) and len(cells) < len(CPU.cells(task)) / 2
+        assert {(c.method, c.d) for c in cells} == {(m, d) for m in CPU.methods for d in CPU.delays}
+    keep = ("model", "train", "budget", "transitions", "rollouts", "seed", "horizon", "num_flow_steps", "bid_samples")
+    assert all(getattr(HEADLINE, f) == getattr(CPU, f) for f in keep)
 
 
 def test_the_sweeps_horizon_and_the_policys_are_one():

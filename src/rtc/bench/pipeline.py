@@ -24,6 +24,7 @@ import numpy as np
 
 from rtc.bench.budget import HELD_OUT_KEY, choose_steps
 from rtc.bench.presets import BenchConfig
+from rtc.bench.stages import StageTimes
 from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, done_keys, read_rows, run_cells
 from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
@@ -333,19 +334,30 @@ class TaskPolicies:
 
 
 def policies_for(
-    cfg: BenchConfig, task: Task, out_dir: Path, methods: set[str], progress: bool, log: Any = print
+    cfg: BenchConfig,
+    task: Task,
+    out_dir: Path,
+    methods: set[str],
+    progress: bool,
+    log: Any = print,
+    times: StageTimes | None = None,
 ) -> TaskPolicies:
     """Every model ``methods`` need on ``task``, trained now or loaded from the cache (and the
-    expert measured for the quality table, as a whole run does)."""
-    task_cfg = budgeted(cfg, task, out_dir, progress, log)  # the task's training steps (cfg.budget)
-    strong, weak = policy_for(task_cfg, task, out_dir, progress, log)
+    expert measured for the quality table, as a whole run does); ``times`` records each stage."""
+    times = times if times is not None else StageTimes()
+    with times.stage(task.name, "policy (data, training, budget check)"):
+        task_cfg = budgeted(cfg, task, out_dir, progress, log)  # the task's training steps (cfg.budget)
+        strong, weak = policy_for(task_cfg, task, out_dir, progress, log)
     if cfg.measure_experts:
-        expert_quality(task_cfg, task, out_dir, log)
+        with times.stage(task.name, "expert closed and open loop"):
+            expert_quality(task_cfg, task, out_dir, log)
     models = TaskPolicies(task_cfg, strong, weak)
     if any(get_method(m).corrected for m in methods):
-        models.correction = correction_for(task_cfg, task, out_dir, strong, progress, log)
+        with times.stage(task.name, "A2C2 head"):
+            models.correction = correction_for(task_cfg, task, out_dir, strong, progress, log)
     for model in sorted({get_method(m).model for m in methods} - {"base"}):
-        models.twins[model] = policy_for(task_cfg, task, out_dir, progress, log, task_cfg.train_for(model))[0]  # type: ignore[arg-type]
+        with times.stage(task.name, f"{model} policy"):
+            models.twins[model] = policy_for(task_cfg, task, out_dir, progress, log, task_cfg.train_for(model))[0]  # type: ignore[arg-type]
     return models
 
 
@@ -408,10 +420,11 @@ def run_bench(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
     mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
+    times = StageTimes()
     for task in tasks if tasks is not None else _suite(cfg):
         name = task.name
         cells = select(cfg.cells(name), shard, Cell.key)
-        models = policies_for(cfg, task, out_dir, {c.method for c in cells}, progress, log)
+        models = policies_for(cfg, task, out_dir, {c.method for c in cells}, progress, log, times)
         if shard is not None:
             in_whole = done_keys(whole_csv)
             cells = [c for c in cells if c.key() not in in_whole]
@@ -426,27 +439,29 @@ def run_bench(
         bar = progress_bar(len(cells), f"sweep {name}", progress)
         t0 = time.perf_counter()
         rows = []
-        for group, group_params in groups:
-            rows += run_cells(
-                task,
-                apply,
-                group_params,
-                weak_params,
-                group,
-                csv_path,
-                cfg.horizon,
-                cfg.rollouts,
-                cfg.bid_samples,
-                on_row=lambda _row, bar=bar: bar.update(1),
-                mesh=mesh,
-                correction=correction,
-            )
+        with times.stage(name, f"sweep ({len(cells)} cells of {cfg.rollouts} rollouts)"):
+            for group, group_params in groups:
+                rows += run_cells(
+                    task,
+                    apply,
+                    group_params,
+                    weak_params,
+                    group,
+                    csv_path,
+                    cfg.horizon,
+                    cfg.rollouts,
+                    cfg.bid_samples,
+                    on_row=lambda _row, bar=bar: bar.update(1),
+                    mesh=mesh,
+                    correction=correction,
+                )
         bar.close()
         log(
             f"[{name}] swept {len(rows)} new cells ({len(cells) - len(rows)} already in the CSV) in {time.perf_counter() - t0:.1f}s"
         )
     if shard is None:
-        report.write_all(csv_path, out_dir, cfg, log)
+        times.write(out_dir / f"timings-{cfg.name}.json")
+        report.write_all(csv_path, out_dir, cfg, log, times)
     else:
         log(
             f"wrote {csv_path}: shard {shard.index} of {shard.count}; once every shard has run, `--merge` combines them"

@@ -1,4 +1,6 @@
-"""Named benchmark configurations: ``cpu`` (the default, minutes on 2 cores) and ``paper``."""
+"""Named benchmark configurations: ``headline`` (the default: the headline answer in minutes on 2
+cores), ``cpu`` (every figure of the paper at CPU sizes: the committed results pages), ``paper``,
+``smoke`` and the long-chunk presets."""
 
 from __future__ import annotations
 
@@ -111,6 +113,22 @@ CPU = BenchConfig(
     bid_samples=4,
 )
 
+# The main job (`rtc bench`, `make run`): the headline answer in minutes. The two headline tasks,
+# the paper's methods and baselines at d = 0..4 and s = max(1, d), its claims with paired
+# intervals and the solve-vs-delay figure, on the cpu preset's policies (the same data and
+# recipe: the same checkpoints, and its cells are the cpu preset's cells, row for row); the cpu
+# preset adds the beta sweep, the mask schedules, the execution-horizon curve and the control task.
+HEADLINE = dataclasses.replace(
+    CPU,
+    name="headline",
+    control_tasks=(),
+    horizon_sweep_methods=(),
+    betas=(GUIDANCE_LIMIT,),
+    schedule_methods=(),
+    command="rtc bench",
+)
+DEFAULT_PRESET = HEADLINE.name
+
 PAPER = BenchConfig(
     name="paper",
     train=TrainConfig(steps=64_000, batch_size=512, learning_rate=1e-3),
@@ -180,4 +198,4 @@ def long_chunks(horizon: int, delays: tuple[int, ...]) -> BenchConfig:
 LONG16 = long_chunks(16, (0, 2, 4, 6, 8))
 LONG30 = long_chunks(30, (0, 3, 6, 9, 12, 15))
 
-PRESETS = {p.name: p for p in (CPU, PAPER, SMOKE, LONG16, LONG30)}
+PRESETS = {p.name: p for p in (HEADLINE, CPU, PAPER, SMOKE, LONG16, LONG30)}

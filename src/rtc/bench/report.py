@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from rtc.bench import claims
+from rtc.bench.stages import StageTimes
 from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
 from rtc.methods import GUIDANCE_LIMIT
@@ -437,7 +438,8 @@ CLAIMS_TEXT = (
 )
 
 
-def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path:
+def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print, times: StageTimes | None = None) -> Path:
+    """The summary, figures and claims of a run's CSV; ``times``: this run's stages, tabled at the end."""
     rows = load(csv_path)
     headline = tuple(getattr(cfg, "tasks", ()))
     control = tuple(getattr(cfg, "control_tasks", ()))
@@ -450,6 +452,7 @@ def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path
     claim_text = claims_section(rows, headline or tuple(sorted({r["task"] for r in rows})), control)
     command = getattr(cfg, "command", "") or f"rtc bench --preset {cfg.name}"
     control_note = f" Control tasks (not pooled): {', '.join(control)}." if control else ""
+    stages = times.table() if times is not None and times.rows else ""
     md = out_dir / f"summary-{cfg.name}.md"
     md.write_text(
         f"# rtc bench: preset `{cfg.name}`\n\n"
@@ -461,10 +464,15 @@ def write_all(csv_path: Path, out_dir: Path, cfg: Any, log: Any = print) -> Path
         "## Solve rate, pooled over the headline tasks (s = max(d, 1); 95% Wilson interval)\n\n"
         f"{table}\n\nThroughput: successes per 1000 control periods, pauses included.\n\n"
         f"## Per task\n\n{tasks}\n\n"
-        "## Figures\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
+        "## Figures\n\n"
+        + "\n".join(f"![{p.stem}]({p.name})" for p in pngs)
+        + "\n"
+        + (f"\n## Where this run's time went\n\n{stages}\n" if stages else "")
     )
     log("\n" + quality)
     log("\n" + table)
     log("\n" + claim_text)
+    if stages:
+        log("\n" + stages)
     log(f"\nwrote {csv_path}, {md} and {len(pngs)} figures in {out_dir}")
     return md
