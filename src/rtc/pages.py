@@ -543,8 +543,9 @@ def _method_cost_section(folder: Path) -> list[str]:
         f"{payload['settings']['bid_samples']} candidates included); per control step of the batch's robots: the "
         "chunk over the steps it serves, plus A2C2's head on every robot (head us: one robot's, the runtime's NumPy "
         "forward in `get_action`); ratios against naive's chunk timed in the same pair. Buys: the "
-        "method minus naive, pooled over the headline tasks on the rows above (paired, 95% interval; - where "
-        "those rows do not have it). " + _measured(payload),
+        "method minus naive, pooled over the headline tasks on the follow-up methods' fast-suite rows "
+        f"(`docs/results/{folder.name}/`; paired, 95% interval; - where those rows do not have it). "
+        + _measured(payload),
         _table([*head, "x naive", "flops x naive", "head us", "buys (minus naive)"], table),
     ]
 
@@ -593,9 +594,10 @@ def _table(head: list[str], rows: list[list[Any]]) -> str:
 
 
 def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS) -> str:
-    """What guidance costs: per-chunk latency of every sampler (``sampler_latency.json``) and the
+    """What guidance costs: per-chunk latency of every sampler (``sampler_latency.json``), the
     cost-quality frontier (``guidance_frontier.json``'s latency ratios against each method's paired
-    gain over naive in the committed fast-suite rows)."""
+    gain over naive in the committed fast-suite rows) and every method's cost per chunk and per
+    control step (``method-cost.json``, the same section as on the follow-ups page)."""
     latency = _timing("sampler_latency", timing_dir)
     frontier = _timing("guidance_frontier", timing_dir)
     rows, experts = _level_rows(bench_dir, BENCH_PRESET)
@@ -636,6 +638,7 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
                     ["method", *(f"{shape}, b={b}" for shape, b in columns), *(f"d={d}: - naive" for d in delays)],
                     table,
                 ),
+                *_method_cost_section(FOLLOW_UPS),
             ]
         )
         + "\n"
