@@ -4,8 +4,10 @@ Run: ``.venv/bin/python benchmarks/action_space_anchoring.py [--json docs/result
 
 The policy of the cpu preset's size is trained on obstacle's expert data in a relative,
 normalised action space (each force relative to the velocity the chunk was planned from, then
-mean/std normalised over the data: ``rtc.action_space``), so every chunk is read back to robot
-units at its own observation's velocity. The engine then runs RTC three ways (``anchor``): the
+mean/std normalised over the data: ``rtc.action_space``, the space ``rtc bench --action-space
+relative`` fits), so every chunk is read back to robot units at its own observation's velocity.
+``rtc bench --action-space relative --anchor old`` (or ``none``) runs one anchoring through the
+whole pipeline; this script runs the three side by side on one policy. The engine then runs RTC three ways (``anchor``): the
 previous chunk's rest converted to the model's space at the new observation's state (the
 contract), at the state its own chunk was planned from, and not converted at all; naive (no
 prefix) is the reference. Paired over the same rollouts; 95% intervals.
@@ -28,11 +30,7 @@ from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn
 from rtc.tasks import get_task
 from rtc.timing import add_json_argument, write_json
-from rtc.training import Dataset, collect, train
-
-
-def velocity(obs: jax.Array) -> jax.Array:
-    return obs[..., 2:4]
+from rtc.training import collect, train
 
 
 def main() -> None:
@@ -45,21 +43,15 @@ def main() -> None:
     task, h = get_task("obstacle"), CPU.horizon
     t0 = time.perf_counter()
     data = collect(task, jax.random.key(CPU.seed), h, CPU.transitions)
-    relative = data.chunks - velocity(data.obs)[:, None, :]
-    space = ActionSpace.mean_std(relative.mean(axis=(0, 1)), relative.std(axis=(0, 1)), state_index=(0, 1))
-    model_data = Dataset(
-        data.obs,
-        space.to_model(data.chunks, velocity(data.obs)).astype(np.float32),
-        data.expert_success,
-        data.episode,
-        data.episodes,
-    )
+    # what `rtc bench --action-space relative` fits: each force relative to the velocity along it
+    space = ActionSpace.fit(data.chunks, data.obs, task.action_state)
+    model_data = dataclasses.replace(data, chunks=space.to_model(data.chunks, data.obs).astype(np.float32))
     cfg = dataclasses.replace(CPU.train, steps=args.steps)
     policy = train(model_data, task.obs_dim, task.action_dim, CPU.model, cfg, progress=False).model
     print(f"trained in the relative, normalised space in {time.perf_counter() - t0:.0f}s")
     apply, params = as_velocity_fn(policy)
     key = jax.random.key(CPU.seed + 11)
-    common = {"action_space": space, "state_of": velocity}
+    common = {"action_space": space, "state_of": lambda obs: obs}
 
     def rollouts(method: str, anchor: str, d: int):
         fn = make_rollout_fn(task, apply, method, h, task.action_dim, args.rollouts, anchor=anchor, **common)

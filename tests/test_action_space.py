@@ -111,6 +111,22 @@ def test_a2c2s_head_corrects_robot_units_on_the_robots_side():
     assert not np.allclose(seen[0][0], inner.chunk(first.chunk_id)[first.index])  # not the model's units
 
 
+def test_a_space_fitted_on_demonstrations_normalises_them_relative_to_their_own_states():
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(200, 3))
+    chunks = states[:, None, [2, 0]] * [1.0, 0.0] + rng.normal(2.0, 3.0, (200, 4, 2))  # dim 0 follows state 2
+    space = ActionSpace.fit(chunks, states, (2, None))
+    model = space.to_model(chunks, states)
+    np.testing.assert_allclose(model.mean(axis=(0, 1)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(model.std(axis=(0, 1)), 1.0, atol=1e-5)
+    rel = chunks[..., 0] - states[:, None, 2]
+    np.testing.assert_allclose([space.shift[0], space.scale[0]], [rel.mean(), rel.std() + EPS])
+    absolute = ActionSpace.fit(chunks)
+    np.testing.assert_allclose(absolute.shift, chunks.mean(axis=(0, 1)))
+    with pytest.raises(ValueError, match="fitted from the states"):
+        ActionSpace.fit(chunks, None, (2, None))
+
+
 def test_bad_action_spaces_are_refused_by_name():
     with pytest.raises(ValueError, match="scale finite and > 0"):
         ActionSpace((0.0,), (0.0,))

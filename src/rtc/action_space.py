@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -68,6 +68,22 @@ class ActionSpace:
         half = [(float(hi) - float(lo) + EPS) / 2 for lo, hi in zip(q01, q99, strict=True)]
         return cls(tuple(float(lo) + h for lo, h in zip(q01, half, strict=True)), tuple(half), tuple(state_index))
 
+    @classmethod
+    def fit(cls, chunks: Any, states: Any = None, state_index: Sequence[int | None] = ()) -> ActionSpace:
+        """``mean_std`` of demonstrations: ``chunks [N, H, A]`` in robot units (made relative first,
+        to ``states [N, S]``, the state each chunk was planned from, where ``state_index`` says
+        so), statistics over every action of every chunk, as a dataset's are."""
+        chunks = np.asarray(chunks)  # statistics in the data's own precision, as a dataset's are computed
+        a = chunks.shape[-1]
+        index = tuple(state_index)
+        if any(i is not None for i in index) and states is None:
+            raise ValueError("a relative action space is fitted from the states its chunks were planned from")
+        offsets = [np.zeros(chunks.shape[0], chunks.dtype) if i is None else np.asarray(states)[:, i] for i in index]
+        rel = chunks - np.stack(offsets, axis=-1)[:, None, :] if index else chunks
+        if rel.shape[-1] != a:
+            raise ValueError(f"state_index must have action_dim = {a} entries, got {len(index)}")
+        return cls.mean_std(rel.mean(axis=(0, 1)), rel.std(axis=(0, 1)), index)
+
     def check_use(self, action_dim: int, state_of: Any) -> None:
         """What every user of the space needs: its dimensions are the policy's, and a relative
         space has ``state_of`` (an observation -> the state its dimensions are relative to)."""
@@ -106,6 +122,10 @@ class ActionSpace:
 
 
 StateOf = Callable[[Any], Any]  # an observation -> the robot state the relative dimensions refer to
+# which state the previous chunk's rest enters the model's space relative to: the new
+# observation's (the contract, ``ActionSpacePolicy``), the one its own chunk was planned from, or
+# none (not converted): the last two are the mistakes the contract prevents, kept to measure them
+Anchor = Literal["new", "old", "none"]
 
 
 class ActionSpacePolicy:

@@ -209,3 +209,58 @@ def test_a_head_selected_in_closed_loop_is_the_one_its_rule_picks_from_held_out_
     epochs = list(scores)
     assert meta["best_epoch"] == epochs[pick_closed_loop([scores[e] for e in epochs], correction.selection_margin)]
     assert any("head at epoch 0: a2c2 closed loop d=0" in line for line in said)
+
+
+def test_a_policy_in_a_relative_action_space_trains_on_its_chunks_in_that_space(tmp_path, monkeypatch):
+    """--action-space relative: the policy learns each demonstration chunk relative to its own
+    observation's action_state entries, normalised; its checkpoint is keyed apart from the robot
+    units' one; methods that only run in robot units are refused by name."""
+    import numpy as np
+
+    from rtc.action_space import ActionSpace
+    from rtc.bench import pipeline
+    from rtc.tasks import get_task
+
+    task = get_task("obstacle")
+    cfg = dataclasses.replace(SMOKE, transitions=400, methods=("naive", "rtc"), action_space="relative")
+    seen = []
+
+    def fake_train(data, *args, **kwargs):
+        seen.append(data)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(pipeline, "train", fake_train)
+    with pytest.raises(RuntimeError, match="stop here"):
+        pipeline.policy_for(cfg, task, tmp_path, False, lambda *_: None)
+    data = pipeline.demonstrations(cfg, task, tmp_path, lambda *_: None)
+    space, state_of = pipeline.action_space_for(cfg, task, tmp_path, lambda *_: None)
+    assert space == ActionSpace.fit(data.chunks, data.obs, task.action_state) and space.state_index == (2, 3)
+    np.testing.assert_allclose(seen[0].chunks, space.to_model(data.chunks, state_of(data.obs)), rtol=1e-5, atol=1e-6)
+    robot = dataclasses.replace(cfg, action_space="robot")
+    assert pipeline._fingerprint(cfg, task, cfg.train) != pipeline._fingerprint(robot, task, robot.train)
+    before = dataclasses.replace(SMOKE, transitions=400)  # a config from before the action_space field
+    assert pipeline._fingerprint(robot, task, robot.train) == pipeline._fingerprint(before, task, before.train)
+    with pytest.raises(ValueError, match=r"methods \['a2c2', 'vlash'\] run only in the robot's action space"):
+        dataclasses.replace(cfg, methods=("naive", "a2c2", "vlash"))
+    with pytest.raises(ValueError, match="task 'swingup' has no action_state"):
+        pipeline.action_space_for(cfg, get_task("swingup"), tmp_path)
+
+
+@pytest.mark.slow
+def test_rtc_bench_runs_a_relative_action_space_with_each_anchoring(tmp_path):
+    """The whole pipeline in a relative space: the same policy, the sweep converting the prefix at
+    the new state, the old one, or not at all (--anchor); naive has no prefix, so it is the same
+    under every anchoring and RTC is not."""
+    base = ["bench", "--preset", "smoke", "--tasks", "obstacle", "--methods", "naive,rtc", "--betas", "5"]
+    base += ["--horizon-sweep-methods", "", "--schedule-methods", "", "--action-space", "relative", "--no-progress"]
+    rows = {}
+    for anchor in ("new", "none"):
+        out = tmp_path / anchor
+        cli.main([*base, "--anchor", anchor, "--out", str(out)])
+        rows[anchor] = {(r["method"], r["d"]): r for r in csv.DictReader((out / "results-smoke.csv").open())}
+    assert len({p.name for p in (tmp_path / "new" / "checkpoints").iterdir()}) == 1
+    assert {p.name for p in (tmp_path / "new" / "checkpoints").iterdir()} == {
+        p.name for p in (tmp_path / "none" / "checkpoints").iterdir()
+    }
+    assert rows["new"][("naive", "2")]["outcomes"] == rows["none"][("naive", "2")]["outcomes"]
+    assert rows["new"][("rtc", "2")]["jump_mean"] != rows["none"][("rtc", "2")]["jump_mean"]

@@ -25,13 +25,13 @@ Noise: inference at step t draws from ``fold_in(policy_key, t)``, the environmen
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh
 
-from rtc.action_space import ActionSpace
+from rtc.action_space import ActionSpace, Anchor
 from rtc.correction import Apply as CorrectionApply
 from rtc.correction import correct
 from rtc.jax import roll_forward, sample_chunk, sample_flow
@@ -67,8 +67,6 @@ def shift_chunk(chunk: jax.Array, by: jax.Array) -> jax.Array:
     idx = jnp.minimum(jnp.arange(h) + by, h - 1)
     return jnp.take(chunk, idx, axis=1)
 
-
-Anchor = Literal["new", "old", "none"]  # make_rollout_fn's: where the prefix enters an action space
 
 _NEVER = 1 << 30  # a start / landing time no step reaches
 

@@ -22,6 +22,7 @@ import flax.nnx as nnx
 import jax
 import numpy as np
 
+from rtc.action_space import ActionSpace, StateOf
 from rtc.bench.budget import HELD_OUT_KEY, choose_steps
 from rtc.bench.presets import BenchConfig
 from rtc.bench.stages import StageTimes
@@ -32,7 +33,7 @@ from rtc.methods import GUIDANCE_LIMIT, get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
 from rtc.progress import progress_bar
 from rtc.tasks import Task, get_task
-from rtc.tasks.base import expert_solve_rate, robot_model
+from rtc.tasks.base import action_state_of, expert_solve_rate, robot_model
 from rtc.timeline import headline_horizon
 from rtc.training import (
     Dataset,
@@ -66,7 +67,34 @@ def _hash(made_by: dict[str, Any]) -> str:
 
 
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
-    return _hash({**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": config_record(train_cfg)})
+    record = {**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": config_record(train_cfg)}
+    if cfg.action_space != "robot":  # the robot's own space keeps the keys it had before there was a choice
+        record["action_space"] = cfg.action_space
+    return _hash(record)
+
+
+def action_space_for(
+    cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print, progress: bool = True
+) -> tuple[ActionSpace, StateOf] | None:
+    """The policy's action space (``cfg.action_space``) fitted on the task's demonstrations, and
+    what its relative dimensions read from an observation (the observation itself: the space's
+    ``state_index`` are the task's ``action_state`` entries); ``None`` for the robot's own units."""
+    if cfg.action_space == "robot":
+        return None
+    index = action_state_of(task) if cfg.action_space == "relative" else ()
+    data = demonstrations(cfg, task, out_dir, log, progress)
+    return ActionSpace.fit(data.chunks, data.obs, index), _whole_observation
+
+
+def _whole_observation(obs: Any) -> Any:
+    return obs
+
+
+def engine_space_options(cfg: BenchConfig, space: tuple[ActionSpace, StateOf] | None) -> dict[str, Any]:
+    """``make_rollout_fn``'s (and ``run_cells``') action-space arguments: none in the robot's units."""
+    if space is None:
+        return {}
+    return {"action_space": space[0], "state_of": space[1], "anchor": cfg.anchor}
 
 
 def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print, progress: bool = True) -> Dataset:
@@ -133,6 +161,9 @@ def policy_for(
         log(f"[{task.name}] reusing {kind} checkpoints in {ckpt_dir}")
         return tuple(load_checkpoint(p, task.obs_dim, task.action_dim, cfg.model) for p in (strong_path, weak_path))  # type: ignore[return-value]
     data = demonstrations(cfg, task, out_dir, log, progress)
+    space = action_space_for(cfg, task, out_dir, log, progress)
+    if space is not None:  # the policy learns the chunks in its own space, each at its own observation
+        data = dataclasses.replace(data, chunks=space[0].to_model(data.chunks, data.obs).astype(np.float32))
     t0 = time.perf_counter()
     log(f"[{task.name}] training the {kind} ({train_cfg.steps} steps of {train_cfg.batch_size}):")
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -190,13 +221,16 @@ def budgeted(cfg: BenchConfig, task: Task, out_dir: Path, progress: bool, log: A
     key = jax.random.key(cfg.seed + HELD_OUT_KEY)
     expert = expert_solve_rate(task, key, cfg.budget.rollouts, 1)
     rollout = None
+    space_options = engine_space_options(cfg, action_space_for(cfg, task, out_dir, log, progress))
 
     def ratio_at(steps: int) -> float:
         nonlocal rollout
         strong = policy_for(cfg, task, out_dir, progress, log, dataclasses.replace(cfg.train, steps=steps))[0]
         apply, params = as_velocity_fn(strong, cfg.train.noise_schedule())
         if rollout is None:  # one compile for every budget: the parameters are an argument
-            rollout = make_rollout_fn(task, apply, "naive", cfg.horizon, task.action_dim, cfg.budget.rollouts)
+            rollout = make_rollout_fn(
+                task, apply, "naive", cfg.horizon, task.action_dim, cfg.budget.rollouts, **space_options
+            )
         solved = float(np.mean(rollout(params, params, key, 0, 1, 0.0, cfg.num_flow_steps).success))
         ratio = solved / expert if expert > 0 else 1.0  # an expert that never solves sets no bar
         log(
@@ -433,6 +467,7 @@ def run_bench(
         apply, params = as_velocity_fn(models.strong, cfg.train.noise_schedule())
         _, weak_params = as_velocity_fn(models.weak)
         correction = None if models.correction is None else as_correction_fn(models.correction)
+        space_options = engine_space_options(cfg, action_space_for(cfg, task, out_dir, log, progress))
         groups = [([c for c in cells if get_method(c.method).model == "base"], params)]
         for model, twin in models.twins.items():
             groups.append(([c for c in cells if get_method(c.method).model == model], as_velocity_fn(twin)[1]))
@@ -454,6 +489,7 @@ def run_bench(
                     on_row=lambda _row, bar=bar: bar.update(1),
                     mesh=mesh,
                     correction=correction,
+                    **space_options,
                 )
         bar.close()
         log(

@@ -5,7 +5,9 @@ cores), ``cpu`` (every figure of the paper at CPU sizes: the committed results p
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
+from rtc.action_space import Anchor
 from rtc.bench.budget import TrainBudget
 from rtc.bench.sweep import Cell, valid_horizons
 from rtc.methods import BETA_SWEEP, BID_SAMPLES, FLOW_STEPS, GUIDANCE_LIMIT, Model
@@ -13,6 +15,8 @@ from rtc.models import MixerConfig
 from rtc.timeline import headline_horizon
 from rtc.training import TrainConfig
 from rtc.training.correction import CorrectionTrainConfig
+
+ActionSpaceKind = Literal["robot", "normalised", "relative"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +45,12 @@ class BenchConfig:
     num_flow_steps: int = FLOW_STEPS  # n (paper: 5)
     bid_samples: int = BID_SAMPLES  # BID candidates per decision
     measure_experts: bool = True  # the experts closed and open loop for the quality table (Kinetix: minutes)
+    # the policy's action space (rtc.action_space): "robot" (the task's own units), "normalised"
+    # (mean/std of the demonstrations) or "relative" (each action relative to the task's
+    # action_state entries, then normalised); the sweep converts the previous chunk's rest at the
+    # state ``anchor`` says: "new" (the contract), "old" or "none" (the mistakes it prevents)
+    action_space: ActionSpaceKind = "robot"
+    anchor: Anchor = "new"
     seed: int = 0
     command: str = ""  # how to reproduce it, for the summary (default: rtc bench --preset NAME)
 
@@ -58,6 +68,21 @@ class BenchConfig:
             for m in (*self.methods, *self.control_methods, *self.long_horizon_methods)
             if get_method(m).needs_training_time
         ]
+        if self.action_space not in ("robot", "normalised", "relative"):
+            raise ValueError(f"action_space must be 'robot', 'normalised' or 'relative', got {self.action_space!r}")
+        if self.anchor not in ("new", "old", "none"):
+            raise ValueError(f"anchor must be 'new', 'old' or 'none', got {self.anchor!r}")
+        if self.action_space != "robot":
+            unsupported = [
+                m
+                for m in (*self.methods, *self.control_methods, *self.long_horizon_methods)
+                if get_method(m).corrected or get_method(m).forecasts
+            ]
+            if unsupported:
+                raise ValueError(
+                    f"methods {unsupported} run only in the robot's action space (A2C2's head corrects robot "
+                    f"units, VLASH's forecast has no reference state in another): action_space {self.action_space!r}"
+                )
         if trained and self.train.objective != "flow":
             raise ValueError(
                 f"methods {trained} need a training-time flow policy; objective {self.train.objective!r} has none"

@@ -121,9 +121,12 @@ def run_cells(
     on_row: Callable[[dict[str, Any]], None] | None = None,
     mesh: Mesh | None = None,
     correction: tuple[Callable[..., Any], Any] | None = None,
+    **space_options: Any,
 ) -> list[dict[str, Any]]:
     """Run every cell not already in ``csv_path``; one compilation per method; ``mesh`` splits the
-    rollouts over devices; ``correction``: A2C2's head ``(apply, params)``, for corrected methods."""
+    rollouts over devices; ``correction``: A2C2's head ``(apply, params)``, for corrected methods;
+    ``space_options``: a policy in its own action space (``make_rollout_fn``'s ``action_space``,
+    ``state_of``, ``anchor``)."""
     head_apply, head_params = correction if correction is not None else (None, None)
     done = done_keys(csv_path)  # read once, not once per cell
     todo = [c for c in cells if c.key() not in done]
@@ -144,6 +147,7 @@ def run_cells(
                 bid_samples,
                 mesh=mesh,
                 correction=head_apply,
+                **space_options,
             )
         t0 = time.perf_counter()
         stats = fns[cell.method](

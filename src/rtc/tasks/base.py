@@ -16,6 +16,10 @@ Optionally, a robot model (what VLASH needs, ``rtc.jax.vlash``): ``robot_obs``, 
 the observation that are the robot's own state, and ``robot_step(obs, action) -> obs``, pure and
 unbatched, that moves those entries one noise-free step under a commanded action and leaves the
 rest (the environment, as last observed) as it is. A task without them cannot run ``vlash``.
+
+Optionally, ``action_state``: per action dimension, the observation entry a *relative* action
+space makes it relative to (or None: absolute), for ``rtc bench --action-space relative``
+(``rtc.action_space``); a task without it runs only the robot's and the normalised spaces.
 """
 
 from __future__ import annotations
@@ -59,6 +63,23 @@ def robot_model(task: Any) -> RobotModel:
     if not dims or any(not 0 <= i < task.obs_dim for i in dims):
         raise ValueError(f"robot_obs must be indices in [0, obs_dim = {task.obs_dim}), got {dims}")
     return task
+
+
+def action_state_of(task: Any) -> tuple[int | None, ...]:
+    """``task.action_state`` (module doc), checked against the task's dimensions; a clear error
+    for a task without one."""
+    index = getattr(task, "action_state", None)
+    if index is None:
+        raise ValueError(
+            f"action_space 'relative' needs the observation entries the actions are relative to: task "
+            f"{getattr(task, 'name', task)!r} has no action_state (rtc.tasks.base)"
+        )
+    if len(index) != task.action_dim or any(i is not None and not 0 <= i < task.obs_dim for i in index):
+        raise ValueError(
+            f"action_state must give, per action dimension ({task.action_dim}), an index in [0, obs_dim = "
+            f"{task.obs_dim}) or None, got {index}"
+        )
+    return tuple(index)
 
 
 def noisy(key: jax.Array, action: jax.Array, scale: float) -> jax.Array:

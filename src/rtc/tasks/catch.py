@@ -5,7 +5,7 @@ waits in the middle, then goes for a ball it picked at random per episode: avera
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +37,7 @@ class Catch:
     commit_time: float = 0.8  # the expert waits in the middle until its ball is this close to landing
 
     robot_obs: tuple[int, ...] = (0, 1)  # the paddle's x and vx; the balls are the environment
+    action_state: ClassVar[tuple[int | None, ...]] = (1,)  # a relative action space: the force relative to vx
 
     def _obs(self, s: CatchState) -> jax.Array:
         return jnp.concatenate([s.paddle, s.balls.reshape(-1)])

@@ -6,7 +6,7 @@ chunks planned a few steps apart can disagree."""
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +40,9 @@ class Obstacle:
     speed: float = 1.0  # the expert's cruise speed
 
     robot_obs: tuple[int, ...] = (0, 1, 2, 3)  # the point mass is the robot: the whole observation
+    # a relative action space's reference: each force relative to the velocity along it (a
+    # class constant, not a field: the demonstrations' cache key stays what it was)
+    action_state: ClassVar[tuple[int | None, ...]] = (2, 3)
 
     def _obs(self, s: ObstacleState) -> jax.Array:
         return jnp.concatenate([s.pos, s.vel])
