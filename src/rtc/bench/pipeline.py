@@ -10,7 +10,6 @@ policy's training saves its state every epoch and resumes from it (``rtc.trainin
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import platform
 import shutil
@@ -46,7 +45,7 @@ from rtc.training import (
     with_params,
 )
 from rtc.training.checkpoints import load_state, write_atomically
-from rtc.training.config import config_record
+from rtc.training.config import cache_key, config_record
 from rtc.training.correction import Score, correction_record, matched_base_chunks, train_correction
 from rtc.workunits import Shard, merge_rows, select
 
@@ -62,15 +61,11 @@ def _data_record(cfg: BenchConfig, task: Task) -> dict[str, Any]:
     }
 
 
-def _hash(made_by: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(made_by, sort_keys=True).encode()).hexdigest()[:10]
-
-
 def _fingerprint(cfg: BenchConfig, task: Task, train_cfg: TrainConfig) -> str:
     record = {**_data_record(cfg, task), "model": dataclasses.asdict(cfg.model), "train": config_record(train_cfg)}
     if cfg.action_space != "robot":  # the robot's own space keeps the keys it had before there was a choice
         record["action_space"] = cfg.action_space
-    return _hash(record)
+    return cache_key(record)
 
 
 def action_space_for(
@@ -103,7 +98,7 @@ def demonstrations(cfg: BenchConfig, task: Task, out_dir: Path, log: Any = print
     128k transitions, and every policy trained on the same data (another budget, the correction
     head) reuses it. The collection's finished rounds are kept beside the cache until it is
     written, so an interrupted collection resumes where it stopped."""
-    path = out_dir / "demonstrations" / f"{task.name}-{_hash(_data_record(cfg, task))}.npz"
+    path = out_dir / "demonstrations" / f"{task.name}-{cache_key(_data_record(cfg, task))}.npz"
     if path.exists():
         data = Dataset.load(path)
         log(f"[{task.name}] reusing {len(data.obs)} expert transitions in {path}")
@@ -263,7 +258,7 @@ def correction_for(
     """A2C2's correction head for ``strong`` (``rtc.training.correction``), trained now on the
     task's expert data and the policy's own chunks, or loaded from the policy's checkpoint folder."""
     made_by = {"correction": correction_record(cfg.correction), "max_delay": max(cfg.delays), "n": cfg.num_flow_steps}
-    tag = _hash(made_by)
+    tag = cache_key(made_by)
     path = out_dir / "checkpoints" / f"{task.name}-{_fingerprint(cfg, task, cfg.train)}" / f"correction-{tag}.msgpack"
     head = CorrectionHead(task.obs_dim, task.action_dim, cfg.horizon, cfg.correction.head, rngs=nnx.Rngs(0))
     if path.exists():

@@ -17,7 +17,6 @@ A level whose experts all stay under the preset's success threshold is reported 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,7 @@ from rtc.kinetix.protocol import PAPER_ELIGIBLE_SOLVE_RATE, DataProtocol, demons
 from rtc.methods import BETA_SWEEP
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
+from rtc.training.config import cache_key
 from rtc.workunits import Shard, select
 
 
@@ -160,10 +160,6 @@ PRESETS = {
 }
 
 
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
-
-
 CHECKPOINT = "ppo-checkpoint.msgpack"  # an unfinished run's state, every 5 updates (a few minutes of a CPU core)
 FINAL = "ppo-final.msgpack"  # the same at the end of a run: its last (not best) parameters
 SNAPSHOTS = "snapshots.msgpack"  # every seed's acting parameters every 25 updates, with solve rates
@@ -183,7 +179,7 @@ def load_snapshots(path: Path, seeds: int) -> Snapshots:
 
 def cache_folder(level: str, preset: KinetixPreset, out_dir: Path) -> tuple[Path, str]:
     """Where PPO's experts for ``level`` at ``preset`` are cached, and their fingerprint."""
-    fingerprint = _hash({"level": level, "ppo": config_record(preset.ppo)})
+    fingerprint = cache_key({"level": level, "ppo": config_record(preset.ppo)})
     return out_dir / "kinetix-experts" / f"{level}-{fingerprint}", fingerprint
 
 

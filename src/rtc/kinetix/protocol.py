@@ -31,14 +31,13 @@ consistent either way: it was learned under the squash it is used with.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from typing import Any, Literal
 
 import jax
 import numpy as np
 
 from rtc.kinetix.ppo import Snapshots
+from rtc.training.config import cache_key
 
 Actions = Literal["mean", "sampled"]
 Checkpoints = Literal["best", "eligible"]
@@ -90,7 +89,7 @@ class DataProtocol:
         record = dataclasses.asdict(self)
         if not self.clip_actions:  # a later switch: protocols from before it keep their tags
             del record["clip_actions"]
-        return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:8]
+        return cache_key(record, length=8)
 
 
 def choose_checkpoints(

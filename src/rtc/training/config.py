@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from typing import Any
 
 import optax
@@ -88,3 +90,10 @@ def config_record(cfg: TrainConfig) -> dict[str, Any]:
         if record[name] == old:
             del record[name]
     return record
+
+
+def cache_key(record: Any, length: int = 10) -> str:
+    """The short fingerprint of a JSON-able record that names a cache entry (a policy's checkpoint
+    folder, a demonstration file, a head, a PPO run): sha256 of its sorted JSON, ``length`` hex
+    characters (Kinetix data protocols keep their 8, so their caches keep their names)."""
+    return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()[:length]
