@@ -40,7 +40,9 @@ class BenchConfig:
     horizon_sweep_methods: tuple[str, ...] = ("naive", "rtc", "hard")  # solve rate vs s at horizon_sweep_delay
     horizon_sweep_delay: int = 1
     long_horizon_methods: tuple[str, ...] = ()  # also at the longest execution horizon, s = H - d, for every d
-    betas: tuple[float, ...] = (GUIDANCE_LIMIT,)  # rtc's guidance clip; more than one value adds the Fig. 7 sweep
+    # beta (the paper's name; the samplers' max_guidance_weight): rtc's guidance clip, per cell;
+    # more than one value adds the Fig. 7 sweep
+    betas: tuple[float, ...] = (GUIDANCE_LIMIT,)
     schedule_methods: tuple[str, ...] = ()  # extra mask ablations swept over d (Fig. 8)
     num_flow_steps: int = FLOW_STEPS  # n (paper: 5)
     bid_samples: int = BID_SAMPLES  # BID candidates per decision

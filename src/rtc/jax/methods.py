@@ -41,7 +41,6 @@ def sample_chunk(
         return sample_bid(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, bid_mode_size, weak)
     noise = jax.random.normal(key, shape)
     if method.sampler == "guided":
-        beta = max_guidance_weight
         return sample_rtc(
             velocity_fn,
             obs,
@@ -51,7 +50,7 @@ def sample_chunk(
             s,
             num_steps,
             method.schedule,
-            beta,
+            max_guidance_weight,
             method.jacobian,
             method.guided_steps,
         )

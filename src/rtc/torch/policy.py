@@ -35,7 +35,7 @@ class TorchVelocityPolicy:
         self.spec = get_method(method, among=POLICY_METHODS)
         self.spec.weak_field(weak_velocity_fn)  # fail at construction, not at the first guided call
         self.velocity_fn, self.horizon, self.action_dim, self.method = velocity_fn, horizon, action_dim, method
-        self.num_steps, self.beta, self.bid_samples, self.mode_size = (
+        self.num_steps, self.max_guidance_weight, self.bid_samples, self.mode_size = (
             num_steps,
             max_guidance_weight,
             bid_samples,
@@ -66,7 +66,7 @@ class TorchVelocityPolicy:
             inference_delay,
             execution_horizon,
             self.num_steps,
-            max_guidance_weight=self.beta,
+            max_guidance_weight=self.max_guidance_weight,
             bid_samples=self.bid_samples,
             bid_mode_size=self.mode_size,
             weak_velocity_fn=self.weak_velocity_fn,

@@ -66,13 +66,13 @@ def guided_velocity(
     tau: float,
     target: torch.Tensor,
     weights: torch.Tensor,
-    beta: float,
+    max_guidance_weight: float,
     jacobian: Jacobian = "vjp",
 ) -> torch.Tensor:
     """Eq. (2) of the paper; the VJP ``((Y - A1_hat) * W)^T dA1_hat/dA_tau`` by reverse-mode autodiff
     (``jacobian="identity"``: no backward pass, dA1_hat/dA_tau taken as I, as ``rtc.jax``)."""
     check_jacobian(jacobian)
-    scale = float(guidance_weight(tau, beta, xp=np))
+    scale = float(guidance_weight(tau, max_guidance_weight, xp=np))
     if jacobian == "identity":
         v = _velocity(velocity_fn, obs, x, tau)
         w = weights[None, :, None]
@@ -290,7 +290,6 @@ def sample_chunk(
         weak = method.weak_field(weak_velocity_fn)
         return sample_bid(velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
     if method.sampler == "guided":
-        beta = max_guidance_weight
         return sample_rtc(
             velocity_fn,
             obs,
@@ -300,7 +299,7 @@ def sample_chunk(
             s,
             num_steps,
             method.schedule,
-            beta,
+            max_guidance_weight,
             method.jacobian,
             method.guided_steps,
         )
