@@ -32,6 +32,7 @@ is in flight), so a server only sees the forecast observation.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 from rtc.masks import Schedule
@@ -192,3 +193,45 @@ def servable(model: Model = "base", weak_policy: bool = False) -> tuple[str, ...
         for name in POLICY_METHODS
         if REGISTRY[name].model in ("base", model) and (weak_policy or not REGISTRY[name].weak_policy)
     )
+
+
+# A backend's samplers by kind (``Sampler``), each with that backend's own signature:
+# ``rtc.jax.methods.SAMPLERS`` and ``rtc.torch.sampling.SAMPLERS``.
+SamplerTable = Mapping[str, Callable[..., Any]]
+
+
+def sample_chunk_with(
+    samplers: SamplerTable,
+    method: Method,
+    velocity_fn: Any,
+    obs: Any,
+    noise: Callable[..., Any],
+    prev_chunk: Any,
+    inference_delay: Any,
+    execution_horizon: Any,
+    num_steps: Any,
+    max_guidance_weight: Any = GUIDANCE_LIMIT,
+    bid_samples: int = BID_SAMPLES,
+    bid_mode_size: int = BID_MODE_SIZE,
+    weak_velocity_fn: Any = None,
+) -> Any:
+    """The one dispatch from a method to its sampler, for either backend (``samplers``).
+    ``noise(*lead)``: a fresh ``[*lead, batch, horizon, action_dim]`` array (BID asks for
+    ``bid_samples`` leading samples). Plain flow sampling when the method ignores the previous
+    chunk or there is none (an episode's first chunk); VLASH's ``obs`` is the forecast one."""
+    if prev_chunk is None or not method.uses_prev_chunk:
+        return samplers["flow"](velocity_fn, obs, noise(), num_steps)
+    d, s = inference_delay, execution_horizon
+    kind = method.sampler
+    if kind == "bid":
+        weak = method.weak_field(weak_velocity_fn)
+        return samplers["bid"](velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
+    if kind == "guided":
+        beta, jacobian = max_guidance_weight, method.jacobian
+        args = (prev_chunk, d, s, num_steps, method.schedule, beta, jacobian, method.guided_steps)
+        return samplers["guided"](velocity_fn, obs, noise(), *args)
+    if kind == "inpaint":
+        return samplers["inpaint"](velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
+    if kind in ("training_time", "vlash"):
+        return samplers[kind](velocity_fn, obs, noise(), prev_chunk, d, num_steps)
+    raise ValueError(f"method {method.name!r}: unknown sampler {kind!r}")

@@ -11,7 +11,17 @@ from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
 from rtc.jax.training_time import sample_training_time
 from rtc.jax.vlash import sample_vlash
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method, sample_chunk_with
+
+# this backend's samplers, by kind (``rtc.methods.Sampler``)
+SAMPLERS = {
+    "flow": sample_flow,
+    "guided": sample_rtc,
+    "bid": sample_bid,
+    "inpaint": sample_inpaint,
+    "training_time": sample_training_time,
+    "vlash": sample_vlash,
+}
 
 
 def sample_chunk(
@@ -30,34 +40,23 @@ def sample_chunk(
     weak_velocity_fn: VelocityFn | None = None,
 ) -> jax.Array:
     """``[batch, horizon, action_dim]`` (``shape``) from the noise ``normal(key, shape)``
-    (BID: ``[bid_samples, *shape]``). Plain flow sampling when the method ignores the previous
-    chunk or ``prev_chunk`` is None (an episode's first chunk)."""
-    if prev_chunk is None or not method.uses_prev_chunk:
-        return sample_flow(velocity_fn, obs, jax.random.normal(key, shape), num_steps)
-    d, s = inference_delay, execution_horizon
-    if method.sampler == "bid":
-        noise = jax.random.normal(key, (bid_samples, *shape))
-        weak = method.weak_field(weak_velocity_fn)
-        return sample_bid(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, bid_mode_size, weak)
-    noise = jax.random.normal(key, shape)
-    if method.sampler == "guided":
-        return sample_rtc(
-            velocity_fn,
-            obs,
-            noise,
-            prev_chunk,
-            d,
-            s,
-            num_steps,
-            method.schedule,
-            max_guidance_weight,
-            method.jacobian,
-            method.guided_steps,
-        )
-    if method.sampler == "inpaint":
-        return sample_inpaint(velocity_fn, obs, noise, prev_chunk, d, s, num_steps, method.schedule)
-    if method.sampler == "training_time":
-        return sample_training_time(velocity_fn, obs, noise, prev_chunk, d, num_steps)
-    if method.sampler == "vlash":  # obs is the forecast one (rtc.jax.vlash.roll_forward, the caller's)
-        return sample_vlash(velocity_fn, obs, noise, prev_chunk, d, num_steps)
-    raise ValueError(f"method {method.name!r}: unknown sampler {method.sampler!r}")
+    (BID: ``[bid_samples, *shape]``); the dispatch is ``rtc.methods.sample_chunk_with``'s."""
+
+    def noise(*lead: int) -> jax.Array:
+        return jax.random.normal(key, (*lead, *shape))
+
+    return sample_chunk_with(
+        SAMPLERS,
+        method,
+        velocity_fn,
+        obs,
+        noise,
+        prev_chunk,
+        inference_delay,
+        execution_horizon,
+        num_steps,
+        max_guidance_weight,
+        bid_samples,
+        bid_mode_size,
+        weak_velocity_fn,
+    )

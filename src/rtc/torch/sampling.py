@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian, sample_chunk_with
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -280,33 +280,32 @@ def sample_chunk(
     bid_mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
 ) -> torch.Tensor:
-    """One chunk for a registered method (``rtc.methods``), as ``rtc.jax.sample_chunk``.
-    ``noise(*lead)``: a fresh ``[*lead, batch, horizon, action_dim]`` tensor (BID asks for
-    ``bid_samples`` leading samples)."""
-    if prev_chunk is None or not method.uses_prev_chunk:
-        return sample_flow(velocity_fn, obs, noise(), num_steps)
-    d, s = inference_delay, execution_horizon
-    if method.sampler == "bid":
-        weak = method.weak_field(weak_velocity_fn)
-        return sample_bid(velocity_fn, obs, noise(bid_samples), prev_chunk, d, s, num_steps, bid_mode_size, weak)
-    if method.sampler == "guided":
-        return sample_rtc(
-            velocity_fn,
-            obs,
-            noise(),
-            prev_chunk,
-            d,
-            s,
-            num_steps,
-            method.schedule,
-            max_guidance_weight,
-            method.jacobian,
-            method.guided_steps,
-        )
-    if method.sampler == "inpaint":
-        return sample_inpaint(velocity_fn, obs, noise(), prev_chunk, d, s, num_steps, method.schedule)
-    if method.sampler == "training_time":
-        return sample_training_time(velocity_fn, obs, noise(), prev_chunk, d, num_steps)
-    if method.sampler == "vlash":  # obs is the forecast one (the control loop rolled it forward)
-        return sample_vlash(velocity_fn, obs, noise(), prev_chunk, d, num_steps)
-    raise ValueError(f"method {method.name!r}: unknown sampler {method.sampler!r}")
+    """One chunk for a registered method (``rtc.methods``), as ``rtc.jax.sample_chunk``: the dispatch
+    is ``rtc.methods.sample_chunk_with``'s. ``noise(*lead)``: a fresh ``[*lead, batch, horizon,
+    action_dim]`` tensor (BID asks for ``bid_samples`` leading samples)."""
+    return sample_chunk_with(
+        SAMPLERS,
+        method,
+        velocity_fn,
+        obs,
+        noise,
+        prev_chunk,
+        inference_delay,
+        execution_horizon,
+        num_steps,
+        max_guidance_weight,
+        bid_samples,
+        bid_mode_size,
+        weak_velocity_fn,
+    )
+
+
+# this backend's samplers, by kind (``rtc.methods.Sampler``)
+SAMPLERS = {
+    "flow": sample_flow,
+    "guided": sample_rtc,
+    "bid": sample_bid,
+    "inpaint": sample_inpaint,
+    "training_time": sample_training_time,
+    "vlash": sample_vlash,
+}
