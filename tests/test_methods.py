@@ -112,3 +112,17 @@ def test_a_corrected_method_runs_its_base_methods_chunks():
             plain.execution,
         )
         assert spec.policy_method == plain.policy_method and name not in POLICY_METHODS
+
+
+def test_both_backends_read_one_table_of_samplers_by_kind():
+    from rtc.jax.methods import SAMPLERS as JAX_SAMPLERS
+    from rtc.methods import SAMPLER_FUNCTIONS, sampler_table
+    from rtc.torch.sampling import SAMPLERS as TORCH_SAMPLERS
+
+    for table, module in ((JAX_SAMPLERS, "rtc.jax"), (TORCH_SAMPLERS, "rtc.torch")):
+        assert list(table) == list(SAMPLER_FUNCTIONS)
+        assert all(f.__name__ == SAMPLER_FUNCTIONS[k] and f.__module__.startswith(module) for k, f in table.items())
+    swapped = [JAX_SAMPLERS[k] for k in SAMPLER_FUNCTIONS]
+    swapped[0], swapped[1] = swapped[1], swapped[0]
+    with pytest.raises(ValueError, match="in this order"):
+        sampler_table(*swapped)

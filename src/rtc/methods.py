@@ -196,8 +196,25 @@ def servable(model: Model = "base", weak_policy: bool = False) -> tuple[str, ...
 
 
 # A backend's samplers by kind (``Sampler``), each with that backend's own signature:
-# ``rtc.jax.methods.SAMPLERS`` and ``rtc.torch.sampling.SAMPLERS``.
+# ``rtc.jax.methods.SAMPLERS`` and ``rtc.torch.sampling.SAMPLERS`` (``sampler_table``).
 SamplerTable = Mapping[str, Callable[..., Any]]
+SAMPLER_FUNCTIONS: dict[str, str] = {
+    "flow": "sample_flow",
+    "guided": "sample_rtc",
+    "bid": "sample_bid",
+    "inpaint": "sample_inpaint",
+    "training_time": "sample_training_time",
+    "vlash": "sample_vlash",
+}
+
+
+def sampler_table(*functions: Callable[..., Any]) -> SamplerTable:
+    """A backend's ``SamplerTable`` from its samplers in ``SAMPLER_FUNCTIONS``' order, each checked
+    to be the function of that name (both backends name them alike)."""
+    names = [getattr(f, "__name__", repr(f)) for f in functions]
+    if names != list(SAMPLER_FUNCTIONS.values()):
+        raise ValueError(f"samplers must be {list(SAMPLER_FUNCTIONS.values())} in this order, got {names}")
+    return dict(zip(SAMPLER_FUNCTIONS, functions, strict=True))
 
 
 def sample_chunk_with(

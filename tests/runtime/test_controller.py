@@ -25,6 +25,16 @@ def _drive(ctrl, steps, dt):
     return np.array(durations)
 
 
+def _until_fresh_chunks(ctrl, n, seconds=10.0):
+    """Drive ``ctrl`` with good observations until ``n`` more chunks have swapped in (or the time
+    is up); the inference count before, for the caller's assertion."""
+    swapped, deadline = ctrl.inference_count, time.monotonic() + seconds
+    while ctrl.inference_count < swapped + n and time.monotonic() < deadline:
+        ctrl.get_action(np.ones(1))
+        time.sleep(0.003)
+    return swapped
+
+
 def test_get_action_never_waits_for_a_slow_policy():
     policy = CountingPolicy(horizon=16, latency_s=0.05)
     with RealTimeController(policy, method="rtc", dt=0.005, min_execution_horizon=4) as ctrl:
@@ -129,11 +139,7 @@ def test_twenty_nan_observations_are_faults_the_same_controller_recovers_from(ca
             time.sleep(0.003)
         assert ctrl.health.status == "degraded" and ctrl.health.faults >= 1
         assert "state contains NaN" in ctrl.health.last_fault
-        swapped = ctrl.inference_count
-        deadline = time.monotonic() + 10
-        while ctrl.inference_count < swapped + 3 and time.monotonic() < deadline:
-            ctrl.get_action(np.ones(1))
-            time.sleep(0.003)
+        swapped = _until_fresh_chunks(ctrl, 3)
         health = ctrl.health
     assert ctrl.inference_count >= swapped + 3, "no fresh chunks after the observations were good again"
     assert health.status == "ok" and health.consecutive_faults == 0 and health.faults >= 1
@@ -187,11 +193,7 @@ def test_a_forecast_that_fails_is_a_failed_inference_the_controller_recovers_fro
             assert np.all(np.isfinite(ctrl.get_action(frame)))
             time.sleep(0.003)
         health = ctrl.health
-        swapped = ctrl.inference_count
-        deadline = time.monotonic() + 10
-        while ctrl.inference_count < swapped + 3 and time.monotonic() < deadline:
-            ctrl.get_action(np.ones(1))
-            time.sleep(0.003)
+        swapped = _until_fresh_chunks(ctrl, 3)
         recovered = ctrl.health
     assert health.faults >= 2 and "NaN or inf" in health.last_fault
     assert all(name == "rtc-inference" for name in threads), set(threads)

@@ -11,17 +11,10 @@ from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
 from rtc.jax.training_time import sample_training_time
 from rtc.jax.vlash import sample_vlash
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method, sample_chunk_with
+from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Method, sample_chunk_with, sampler_table
 
 # this backend's samplers, by kind (``rtc.methods.Sampler``)
-SAMPLERS = {
-    "flow": sample_flow,
-    "guided": sample_rtc,
-    "bid": sample_bid,
-    "inpaint": sample_inpaint,
-    "training_time": sample_training_time,
-    "vlash": sample_vlash,
-}
+SAMPLERS = sampler_table(sample_flow, sample_rtc, sample_bid, sample_inpaint, sample_training_time, sample_vlash)
 
 
 def sample_chunk(

@@ -18,7 +18,15 @@ import numpy as np
 import torch
 
 from rtc.masks import check_schedule, guidance_weight, prefix_weights
-from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, GUIDANCE_LIMIT, Jacobian, Method, check_jacobian, sample_chunk_with
+from rtc.methods import (
+    BID_MODE_SIZE,
+    GUIDANCE_LIMIT,
+    Jacobian,
+    Method,
+    check_jacobian,
+    sample_chunk_with,
+    sampler_table,
+)
 from rtc.validation import check_chunk_args, check_chunk_ndim, check_guidance_weight, check_num_steps, check_shape
 
 VelocityFn = Callable[[Any, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -275,37 +283,15 @@ def sample_chunk(
     inference_delay: int,
     execution_horizon: int,
     num_steps: int,
-    max_guidance_weight: float = GUIDANCE_LIMIT,
-    bid_samples: int = BID_SAMPLES,
-    bid_mode_size: int = BID_MODE_SIZE,
-    weak_velocity_fn: VelocityFn | None = None,
+    **options: Any,
 ) -> torch.Tensor:
     """One chunk for a registered method (``rtc.methods``), as ``rtc.jax.sample_chunk``: the dispatch
-    is ``rtc.methods.sample_chunk_with``'s. ``noise(*lead)``: a fresh ``[*lead, batch, horizon,
-    action_dim]`` tensor (BID asks for ``bid_samples`` leading samples)."""
-    return sample_chunk_with(
-        SAMPLERS,
-        method,
-        velocity_fn,
-        obs,
-        noise,
-        prev_chunk,
-        inference_delay,
-        execution_horizon,
-        num_steps,
-        max_guidance_weight,
-        bid_samples,
-        bid_mode_size,
-        weak_velocity_fn,
-    )
+    and the ``options`` (``max_guidance_weight``, ``bid_samples``, ``bid_mode_size``,
+    ``weak_velocity_fn``) are ``rtc.methods.sample_chunk_with``'s. ``noise(*lead)``: a fresh
+    ``[*lead, batch, horizon, action_dim]`` tensor (BID asks for ``bid_samples`` leading samples)."""
+    args = (prev_chunk, inference_delay, execution_horizon, num_steps)
+    return sample_chunk_with(SAMPLERS, method, velocity_fn, obs, noise, *args, **options)
 
 
 # this backend's samplers, by kind (``rtc.methods.Sampler``)
-SAMPLERS = {
-    "flow": sample_flow,
-    "guided": sample_rtc,
-    "bid": sample_bid,
-    "inpaint": sample_inpaint,
-    "training_time": sample_training_time,
-    "vlash": sample_vlash,
-}
+SAMPLERS = sampler_table(sample_flow, sample_rtc, sample_bid, sample_inpaint, sample_training_time, sample_vlash)
