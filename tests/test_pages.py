@@ -265,3 +265,23 @@ def test_a_level_ablation_is_set_beside_the_levels_own_rows(tmp_path):
     assert set(ablation_rtc.group(1).split(" | ")) == {"+0.000 [+0.000, +0.000]"}
     assert "+0.000 [+0.000, +0.000]" not in main_rtc.group(1)
     assert "Beside the level's own rows" not in page.split(f"## Ablation: {protocol.name}/")[1]
+
+
+def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findings(tmp_path):
+    """A long-chunk folder (here the H = 8 rows standing in for one) adds its tables and the
+    three findings, each with a verdict; without one the page has no such section."""
+    import shutil
+
+    folder = tmp_path / "follow-ups"
+    shutil.copytree(pages.FOLLOW_UPS, folder)
+    shutil.rmtree(folder / "long16", ignore_errors=True)
+    assert "## Long chunks" not in pages.follow_ups_page(folder)
+    (folder / "long16").mkdir()
+    shutil.copy(folder / "results-cpu.csv", folder / "long16" / "results-long16.csv")
+    shutil.copy(folder / "experts-cpu.json", folder / "long16" / "experts-long16.json")
+    (folder / "long16" / pages.COMMANDS).write_text("rtc bench --preset long16\n")
+    page = pages.follow_ups_page(folder)
+    assert "## Long chunks (H = 16 and 30) and the peer's findings" in page and "`rtc bench --preset long16`" in page
+    for finding in ("A2C2 stays above 0.9", "lead over naive shrinks", "most robust over its trained delays"):
+        line = next(line for line in page.splitlines() if finding in line)
+        assert any(f"| {v} |" in line for v in ("holds", "does not hold", "inconclusive", "not run")), line

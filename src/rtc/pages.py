@@ -510,6 +510,48 @@ def _anchoring_section(folder: Path) -> list[str]:
     ]
 
 
+LONG_CHUNK_PRESETS = ("long16", "long30")  # their rows live in FOLLOW_UPS/<preset>/
+
+
+def _long_chunk_section(folder: Path) -> list[str]:
+    """The long-chunk presets' rows (``folder/<preset>/``) and the peer's three findings checked on
+    them (``rtc.bench.findings``) against the H = 8 rows of ``folder``."""
+    from rtc.bench import findings
+
+    long = {p: _level_rows(folder / p, p) for p in LONG_CHUNK_PRESETS if (folder / p / f"results-{p}.csv").exists()}
+    if not long:
+        return []
+    short = _level_rows(folder, BENCH_PRESET)[0] if (folder / f"results-{BENCH_PRESET}.csv").exists() else []
+    parts = ["## Long chunks (H = 16 and 30) and the peer's findings"]
+    checked = []
+    for preset, (rows, experts) in long.items():
+        h = max(r["s"] + r["d"] for r in rows)
+        headline, _ = _roles(rows, experts)
+        groups = {"pooled": headline, **{t: (t,) for t in headline}} if len(headline) > 1 else {headline[0]: headline}
+        methods = [m for m in dict.fromkeys(r["method"] for r in rows) if m != "naive"]
+        parts += [
+            f"### H = {h} (`{preset}`: {', '.join(headline)})",
+            "Written by:",
+            _commands(folder / preset),
+            bench_report.quality_table(rows, experts),
+            "Solve rate pooled over the tasks, s = max(d, 1); 95% Wilson interval:",
+            bench_report.summary_table([r for r in rows if r["task"] in headline]),
+            "Every method against naive, paired over the same rollouts, 95% interval:",
+            bench_report.paired_table(rows, "naive", methods, groups),
+        ]
+        checked += [findings.a2c2_floor(rows, h), findings.training_time_most_robust(rows, h)]
+        if short:
+            checked.append(findings.rtc_lead_shrinks(short, rows, (8, h)))
+    table = [[f.finding, f.verdict, f.evidence] for f in checked]
+    parts[1:1] = [
+        "The one public head-to-head of the asynchronous methods (arXiv 2605.08168) reports three findings at "
+        "long chunks; each is checked here on the long-chunk rows (the rules: `rtc.bench.findings`), RTC's lead "
+        "against this page's H = 8 rows ('not run' where the rows a check needs are missing).",
+        _table(["finding (the peer's)", "here", "evidence"], table),
+    ]
+    return parts
+
+
 def _method_cost_section(folder: Path) -> list[str]:
     """What each method costs per chunk and per control step (``benchmarks/method_cost.py``'s file),
     beside what it buys on the fast suite's follow-up rows (pooled gain over naive at the same d)."""
@@ -556,6 +598,7 @@ def follow_ups_page(folder: Path = FOLLOW_UPS) -> str:
         "# The follow-up methods, and policies in their own action space",
         GENERATED,
         *_follow_up_sweep_section(folder),
+        *_long_chunk_section(folder),
         *_method_cost_section(folder),
         *_pairing_section(folder),
         *_anchoring_section(folder),
