@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)  ## the main job on its built-in default: the benchmark's headline preset (rtc bench --preset cpu: everything)
-	$(VENV)/bin/rtc bench
+	$(VENV)/bin/rtc bench --jobs 2
 
 PYTEST := $(PY) -m pytest -q --durations=15 -n auto --maxprocesses 4 --dist loadfile --no-loadscope-reorder
 

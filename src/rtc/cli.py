@@ -39,6 +39,13 @@ class ShardOptions:
 
 
 @dataclasses.dataclass(frozen=True)
+class JobOptions:
+    """Local parallelism of ``rtc bench``'s policy stage (the work units ``--shard`` splits)."""
+
+    jobs: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
 class ExpertShard:
     """PPO's work units on a cluster: one per level (``expert_units``); each writes its own cache folder."""
 
@@ -136,6 +143,9 @@ _HELP = {
     "ray_address": "the Ray cluster to join ('auto': the running one); empty: start Ray on this machine",
     "ray_units": "how many shards (Ray tasks) the sweep is split into",
     "ray_cpus_per_unit": "CPUs Ray reserves for each unit",
+    "jobs": "train the tasks' policies in this many processes at once (each one `--policies-only --shard I/N` "
+    "unit, one device each), then sweep here: on N cores, N tasks' policies train side by side; 1 = all in this "
+    "process",
     "policies_only": "train (or load) only the models of the tasks this --shard owns (one unit per task), no sweep: "
     "run it as a first job array so that the sweep's shards only load them",
     "merge": "combine the shard CSVs in --out into results-<preset>.csv (refuses disagreeing cells, names missing "
@@ -166,7 +176,7 @@ def _command_line(args: argparse.Namespace, replace: dict[str, str] | None = Non
     """How this run was started, for the summary's reproduce line, less the work-unit flags
     (``--shard``, ``--merge``: a merge's rows are the whole run's); ``replace`` swaps the first
     occurrence of each given word (``rtc kinetix report`` names the sweep that made its rows)."""
-    argv = without_flags(args.argv, ShardOptions)
+    argv = without_flags(without_flags(args.argv, ShardOptions), JobOptions)
     for old, new in (replace or {}).items():
         if old in argv:
             argv[argv.index(old)] = new
@@ -176,6 +186,7 @@ def _command_line(args: argparse.Namespace, replace: dict[str, str] | None = Non
 def _bench(args: argparse.Namespace) -> None:
     from rtc.bench.pipeline import run_bench
     from rtc.bench.presets import PRESETS
+    from rtc.bench.stages import StageTimes
 
     cmd, run = config_from_args(BenchCommand(), args), config_from_args(RunOptions(), args)
     units = config_from_args(ShardOptions(), args)
@@ -219,7 +230,34 @@ def _bench(args: argparse.Namespace) -> None:
 
         train_policies(cfg, Path(run.out), progress=run.progress, tasks=tasks, shard=shard)
         return
-    run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices, shard=shard)
+    jobs = config_from_args(JobOptions(), args).jobs
+    if jobs < 1:
+        raise SystemExit(f"--jobs must be >= 1, got {jobs}")
+    times = StageTimes()
+    if jobs > 1:
+        if shard is not None:
+            raise SystemExit("--jobs splits the policy stage of a whole run: give it without --shard")
+        with times.stage("all tasks", f"policies in {jobs} processes"):
+            _policies_in_processes(args, jobs)
+    run_bench(cfg, Path(run.out), progress=run.progress, tasks=tasks, devices=run.devices, shard=shard, times=times)
+
+
+def _policies_in_processes(args: argparse.Namespace, jobs: int) -> None:
+    """``rtc bench``'s policy stage as ``jobs`` processes at once, each this command as one
+    ``--policies-only --shard I/N`` unit (what a cluster array runs, one unit per task) on one
+    device; the checkpoints land in the shared cache, which the sweep here then reads."""
+    import subprocess
+
+    argv = without_flags(args.argv, JobOptions)
+    extra = ["--policies-only", "--devices", "1", "--no-progress"]
+    print(f"training the policies in {jobs} processes (rtc bench --policies-only --shard I/{jobs}) ...", flush=True)
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "rtc.cli", "bench", *argv[1:], *extra, "--shard", f"{i}/{jobs}"])
+        for i in range(jobs)
+    ]
+    failed = [f"{i}/{jobs} (exit {p.wait()})" for i, p in enumerate(procs) if p.wait() != 0]
+    if failed:
+        raise SystemExit(f"rtc bench: the policy stage failed in shard {', '.join(failed)}; its output is above")
 
 
 def _merging(units: ShardOptions) -> bool:
@@ -405,6 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_flags(bench, BenchCommand, help_of=_HELP)
     add_config_flags(bench, ShardOptions, help_of=_HELP)
+    add_config_flags(bench, JobOptions, help_of=_HELP)
     add_config_flags(
         bench,
         type(PRESETS[DEFAULT_PRESET]),

@@ -264,3 +264,20 @@ def test_rtc_bench_runs_a_relative_action_space_with_each_anchoring(tmp_path):
     }
     assert rows["new"][("naive", "2")]["outcomes"] == rows["none"][("naive", "2")]["outcomes"]
     assert rows["new"][("rtc", "2")]["jump_mean"] != rows["none"][("rtc", "2")]["jump_mean"]
+
+
+@pytest.mark.slow
+def test_jobs_train_the_tasks_policies_in_processes_and_the_sweep_reads_them(tmp_path, capfd):
+    """--jobs 2: the policy stage runs as two `--policies-only --shard I/2` processes (one task
+    each), the sweep here loads every checkpoint, and the summary's stage table says so."""
+    cli.main(["bench", "--preset", "smoke", "--jobs", "2", "--out", str(tmp_path), "--no-progress"])
+    out = capfd.readouterr().out
+    assert "training the policies in 2 processes" in out
+    assert out.count("policies ready for") == 2  # one line per process
+    assert "[obstacle] reusing policy checkpoints" in out and "[swingup] reusing policy checkpoints" in out
+    rows = list(csv.DictReader((tmp_path / "results-smoke.csv").open()))
+    assert len(rows) == len(SMOKE.cells("obstacle")) + len(SMOKE.cells("swingup"))
+    summary = (tmp_path / "summary-smoke.md").read_text()
+    assert "| all tasks | policies in 2 processes |" in summary and "--jobs" not in summary
+    with pytest.raises(SystemExit, match="--jobs must be >= 1"):
+        cli.main(["bench", "--preset", "smoke", "--jobs", "0", "--out", str(tmp_path)])

@@ -423,8 +423,10 @@ def run_bench(
     tasks: list[Task] | None = None,
     devices: int = 1,
     shard: Shard | None = None,
+    times: StageTimes | None = None,
 ) -> Path:
     """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
+    ``times``: where the stages' seconds go (a caller's earlier stages already in it).
 
     ``shard``: sweep only the cells this shard owns (``rtc.workunits``), into
     ``results-<preset>.shard-I-of-N.csv``, with no summary (``merge_shards`` writes it once every
@@ -449,7 +451,7 @@ def run_bench(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
     mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)
-    times = StageTimes()
+    times = times if times is not None else StageTimes()
     for task in tasks if tasks is not None else _suite(cfg):
         name = task.name
         cells = select(cfg.cells(name), shard, Cell.key)
