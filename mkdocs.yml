@@ -83,3 +83,4 @@ nav:
       - "The cost of a Kinetix step": notes/2026-12-21-kinetix-step-cost.md
       - "The follow-up methods: VLASH, A2C2, BID": notes/2026-12-22-follow-up-methods.md
       - "The last faults of one bad frame": notes/2026-12-23-fleet-last-faults.md
+      - "The headline job, method costs": notes/2026-12-23-headline-job-and-method-costs.md
