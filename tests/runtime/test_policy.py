@@ -80,12 +80,16 @@ def test_latency_injection_fixed_and_random():
         LatencyInjected(Instant(), -1.0)
 
 
-def test_runtime_imports_without_jax():
-    """A robot computer runs the controller against a remote policy with NumPy alone."""
+def test_runtime_imports_without_jax_or_the_developer_tooling():
+    """A robot computer runs the controller against a remote policy with NumPy alone, and loads
+    none of the developer tooling shipped in the package (the page generator, the timers, the
+    test helpers)."""
     import subprocess
     import sys
 
-    code = "import sys, rtc.runtime, rtc.metrics; assert 'jax' not in sys.modules, 'jax imported'"
+    robot_side = "rtc.runtime, rtc.metrics, rtc.action_space, rtc.runtime.forecast, rtc.serving.client"
+    tooling = ["jax", "rtc.pages", "rtc.timing", "rtc.testing"]
+    code = f"import sys, {robot_side}; loaded = [m for m in {tooling!r} if m in sys.modules]; assert not loaded, loaded"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
