@@ -61,6 +61,7 @@ nav:
   - Reference:
       - CLI: reference/cli.md
       - API: reference/api.md
+      - Changelog: changelog.md
   - Lab notebook:
       - notes/index.md
       - Kinetix findings to 2026-12-17: notes/2026-12-17-kinetix-cpu-findings.md

@@ -8,7 +8,7 @@ from rtc.methods import GUIDED_METHODS, METHODS, POLICY_METHODS
 from rtc.runtime.controller import InferenceFailed, RealTimeController
 from rtc.runtime.delay import DelayEstimator
 from rtc.runtime.execution import ExecutionState, InferenceRecord, InferenceRequest, StepRecord
-from rtc.runtime.policy import LatencyInjected, Policy, VelocityPolicy
+from rtc.runtime.policy import LatencyInjected, Policy
 from rtc.runtime.simulated import SimulatedRun, simulate
 from rtc.runtime.strategies import Chunk, make_strategy, te_weights
 
@@ -32,3 +32,11 @@ __all__ = [
     "simulate",
     "te_weights",
 ]
+
+
+def __getattr__(name: str) -> object:  # PEP 562: the JAX adapter only when asked for (rtc.jax.policy)
+    if name == "VelocityPolicy":
+        from rtc.jax.policy import VelocityPolicy
+
+        return VelocityPolicy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

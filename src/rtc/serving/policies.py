@@ -106,7 +106,7 @@ class ServedModel:
             from rtc.torch.policy import TorchVelocityPolicy
 
             return TorchVelocityPolicy(self.velocity_fn, self.horizon, self.action_dim, device=self.device, **common)
-        from rtc.runtime.policy import VelocityPolicy
+        from rtc.jax.policy import VelocityPolicy
 
         return VelocityPolicy(self.velocity_fn, self.horizon, self.action_dim, **common)
 
