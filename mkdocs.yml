@@ -48,6 +48,7 @@ nav:
       - Kinetix: guides/kinetix.md
       - The wall-clock protocol: guides/wall-clock.md
       - What guidance costs: guides/cost-of-guidance.md
+      - "Architecture: layers and where a piece goes": guides/architecture.md
       - The analytic demo: guides/demo.md
       - Past one machine: guides/scale-out.md
   - Results:
