@@ -469,10 +469,19 @@ def _follow_up_sweep_section(folder: Path) -> list[str]:
     if not (folder / f"results-{BENCH_PRESET}.csv").exists():
         return []
     rows, experts = _level_rows(folder, BENCH_PRESET)
-    headline, _ = _roles(rows, experts)
+    headline, control = _roles(rows, experts)
     head_rows = [r for r in rows if r["task"] in headline]
     methods = list(dict.fromkeys(r["method"] for r in bench_report.main_grid(head_rows)))
     groups = {"pooled": headline, **{t: (t,) for t in headline}}
+    control_part = []
+    for task in control:
+        on_task = [m for m in dict.fromkeys(r["method"] for r in rows if r["task"] == task) if m != "naive"]
+        control_part += [
+            f"### On the control task ({task}), against naive",
+            "Never pooled into the headline: a task whose only multimodal choice is its first push, where "
+            "consistency should not matter; paired over the same rollouts, 95% interval, s = max(d, 1).",
+            bench_report.paired_table(rows, "naive", on_task, {task: (task,)}),
+        ]
     return [
         "## On the fast suite",
         f"The {BENCH_PRESET} preset's policies, every method on the same rollouts; written by:",
@@ -487,6 +496,7 @@ def _follow_up_sweep_section(folder: Path) -> list[str]:
         bench_report.paired_table(rows, "naive", [m for m in methods if m != "naive"], groups),
         bench_report.paired_table(rows, "rtc", [m for m in methods if m != "rtc"], groups),
         *_long_horizon_section(head_rows, groups),
+        *control_part,
     ]
 
 

@@ -8,9 +8,10 @@ LIBERO) reports, at chunk lengths H = 16 and 30 with delays up to H / 2:
    delay's interval is above 0.9, does not hold when one is below it.
 2. Inference-time RTC falls towards naive at long chunks. RTC minus naive at s = max(1, d), per
    rollout averaged over the delays d >= 1 (the rollouts share initial states and noise across
-   cells, so the average is paired), at H = 8 and at the longest H; their difference is across
-   two policies, so unpaired (standard errors added in quadrature). Holds when the lead at the
-   longest H is below H = 8's (the interval of the shrink above 0), does not hold when above.
+   cells, so the average is paired), at H = 8 and at the longest H on the tasks both have; their
+   difference is across two policies, so unpaired (standard errors added in quadrature). Holds
+   when the lead at the longest H is below H = 8's (the interval of the shrink above 0), does not
+   hold when above.
 3. Training-time RTC is the most robust over the delays it was trained for. Per method at the
    longest H, the drop from d = 0 to the largest d at s = max(1, d), per rollout (paired across
    d); holds when training-time RTC's drop is below every other asynchronous method's (each
@@ -74,11 +75,16 @@ def a2c2_floor(rows: list[dict[str, Any]], horizon: int) -> Finding:
     return Finding(claim, claims.combine(verdicts), f"H = {horizon} ({', '.join(tasks)}): " + "; ".join(parts))
 
 
-def _lead(rows: list[dict[str, Any]]) -> tuple[claims.Estimate, list[str]] | None:
-    """RTC - naive per rollout averaged over d >= 1, pooled over the tasks that have both."""
+def _lead_tasks(rows: list[dict[str, Any]]) -> set[str]:
     out = claims.Outcomes(rows)
     delays = [d for d in _delays(rows) if d >= 1]
-    tasks = sorted(set(_tasks_with(out, "rtc", delays)) & set(_tasks_with(out, "naive", delays)))
+    return set(_tasks_with(out, "rtc", delays)) & set(_tasks_with(out, "naive", delays)) if delays else set()
+
+
+def _lead(rows: list[dict[str, Any]], tasks: list[str]) -> tuple[claims.Estimate, list[str]] | None:
+    """RTC - naive per rollout averaged over d >= 1, pooled over ``tasks``."""
+    out = claims.Outcomes(rows)
+    delays = [d for d in _delays(rows) if d >= 1]
     if not tasks or not delays:
         return None
     diffs = [
@@ -90,7 +96,8 @@ def _lead(rows: list[dict[str, Any]]) -> tuple[claims.Estimate, list[str]] | Non
 def rtc_lead_shrinks(short: list[dict[str, Any]], long: list[dict[str, Any]], horizons: tuple[int, int]) -> Finding:
     """Finding 2: ``short`` the H = 8 rows, ``long`` the longest H's."""
     claim = "Inference-time RTC's lead over naive shrinks at long chunks"
-    a, b = _lead(short), _lead(long)
+    tasks = sorted(_lead_tasks(short) & _lead_tasks(long))  # the same tasks at both lengths
+    a, b = _lead(short, tasks), _lead(long, tasks)
     if a is None or b is None:
         return Finding(claim, claims.NOT_RUN, "rtc and naive rows at both chunk lengths are needed")
     (lead_short, tasks_short), (lead_long, tasks_long) = a, b
