@@ -1,10 +1,15 @@
 #!/bin/bash
 # mjc_swimmer at the paper's data size (issue 45 item 1); resumable: rerun this file.
-# The policy is trained (copy this folder's checkpoint files in first: runs/README.md), so the
-# first sweep needs no data; the training-time twin (a second 16k-step training) comes after it.
+# The policy is trained (this folder's policy/weak files) and part of the sweep is done (out/:
+# the whole run's first cells and each shard's own, which every command below skips); copy both
+# in first (runs/README.md). One core: the two shards one after the other, then the merge, then
+# the training-time twin (a second 16k-step training) and the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels mjc_swimmer --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_swimmer --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512 --bench-rollouts 512"
-rtc kinetix run $FLAGS --bench-methods naive,rtc,hard,bid,te_sparse,synchronous \
-  && rtc kinetix run $FLAGS --bench-methods naive,rtc,hard,bid,te_sparse,synchronous,training_time \
-  && rtc kinetix modes $FLAGS --bench-methods naive,rtc,hard,bid,te_sparse,synchronous,training_time
+METHODS=naive,rtc,hard,bid,te_sparse,synchronous
+rtc kinetix run $FLAGS --bench-methods $METHODS --shard 0/2 \
+  && rtc kinetix run $FLAGS --bench-methods $METHODS --shard 1/2 \
+  && rtc kinetix run $FLAGS --bench-methods $METHODS --merge \
+  && rtc kinetix run $FLAGS --bench-methods $METHODS,training_time \
+  && rtc kinetix modes $FLAGS --bench-methods $METHODS,training_time
