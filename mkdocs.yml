@@ -86,3 +86,4 @@ nav:
       - "The follow-up methods: VLASH, A2C2, BID": notes/2026-12-22-follow-up-methods.md
       - "The last faults of one bad frame": notes/2026-12-23-fleet-last-faults.md
       - "The headline job, method costs": notes/2026-12-23-headline-job-and-method-costs.md
+      - "mjc_swimmer at the paper's size": notes/2026-12-23-swimmer-paper-size-first-cells.md
