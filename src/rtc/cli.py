@@ -255,7 +255,8 @@ def _policies_in_processes(args: argparse.Namespace, jobs: int) -> None:
         subprocess.Popen([sys.executable, "-m", "rtc.cli", "bench", *argv[1:], *extra, "--shard", f"{i}/{jobs}"])
         for i in range(jobs)
     ]
-    failed = [f"{i}/{jobs} (exit {p.wait()})" for i, p in enumerate(procs) if p.wait() != 0]
+    codes = [p.wait() for p in procs]
+    failed = [f"{i}/{jobs} (exit {code})" for i, code in enumerate(codes) if code != 0]
     if failed:
         raise SystemExit(f"rtc bench: the policy stage failed in shard {', '.join(failed)}; its output is above")
 

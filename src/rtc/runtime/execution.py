@@ -270,7 +270,7 @@ class ExecutionState:
         correction, never a NaN command or an exception in the robot's loop: counted in
         ``step_faults`` and logged (the first of a run of them, then at 2, 4, 8, ...)."""
         try:
-            out = np.asarray(fn(*args), dtype=float)
+            out = np.asarray(fn(*args))  # its own dtype, as the action it replaces had
             if out.shape == (self.action_dim,) and np.all(np.isfinite(out)):
                 self._step_fault_run = 0
                 return out
