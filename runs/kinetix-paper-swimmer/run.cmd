@@ -3,7 +3,8 @@
 # The policy is trained (this folder's policy/weak files) and part of the sweep is done (out/:
 # the whole run's first cells and each shard's own, which every command below skips); copy both
 # in first (runs/README.md). One core: the two shards one after the other, then the merge, then
-# the training-time twin (a second 16k-step training) and the modes.
+# A2C2's head and its two methods' cells (issue 47), then the training-time twin (a second
+# 16k-step training) and the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels mjc_swimmer --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_swimmer --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512 --bench-rollouts 512"
@@ -11,5 +12,6 @@ METHODS=naive,rtc,hard,bid,te_sparse,synchronous
 rtc kinetix run $FLAGS --bench-methods $METHODS --shard 0/2 \
   && rtc kinetix run $FLAGS --bench-methods $METHODS --shard 1/2 \
   && rtc kinetix run $FLAGS --bench-methods $METHODS --merge \
-  && rtc kinetix run $FLAGS --bench-methods $METHODS,training_time \
-  && rtc kinetix modes $FLAGS --bench-methods $METHODS,training_time
+  && rtc kinetix run $FLAGS --bench-methods $METHODS,a2c2,rtc_a2c2 \
+  && rtc kinetix run $FLAGS --bench-methods $METHODS,a2c2,rtc_a2c2,training_time \
+  && rtc kinetix modes $FLAGS --bench-methods $METHODS,a2c2,rtc_a2c2,training_time
