@@ -25,7 +25,7 @@ test: $(STAMP)  ## lint + the fast tier: every test not marked slow (minutes)
 	$(VENV)/bin/ruff check src tests
 	$(PYTEST) -m "not slow"
 
-test-all: $(STAMP)  ## lint + every test, slow ones included (what CI runs; tests/test_pages.py checks the generated pages)
+test-all: $(STAMP)  ## lint + every test, slow ones included (what CI runs; tests/dev/test_pages.py checks the generated pages)
 	$(VENV)/bin/ruff check src tests
 	$(PYTEST)
 
@@ -33,7 +33,7 @@ docs: $(STAMP)  ## the documentation site in site/ (fails on any warning: a brok
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
 results: $(STAMP)  ## rewrite the generated pages (results tables, CLI and API reference) from committed files
-	$(PY) -m rtc.pages
+	$(PY) -m rtc.dev.pages
 
 clean:
 	rm -rf $(VENV) rtc-results site

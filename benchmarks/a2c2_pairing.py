@@ -37,12 +37,12 @@ from rtc.bench import pipeline
 from rtc.bench.claims import paired
 from rtc.bench.engine import make_rollout_fn
 from rtc.bench.presets import CPU
-from rtc.correction import CorrectionConfig, as_correction_fn
+from rtc.dev.timing import add_json_argument, write_json
 from rtc.jax import sample_flow
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn, bind
+from rtc.models.correction import CorrectionConfig, as_correction_fn
 from rtc.tasks import get_task
-from rtc.timing import add_json_argument, write_json
 from rtc.training.correction import CorrectionTrainConfig, base_chunks, matched_base_chunks, train_correction
 
 

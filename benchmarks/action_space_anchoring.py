@@ -26,10 +26,10 @@ from rtc.action_space import ActionSpace
 from rtc.bench.claims import paired
 from rtc.bench.engine import make_rollout_fn
 from rtc.bench.presets import CPU
+from rtc.dev.timing import add_json_argument, write_json
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn
 from rtc.tasks import get_task
-from rtc.timing import add_json_argument, write_json
 from rtc.training import collect, train
 
 

@@ -29,12 +29,12 @@ import jax
 import numpy as np
 from flax import nnx
 
+from rtc.dev.timing import add_json_argument, write_json
 from rtc.models import FlowMixer, MixerConfig
 from rtc.runtime import VelocityPolicy
 from rtc.serving import RemotePolicy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.tasks import get_task
-from rtc.timing import add_json_argument, write_json
 from rtc.training import save_checkpoint
 from rtc.wallclock import WallClockConfig, run_episode
 

@@ -37,9 +37,9 @@ import numpy as np
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from rtc.dev.timing import add_json_argument, rss_mb, write_json
 from rtc.runtime import RealTimeController
 from rtc.serving import RemotePolicy, wire
-from rtc.timing import add_json_argument, rss_mb, write_json
 
 H, A, DT = 16, 2, 0.02
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtc.timing import add_json_argument, interleaved_ms, write_json
+from rtc.dev.timing import add_json_argument, interleaved_ms, write_json
 
 HEADLINE = ("obstacle", "catch")
 DELAYS = (1, 2, 3, 4)
@@ -104,7 +104,7 @@ def quality(csv_path: Path, methods: list[str]) -> dict[tuple[str, int], tuple[f
 
 
 def plot(ratios, gains, methods: list[str], path: Path) -> None:
-    from rtc.plotting import pyplot, save
+    from rtc.utils.plotting import pyplot, save
 
     fig, axes = pyplot().subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for ax, shape_name in zip(axes, SHAPES, strict=True):

@@ -131,7 +131,7 @@ def main() -> None:
     if args.json:
         from pathlib import Path
 
-        from rtc.timing import write_json
+        from rtc.dev.timing import write_json
 
         write_json(
             Path(args.json), "kinetix_step", rows, level=args.level, steps=args.steps, repeats=args.repeats,

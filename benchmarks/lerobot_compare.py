@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 import torch
 
-from rtc.analytic import NonlinearField, obstacle_field
 from rtc.demo import DemoConfig, chunk_metrics, previous_chunk
 from rtc.masks import guidance_weight, prefix_weights
+from rtc.models.analytic import NonlinearField, obstacle_field
 from rtc.torch import sample_flow, sample_rtc
 from rtc.torch.analytic import TorchGaussianMixtureField, TorchNonlinearField
 from rtc.torch.sampling import guided_velocity

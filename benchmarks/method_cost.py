@@ -13,7 +13,7 @@ follow-ups page. Per method, at delay d and the headline execution horizon s = m
 - **per control step** of the batch's robots: the chunk over the steps it serves, chunk / s
   (te_dense: a chunk every step), plus, for A2C2, the head of every robot at every step: its
   flops (XLA, the batch's) and the latency of the NumPy forward the runtime runs robot-side in
-  ``get_action`` (``rtc.correction.corrector``, one robot's, timed per call) times the robots.
+  ``get_action`` (``rtc.models.correction.corrector``, one robot's, timed per call) times the robots.
   Ratios are to naive's chunk timed in the same pair, so a drifting machine does not skew them.
 
 Left out: ``bid_weak`` (BID plus one weak-policy pass per candidate: its cost is bid's with the
@@ -30,15 +30,15 @@ import jax
 import numpy as np
 
 from rtc.bench.presets import CPU
-from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct, corrector
+from rtc.dev.timing import add_json_argument, interleaved_ms, time_calls, write_json
 from rtc.jax.methods import sample_chunk
 from rtc.jax.vlash import roll_forward
 from rtc.methods import BID_SAMPLES, FLOW_STEPS, Method, get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
+from rtc.models.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct, corrector
 from rtc.tasks import get_task
 from rtc.testing import perturb
 from rtc.timeline import headline_horizon
-from rtc.timing import add_json_argument, interleaved_ms, time_calls, write_json
 
 METHODS = (
     "naive",

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from rtc.dev.timing import add_json_argument, time_calls, write_json
 from rtc.serving import RemotePolicy, timing_table
 from rtc.serving.server import PolicyServer, ServerConfig
-from rtc.timing import add_json_argument, time_calls, write_json
 
 H, A = 50, 14
 
@@ -31,7 +31,7 @@ class Constant:
 
 
 def measure(fn, calls: int) -> np.ndarray:
-    """Milliseconds per call (``rtc.timing``, one untimed call first)."""
+    """Milliseconds per call (``rtc.dev.timing``, one untimed call first)."""
     return time_calls(fn, calls) * 1e3
 
 

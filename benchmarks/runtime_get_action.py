@@ -6,7 +6,7 @@ For each method, a robot loop calls ``get_action`` every ``dt`` while a real JAX
 analytic obstacle field, H = 16, guided sampling with VJPs) runs in the inference thread. The
 baseline, measured in the same run, is the same controller logic with no thread at all
 (``ExecutionState.next_action`` alone); the ratio shows what threading and locking add. The A2C2
-rows (``a2c2``, ``rtc_a2c2``) also run the correction head (``rtc.correction``, default size,
+rows (``a2c2``, ``rtc_a2c2``) also run the correction head (``rtc.models.correction``, default size,
 random weights: timing only) inside every ``get_action``, as a robot would.
 """
 
@@ -18,10 +18,10 @@ import time
 import flax.nnx as nnx
 import numpy as np
 
-from rtc import timing
-from rtc.analytic import obstacle_field
-from rtc.correction import CorrectionConfig, CorrectionHead, corrector
+from rtc.dev import timing
 from rtc.methods import get_method
+from rtc.models.analytic import obstacle_field
+from rtc.models.correction import CorrectionConfig, CorrectionHead, corrector
 from rtc.runtime import DelayEstimator, ExecutionState, RealTimeController, VelocityPolicy, make_strategy
 from rtc.testing import perturb
 
@@ -29,7 +29,7 @@ H = 16
 
 
 def percentiles(samples: list[float]) -> tuple[float, float, float]:
-    """p50, p99 and max in microseconds (``rtc.timing``)."""
+    """p50, p99 and max in microseconds (``rtc.dev.timing``)."""
     p = timing.percentiles(samples, "us")
     return p["p50"], p["p99"], p["max"]
 

@@ -28,11 +28,11 @@ import flax.nnx as nnx
 import jax
 import numpy as np
 
+from rtc.dev.timing import add_json_argument, interleaved_ms, write_json
 from rtc.jax import sample_flow, sample_rtc, sample_training_time
 from rtc.jax.reference import reference_sample_rtc
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind
 from rtc.testing import perturb
-from rtc.timing import add_json_argument, interleaved_ms, write_json
 
 SHAPES = {  # name: (horizon, action_dim, obs_dim)
     "H=8 x 2 (paper)": (8, 2, 8),

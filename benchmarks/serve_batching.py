@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from rtc.timing import add_json_argument, write_json
+from rtc.dev.timing import add_json_argument, write_json
 
 H, A, OBS = 8, 6, 679
 

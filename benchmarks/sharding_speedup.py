@@ -27,7 +27,7 @@ def _one(levels_dir: str | None, rollouts: int) -> None:
     from rtc.bench.engine import make_rollout_fn
     from rtc.kinetix.env import KinetixTask
     from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
-    from rtc.sharding import batch_mesh
+    from rtc.utils.sharding import batch_mesh
 
     task = KinetixTask("hard_lunar_lander", levels_dir)
     model = FlowMixer(task.obs_dim, task.action_dim, MixerConfig(128, 256, 32, horizon=8), rngs=nnx.Rngs(0))

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
+from rtc.dev.timing import percentiles, rss_mb
 from rtc.runtime import RealTimeController
-from rtc.timing import percentiles, rss_mb
 
 H, A = 16, 2
 

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rtc.timing import time_calls
+from rtc.dev.timing import time_calls
 from rtc.torch import sample_flow, sample_rtc, sample_training_time
 
 
@@ -45,7 +45,7 @@ class ActionExpert(nn.Module):
 
 
 def timed(fn, repeats: int) -> float:
-    """Median milliseconds per call (``rtc.timing``)."""
+    """Median milliseconds per call (``rtc.dev.timing``)."""
     return float(np.median(time_calls(fn, repeats))) * 1e3
 
 

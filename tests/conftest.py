@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from rtc.analytic import obstacle_field
+from rtc.models.analytic import obstacle_field
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
 # every compile is cached, also the short ones: most of the tests' compiles take under a second

@@ -7,12 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.analytic import GaussianMixtureField
 from rtc.diffusion import DiffusionSpec, NoiseSchedule, estimates, prediction_target, vp_coefficients
 from rtc.jax import sample_flow, sample_rtc
 from rtc.jax.diffusion import mixture_network, sample_ddim, timestep_of, velocity_field
 from rtc.jax.methods import sample_chunk
 from rtc.methods import REGISTRY
+from rtc.models.analytic import GaussianMixtureField
 
 H, A = 6, 2
 PREDICTIONS = ("epsilon", "sample", "v_prediction")

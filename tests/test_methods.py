@@ -53,7 +53,7 @@ def test_rtc_identity_runs_in_the_runtime_the_server_and_the_wall_clock():
     step-for-step test in tests/bench/test_engine.py runs every registered method)."""
     import numpy as np
 
-    from rtc.analytic import obstacle_field
+    from rtc.models.analytic import obstacle_field
     from rtc.runtime import VelocityPolicy, make_strategy
     from rtc.serving import RemotePolicy
     from rtc.serving.policies import build_factory

@@ -11,8 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
-from rtc.flags import add_config_flags, command_line, config_from_args, without_flags
-from rtc.workunits import Shard
+from rtc.utils.flags import add_config_flags, command_line, config_from_args, without_flags
+from rtc.utils.workunits import Shard
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +31,7 @@ class RunOptions:
 
 @dataclasses.dataclass(frozen=True)
 class ShardOptions:
-    """The sweep as work units on a cluster (``rtc.workunits``)."""
+    """The sweep as work units on a cluster (``rtc.utils.workunits``)."""
 
     shard: str = ""
     merge: bool = False
@@ -416,7 +416,7 @@ def _wallclock(args: argparse.Namespace) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Every subcommand's options come from config dataclasses (``rtc.flags``): the subcommand's
+    """Every subcommand's options come from config dataclasses (``rtc.utils.flags``): the subcommand's
     own config (a flag replaces that field of the chosen preset) and the small option dataclasses
     above (where to write, progress bars, devices, which preset)."""
     from rtc.bench.presets import DEFAULT_PRESET, PRESETS

@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import rtc
-from rtc.analytic import GaussianMixtureField, obstacle_field
 from rtc.jax import sample_bid, sample_flow, sample_inpaint, sample_rtc
 from rtc.methods import FLOW_STEPS
-from rtc.plotting import pyplot, save
+from rtc.models.analytic import GaussianMixtureField, obstacle_field
+from rtc.utils.plotting import pyplot, save
 
 METHODS = ("naive", "rtc", "hard", "inpaint", "bid")
 

@@ -17,7 +17,7 @@ Executions:
   ``exp(-decay * k)``, k = 0 for the oldest (``te_weights``).
 - ``synchronous``: run s actions, then the world waits for the next chunk.
 
-Corrected methods (A2C2, ``rtc.correction``): a method with ``corrects`` set executes the chunks
+Corrected methods (A2C2, ``rtc.models.correction``): a method with ``corrects`` set executes the chunks
 of that base method, and at every step adds a per-step correction head's residual computed from
 the latest observation. The chunk is the base method's (``policy_method`` is the base's); the
 head runs wherever the control loop runs.

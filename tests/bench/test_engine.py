@@ -8,10 +8,10 @@ import pytest
 
 from rtc.action_space import ActionSpace, ActionSpacePolicy
 from rtc.bench.engine import make_rollout_fn, shift_chunk
-from rtc.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct
 from rtc.jax import sample_chunk
 from rtc.methods import METHODS, get_method
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
+from rtc.models.correction import CorrectionConfig, CorrectionHead, as_correction_fn, correct
 from rtc.runtime import simulate
 from rtc.runtime.forecast import forecaster
 from rtc.tasks import Obstacle
@@ -104,7 +104,7 @@ def test_engine_matches_runtime_simulated_clock(policy, head, method, d, s):
     every = int(inference_interval(get_method(method).dense, d, s))
     rt_policy = EngineNoisePolicy(apply, params, k_policy, every, method)
     # the head through XLA as in the engine (the NumPy corrector equals it to float precision:
-    # tests/test_correction.py), so that the closed loop compares the protocol, not two float paths
+    # tests/models/test_correction.py), so that the closed loop compares the protocol, not two float paths
     jitted = jax.jit(lambda o, a, k, dd: correct(head_apply, head_params, jnp.ravel(o), a, k, dd))
     fix = (lambda o, a, k, dd: np.asarray(jitted(jnp.asarray(o), a, k, dd))) if corrected else None
     forecast = forecaster(TASK) if get_method(method).forecasts else None  # VLASH: the runtime's own roll-forward

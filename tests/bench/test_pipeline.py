@@ -128,7 +128,7 @@ def test_two_shards_merged_equal_the_whole_run_cell_for_cell(tmp_path):
     import shutil
 
     from rtc.bench.pipeline import merge_shards, run_bench
-    from rtc.workunits import MergeError, Shard
+    from rtc.utils.workunits import MergeError, Shard
 
     cfg = small_sweep()
     whole, parts = tmp_path / "whole", tmp_path / "parts"

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import rtc
-from rtc.analytic import NonlinearField
 from rtc.jax import sample_bid, sample_flow
 from rtc.jax.bid import forward_loss
+from rtc.models.analytic import NonlinearField
 
 H, A, OBS, B, N = 8, 2, 3, 4, 6
 

@@ -5,10 +5,10 @@ import jax
 import numpy as np
 import pytest
 
-from rtc.analytic import NonlinearField
 from rtc.jax import sample_rtc
 from rtc.jax.reference import reference_sample_rtc
 from rtc.models import FlowMixer, MixerConfig, as_velocity_fn, bind
+from rtc.models.analytic import NonlinearField
 from rtc.testing import chunk_atol, perturb
 
 H, A, OBS, B = 8, 3, 4, 5

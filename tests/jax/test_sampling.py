@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import rtc
-from rtc.analytic import GaussianMixtureField, NonlinearField
 from rtc.jax import guided_velocity, sample_flow, sample_inpaint, sample_rtc
+from rtc.models.analytic import GaussianMixtureField, NonlinearField
 
 H, A, OBS, B = 8, 3, 4, 5
 

@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.analytic import NonlinearField
 from rtc.jax import sample_flow, sample_training_time, training_time_loss
 from rtc.jax.training_time import delay_probabilities
 from rtc.models import FlowMixer, MixerConfig
+from rtc.models.analytic import NonlinearField
 from rtc.testing import perturb
 
 H, A, OBS, B = 8, 2, 3, 16

@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.analytic import NonlinearField
 from rtc.jax import roll_forward, sample_chunk, sample_flow, sample_vlash
 from rtc.jax.vlash import after_prefix
 from rtc.methods import get_method
+from rtc.models.analytic import NonlinearField
 from rtc.tasks import SUITE
 from rtc.tasks.base import noise_free, robot_model
 from rtc.testing import chunk_atol

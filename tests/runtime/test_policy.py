@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rtc.analytic import obstacle_field
 from rtc.metrics import episode_metrics
+from rtc.models.analytic import obstacle_field
 from rtc.runtime import LatencyInjected, VelocityPolicy, simulate
 
 H = 16
@@ -88,7 +88,7 @@ def test_runtime_imports_without_jax_or_the_developer_tooling():
     import sys
 
     robot_side = "rtc.runtime, rtc.metrics, rtc.action_space, rtc.runtime.forecast, rtc.serving.client"
-    tooling = ["jax", "rtc.pages", "rtc.timing", "rtc.testing"]
+    tooling = ["jax", "rtc.dev", "rtc.testing"]
     code = f"import sys, {robot_side}; loaded = [m for m in {tooling!r} if m in sys.modules]; assert not loaded, loaded"
     subprocess.run([sys.executable, "-c", code], check=True)
 

@@ -9,10 +9,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from websockets.sync.client import connect
 
+from rtc.dev.timing import rss_mb
 from rtc.serving import RemotePolicy, wire
 from rtc.serving.policies import build_factory
 from rtc.serving.server import ServerConfig
-from rtc.timing import rss_mb
 
 H, A = 16, 2
 

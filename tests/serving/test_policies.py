@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtc.analytic import obstacle_field
+from rtc.models.analytic import obstacle_field
 from rtc.runtime import VelocityPolicy
 from rtc.serving import RemotePolicy
 from rtc.serving.policies import ServedModel, ServeOptions, build_factory, parse_policy_args

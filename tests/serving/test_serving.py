@@ -66,7 +66,7 @@ def test_remote_rtc_continues_the_previous_chunk(server):
 
 def test_round_trip_equals_in_process_for_the_same_noise():
     """A fresh server and a fresh in-process policy draw the same noise: the chunks must agree."""
-    from rtc.analytic import obstacle_field
+    from rtc.models.analytic import obstacle_field
     from rtc.runtime.policy import VelocityPolicy
 
     with _server() as srv:

@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from rtc.correction import CorrectionConfig, CorrectionHead, corrector  # noqa: E402
+from rtc.models.correction import CorrectionConfig, CorrectionHead, corrector  # noqa: E402
 from rtc.testing import perturb  # noqa: E402
 from rtc.torch.correction import TorchCorrection  # noqa: E402
 

@@ -6,9 +6,9 @@ import torch
 
 from rtc import jax as rj
 from rtc import torch as rt
-from rtc.analytic import NonlinearField
 from rtc.diffusion import DiffusionSpec, NoiseSchedule
 from rtc.jax.diffusion import velocity_field as jax_velocity_field
+from rtc.models.analytic import NonlinearField
 from rtc.testing import chunk_atol
 from rtc.torch.analytic import TorchNonlinearField
 from rtc.torch.diffusion import velocity_field as torch_velocity_field

@@ -9,7 +9,7 @@ import torch
 import rtc
 from rtc import jax as rj
 from rtc import torch as rt
-from rtc.analytic import NonlinearField, obstacle_field
+from rtc.models.analytic import NonlinearField, obstacle_field
 from rtc.testing import chunk_atol
 from rtc.torch.analytic import TorchGaussianMixtureField, TorchNonlinearField
 

@@ -32,15 +32,15 @@ import jax.numpy as jnp
 from jax.sharding import Mesh
 
 from rtc.action_space import ActionSpace, Anchor
-from rtc.correction import Apply as CorrectionApply
-from rtc.correction import correct
 from rtc.jax import roll_forward, sample_chunk, sample_flow
 from rtc.methods import BID_MODE_SIZE, BID_SAMPLES, ENSEMBLE_DECAY, get_method
 from rtc.metrics import Smoothness
 from rtc.models import bind
-from rtc.sharding import check_divisible, split_leading
+from rtc.models.correction import Apply as CorrectionApply
+from rtc.models.correction import correct
 from rtc.tasks.base import Task, hold, robot_model
 from rtc.timeline import executed_action, first_start, inference_interval
+from rtc.utils.sharding import check_divisible, split_leading
 
 Apply = Callable[[Any, Any, jax.Array, jax.Array], jax.Array]  # (params, obs, x_t, t) -> v
 
@@ -153,11 +153,11 @@ def make_rollout_fn(
 ) -> Callable[..., Any]:
     """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None) -> RolloutStats``
     (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])``
-    instead. ``correction``: the head's apply function (``rtc.correction.as_correction_fn``) that a
+    instead. ``correction``: the head's apply function (``rtc.models.correction.as_correction_fn``) that a
     corrected method (A2C2) adds to every executed action, with ``head_params``; the chunk a step
     executes from was generated under delay 0 (the episode's first) or ``d``.
 
-    ``mesh``: split the rollouts over its devices (``rtc.sharding.batch_mesh``); the schedule
+    ``mesh``: split the rollouts over its devices (``rtc.utils.sharding.batch_mesh``); the schedule
     scalars stay replicated. ``skip_finished``: once every rollout has ended, skip the model and
     the physics for the remaining steps (the same statistics; ``False`` only to measure it,
     ``benchmarks/engine_skip_finished.py``).
@@ -170,7 +170,7 @@ def make_rollout_fn(
     prevents, kept to measure them (``benchmarks/action_space_anchoring.py``)."""
     spec = get_method(method)
     if spec.corrected and correction is None:
-        raise ValueError(f"method {method!r} needs correction (a head's apply: rtc.correction.as_correction_fn)")
+        raise ValueError(f"method {method!r} needs correction (a head's apply: rtc.models.correction.as_correction_fn)")
     check_divisible("num_rollouts", num_rollouts, mesh)
     robot = robot_model(task) if spec.forecasts else None  # VLASH: a task without one is refused here
     if anchor not in ("new", "old", "none"):

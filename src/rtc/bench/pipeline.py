@@ -26,11 +26,10 @@ from rtc.bench.budget import HELD_OUT_KEY, choose_steps
 from rtc.bench.presets import BenchConfig
 from rtc.bench.stages import StageTimes
 from rtc.bench.sweep import KEY_FIELDS, Cell, append_row, done_keys, read_rows, run_cells
-from rtc.correction import CorrectionHead, as_correction_fn
 from rtc.jax import sample_flow
 from rtc.methods import GUIDANCE_LIMIT, get_method
 from rtc.models import FlowMixer, as_velocity_fn, bind
-from rtc.progress import progress_bar
+from rtc.models.correction import CorrectionHead, as_correction_fn
 from rtc.tasks import Task, get_task
 from rtc.tasks.base import action_state_of, expert_solve_rate, robot_model
 from rtc.timeline import headline_horizon
@@ -47,7 +46,8 @@ from rtc.training import (
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.config import cache_key, config_record
 from rtc.training.correction import Score, correction_record, matched_base_chunks, train_correction
-from rtc.workunits import Shard, merge_rows, select
+from rtc.utils.progress import progress_bar
+from rtc.utils.workunits import Shard, merge_rows, select
 
 
 def _data_record(cfg: BenchConfig, task: Task) -> dict[str, Any]:
@@ -428,7 +428,7 @@ def run_bench(
     """Run the whole benchmark; returns the CSV path. Figures and summary are written beside it.
     ``times``: where the stages' seconds go (a caller's earlier stages already in it).
 
-    ``shard``: sweep only the cells this shard owns (``rtc.workunits``), into
+    ``shard``: sweep only the cells this shard owns (``rtc.utils.workunits``), into
     ``results-<preset>.shard-I-of-N.csv``, with no summary (``merge_shards`` writes it once every
     shard has run); the policies are trained or loaded as in a whole run (deterministic, so every
     shard that trains one trains the same). A shard skips the cells a whole run already wrote to
@@ -440,7 +440,7 @@ def run_bench(
     ``devices``: split the sweep's rollouts over this many local devices (0: all; results do not
     depend on it, so it is not part of the config)."""
     from rtc.bench import report
-    from rtc.sharding import batch_mesh
+    from rtc.utils.sharding import batch_mesh
 
     if tasks is not None:
         cfg = dataclasses.replace(cfg, tasks=tuple(t.name for t in tasks), control_tasks=())

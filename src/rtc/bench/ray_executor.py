@@ -1,4 +1,4 @@
-"""``rtc bench --executor ray``: the sweep's shards (``rtc.workunits``) as Ray tasks.
+"""``rtc bench --executor ray``: the sweep's shards (``rtc.utils.workunits``) as Ray tasks.
 
 Each of ``units`` shards is one Ray task that needs ``cpus_per_unit`` CPUs; it runs
 ``run_bench(..., shard=Shard(i, units))`` into the shared ``--out`` folder (every node must see
@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rtc.bench.presets import BenchConfig
-from rtc.workunits import Shard
+from rtc.utils.workunits import Shard
 
 
 def _run_unit(cfg: BenchConfig, out_dir: str, index: int, count: int, tasks: list[Any] | None) -> str:

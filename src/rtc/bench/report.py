@@ -19,8 +19,8 @@ from rtc.bench.stages import StageTimes
 from rtc.bench.stats import wilson_interval
 from rtc.bench.sweep import read_rows
 from rtc.methods import GUIDANCE_LIMIT
-from rtc.plotting import pyplot, save
 from rtc.timeline import headline_horizon
+from rtc.utils.plotting import pyplot, save
 
 DEFAULT_BETA = GUIDANCE_LIMIT  # the beta of the main grid
 # one colour per registered method (a test checks that none is missing or shared), so a figure

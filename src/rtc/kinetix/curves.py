@@ -34,7 +34,7 @@ def curve_rows(result: ExpertResult, cfg: PPOConfig) -> list[dict[str, float]]:
 
 def write_learning_curve(result: ExpertResult, cfg: PPOConfig, folder: Path, title: str) -> tuple[Path, Path]:
     """``(csv, png)`` in ``folder``."""
-    from rtc.plotting import pyplot, save
+    from rtc.utils.plotting import pyplot, save
 
     csv_path, png_path = folder / "learning_curve.csv", folder / "learning_curve.png"
     with csv_path.open("w", newline="") as f:

@@ -46,7 +46,7 @@ from rtc.methods import BETA_SWEEP
 from rtc.models import MixerConfig
 from rtc.training import TrainConfig
 from rtc.training.config import cache_key
-from rtc.workunits import Shard, select
+from rtc.utils.workunits import Shard, select
 
 
 @dataclasses.dataclass(frozen=True)
@@ -467,7 +467,7 @@ def run(
     """Every stage for every level; returns the CSV (None when no level reached an expert;
     ``out_dir`` with ``policies_only``: the flow policies of the levels ``shard`` owns, no sweep).
     ``devices`` (0: all local ones) split PPO's seeds (or environments) and the sweep's rollouts; ``retrain``: PPO
-    even where an expert is shipped; ``shard`` (``rtc.workunits.Shard``): sweep only its cells (the levels'
+    even where an expert is shipped; ``shard`` (``rtc.utils.workunits.Shard``): sweep only its cells (the levels'
     experts, data and policies are made or loaded as in a whole run)."""
     from rtc.bench.pipeline import run_bench, train_policies
     from rtc.kinetix.levels import levels_dir as resolve

@@ -63,9 +63,9 @@ import optax
 from flax import serialization
 from jax.sharding import Mesh
 
-from rtc.sharding import batch_mesh, check_divisible, put_leading, replicate, split_leading
 from rtc.tasks.base import hold
 from rtc.training.checkpoints import write_atomically
+from rtc.utils.sharding import batch_mesh, check_divisible, put_leading, replicate, split_leading
 
 
 class PPOTask(Protocol):

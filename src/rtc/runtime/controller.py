@@ -85,7 +85,7 @@ class RealTimeController:
         initial_delay: the delay predicted before any non-warm-up inference was observed.
         ensemble_decay: temporal-ensembling weight decay (``te_*`` only).
         corrector: for a corrected method (``a2c2``, ``rtc_a2c2``), the per-step correction
-            (``rtc.correction.corrector(head)``); it runs in ``get_action``, on the robot's side
+            (``rtc.models.correction.corrector(head)``); it runs in ``get_action``, on the robot's side
             of any server, since it reads every step's observation.
         history: how many of the latest step and inference records ``steps`` and
             ``inferences`` keep (default 10,000: the last 200 s at 50 Hz), so that

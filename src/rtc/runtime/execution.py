@@ -111,12 +111,14 @@ class ExecutionState:
         """``history``: keep only the last this many step and inference records (``None``: all,
         as the simulated clock needs); ``step`` and ``inference_count`` count every one.
         ``corrector``: what a corrected strategy (A2C2) applies to every executed action
-        (``rtc.correction.corrector`` of a trained head); required by those, refused by others.
+        (``rtc.models.correction.corrector`` of a trained head); required by those, refused by others.
         ``fallback``: what an underrun executes instead of holding the last action.
         ``forecaster``: what a forecasting strategy (VLASH) rolls the observation forward with
         over the committed prefix (``rtc.runtime.forecast``); required by those, refused by others."""
         if strategy.corrected and corrector is None:
-            raise ValueError(f"method {strategy.name!r} needs a corrector (rtc.correction.corrector of a trained head)")
+            raise ValueError(
+                f"method {strategy.name!r} needs a corrector (rtc.models.correction.corrector of a trained head)"
+            )
         if corrector is not None and not strategy.corrected:
             raise ValueError(f"method {strategy.name!r} executes its chunks as they are: it takes no corrector")
         if strategy.forecasts and forecaster is None:

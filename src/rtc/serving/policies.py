@@ -29,11 +29,11 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple, Protocol
 
 from rtc.action_space import ActionSpace, ActionSpacePolicy
-from rtc.imports import load_object
 from rtc.methods import FLOW_STEPS, Model, servable
 from rtc.runtime.policy import Policy
 from rtc.serving.server import PolicyServer, ServerConfig
 from rtc.serving.spec import ArraySpec, ObservationSpec
+from rtc.utils.imports import load_object
 
 PolicyFactory = Callable[[str], Policy]  # method -> policy
 
@@ -140,7 +140,7 @@ class Served(NamedTuple):
 def obstacle(num_steps: int = FLOW_STEPS) -> ServedModel:
     """The analytic Figure-2 policy (H = 16, 2-D actions; ``state`` = the phase, a float32 scalar;
     no training-time RTC: it was never trained for it)."""
-    from rtc.analytic import obstacle_field
+    from rtc.models.analytic import obstacle_field
 
     return ServedModel(obstacle_field(16), 16, 2, ArraySpec(()), "analytic-obstacle", num_steps=num_steps)
 

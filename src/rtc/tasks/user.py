@@ -6,8 +6,8 @@ object. What comes back must have the ``rtc.tasks.Task`` attributes; a missing o
 
 from __future__ import annotations
 
-from rtc.imports import load_object
 from rtc.tasks.base import Task
+from rtc.utils.imports import load_object
 
 REQUIRED = ("name", "obs_dim", "action_dim", "max_steps", "action_noise", "reset", "step", "expert")
 

@@ -1,4 +1,4 @@
-"""Torch twins of ``rtc.analytic``'s fields (same parameters), for parity tests and examples."""
+"""Torch twins of ``rtc.models.analytic``'s fields (same parameters), for parity tests and examples."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.analytic import GaussianMixtureField, NonlinearField
+from rtc.models.analytic import GaussianMixtureField, NonlinearField
 
 
 class TorchNonlinearField:

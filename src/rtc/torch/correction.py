@@ -1,7 +1,7 @@
-"""A2C2's correction head in torch: a trained ``rtc.correction.CorrectionHead`` for a torch
+"""A2C2's correction head in torch: a trained ``rtc.models.correction.CorrectionHead`` for a torch
 control stack, equal to the JAX head to float precision (tested). Inference only: the head is
 trained in JAX (``rtc.training.correction``), then read here; the forward pass is
-``rtc.correction.apply_weights``, the same one the NumPy runtime corrector runs."""
+``rtc.models.correction.apply_weights``, the same one the NumPy runtime corrector runs."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rtc.correction import CorrectionHead, apply_weights, head_weights
+from rtc.models.correction import CorrectionHead, apply_weights, head_weights
 
 
 class TorchCorrection:

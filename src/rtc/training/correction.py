@@ -1,4 +1,4 @@
-"""Training A2C2's correction head (``rtc.correction``) after the base policy, which stays frozen.
+"""Training A2C2's correction head (``rtc.models.correction``) after the base policy, which stays frozen.
 
 The data is the base policy's delayed chunks paired with the expert's action at execution time:
 for an expert transition ``i`` (observation at step ``t``), a chunk is sampled from the base
@@ -51,10 +51,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rtc.correction import CorrectionConfig, CorrectionHead
-from rtc.progress import progress_bar
+from rtc.models.correction import CorrectionConfig, CorrectionHead
 from rtc.training.data import Dataset
 from rtc.training.loop import obs_statistics, split_episodes
+from rtc.utils.progress import progress_bar
 
 Selection = Literal["validation", "closed_loop"]
 # a head -> its closed-loop success per delay (d -> solve rate), on episodes the sweep does not use

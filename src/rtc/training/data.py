@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rtc.progress import progress_bar
 from rtc.tasks.base import Task, episode_keys, hold
+from rtc.utils.progress import progress_bar
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,12 +22,12 @@ import optax
 from flax import serialization
 
 from rtc.models import FlowMixer, MixerConfig
-from rtc.progress import progress_bar
 from rtc.training.checkpoints import restore_state, with_params, write_atomically
 from rtc.training.config import TrainConfig
 from rtc.training.data import Dataset
 from rtc.training.objectives import objective_loss
 from rtc.training.offsets import episode_last_index, offset_examples
+from rtc.utils.progress import progress_bar
 
 
 @nnx.jit(static_argnames=("cfg",))

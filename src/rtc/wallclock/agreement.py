@@ -28,9 +28,9 @@ def agreement(
     the robot holds its last action, so the two are different experiments."""
     from rtc.bench.engine import make_rollout_fn
     from rtc.bench.stats import wilson_interval
-    from rtc.correction import as_correction_fn
     from rtc.methods import GUIDANCE_LIMIT, get_method
     from rtc.models import as_velocity_fn
+    from rtc.models.correction import as_correction_fn
 
     models = models if models is not None else load_models(cfg, out_dir, lambda *_: None)
     task, h = models.task, models.horizon

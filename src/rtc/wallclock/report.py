@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rtc.plotting import pyplot, save
+from rtc.utils.plotting import pyplot, save
 
 if TYPE_CHECKING:
     from rtc.wallclock.loop import Episode

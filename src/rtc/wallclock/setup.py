@@ -27,7 +27,7 @@ class Models:
     policy: Any  # the flow model (rtc.models.FlowMixer)
     obs0: np.ndarray  # a first observation: the server's observation spec, the compile warm-up
     twins: dict[str, Any] = dataclasses.field(default_factory=dict)  # rtc.methods.Model -> its policy
-    correction: Any = None  # rtc.correction.CorrectionHead, trained for ``policy`` (rtc bench's cache)
+    correction: Any = None  # rtc.models.correction.CorrectionHead, trained for ``policy`` (rtc bench's cache)
     compiled: dict[str, VelocityPolicy] = dataclasses.field(default_factory=dict, repr=False)
 
     @property
@@ -53,7 +53,7 @@ class Models:
         """The per-step correction a corrected method adds in ``get_action`` (None for the others).
         It runs in the controller, robot-side, with ``remote`` too: it needs the observation of
         every step, which the server never sees between chunks."""
-        from rtc.correction import corrector
+        from rtc.models.correction import corrector
 
         if not get_method(method).corrected:
             return None

@@ -7,8 +7,8 @@ import shutil
 import numpy as np
 import pytest
 
-from rtc import pages
 from rtc.bench import claims, report
+from rtc.dev import pages
 
 
 @pytest.mark.parametrize("path", list(pages.PAGES), ids=lambda p: p.name)
@@ -94,7 +94,7 @@ def test_only_levels_whose_spread_reaches_the_margin_rank():
 
 def test_the_api_reference_lists_every_public_module():
     names = pages.public_modules()
-    assert {"rtc", "rtc.jax.sampling", "rtc.kinetix.protocol", "rtc.runtime.controller", "rtc.pages"} <= set(names)
+    assert {"rtc", "rtc.jax.sampling", "rtc.kinetix.protocol", "rtc.runtime.controller", "rtc.dev.pages"} <= set(names)
     assert not any(part.startswith("_") for name in names for part in name.split("."))
     page = pages.api_page()
     assert all(f"::: {name}\n" in page for name in names)

@@ -11,7 +11,7 @@ import textwrap
 import jax
 import pytest
 
-from rtc.sharding import batch_mesh, put_leading, split_leading
+from rtc.utils.sharding import batch_mesh, put_leading, split_leading
 
 pytestmark = pytest.mark.heavy  # minutes of CPU: collected first, see tests/conftest.py
 
@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent(
     from rtc.bench.engine import make_rollout_fn
     from rtc.kinetix.ppo import Carry, PPOConfig, RunningStats, init_params, make_update, ppo_mesh, train_experts
     from rtc.models import FlowMixer, MixerConfig, as_velocity_fn
-    from rtc.sharding import batch_mesh, put_leading
+    from rtc.utils.sharding import batch_mesh, put_leading
     from rtc.tasks import Obstacle
     from rtc.testing import Reach, perturb
 

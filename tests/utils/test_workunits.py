@@ -4,7 +4,7 @@ import pytest
 
 from rtc.bench.presets import CPU
 from rtc.bench.sweep import Cell
-from rtc.workunits import MergeError, Shard, merge_rows, select
+from rtc.utils.workunits import MergeError, Shard, merge_rows, select
 
 
 def test_shards_partition_the_cells_exactly_once_whatever_their_order():

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.correction import (
+from rtc.models.correction import (
     CorrectionConfig,
     CorrectionHead,
     as_correction_fn,
@@ -140,7 +140,7 @@ def test_bad_settings_are_named():
 
 def test_the_numpy_forward_pass_equals_the_flax_head():
     """The runtime's corrector runs the head in NumPy (no JAX dispatch per control step)."""
-    from rtc.correction import apply_weights, head_weights
+    from rtc.models.correction import apply_weights, head_weights
     from rtc.testing import perturb
 
     head = CorrectionHead(3, 2, H, CorrectionConfig(16, 2), rngs=nnx.Rngs(0))

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from rtc import timing
+from rtc.dev import timing
 
 
 def test_interleaved_times_every_function_in_turn():

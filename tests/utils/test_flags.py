@@ -7,7 +7,7 @@ import pytest
 
 from rtc import cli
 from rtc.bench.presets import PRESETS
-from rtc.flags import add_config_flags, command_line, config_from_args, without_flags
+from rtc.utils.flags import add_config_flags, command_line, config_from_args, without_flags
 
 
 @dataclasses.dataclass(frozen=True)
