@@ -52,3 +52,19 @@ def test_no_room_imports_a_room_above_or_beside_it():
         if not (layers[target] < layers[room] or layers[target] == layers[room] == 0)
     ]
     assert not upward, "\n".join(upward)
+
+
+def test_moved_modules_keep_their_old_import_paths():
+    """``rtc.analytic`` and ``rtc.correction`` are the moved modules themselves (one set of classes:
+    an isinstance check across the two paths holds), and ``rtc.models`` re-exports the flow policy."""
+    import rtc
+    import rtc.analytic
+    import rtc.models.analytic
+    import rtc.models.correction
+    import rtc.models.flow
+    from rtc.correction import CorrectionHead
+    from rtc.models import FlowMixer
+
+    assert rtc.analytic is rtc.models.analytic and rtc.analytic.obstacle_field is rtc.models.analytic.obstacle_field
+    assert CorrectionHead is rtc.models.correction.CorrectionHead and FlowMixer is rtc.models.flow.FlowMixer
+    assert rtc.analytic is rtc.models.analytic  # the package's lazy attribute too
