@@ -52,7 +52,9 @@ def test_smoke_pipeline_end_to_end_and_resume(tmp_path, capsys):
     alone = tmp_path / "alone"
     alone.mkdir()
     (alone / "results-kinetix-smoke.csv").write_bytes((tmp_path / "results-kinetix-smoke.csv").read_bytes())
-    cli.main(["kinetix", "report", "--preset", "smoke", "--out", str(alone), "--ppo-seeds", "3"])
+    with pytest.raises(SystemExit):  # the report reads no PPO (nor sweep) option: none is a flag of it
+        cli.main(["kinetix", "report", "--preset", "smoke", "--out", str(alone), "--ppo-seeds", "3"])
+    cli.main(["kinetix", "report", "--preset", "smoke", "--out", str(alone)])
     summary = (alone / "summary-kinetix-smoke.md").read_text()
     assert "Reproduce: `rtc kinetix run --preset smoke" in summary  # the sweep that made the rows, not the report
     assert "kinetix-cartpole_thrust" in summary and "Policies against their experts" in summary

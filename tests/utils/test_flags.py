@@ -106,3 +106,30 @@ def test_a_recorded_command_leaves_out_how_the_work_was_split():
         "3",
     ]
     assert without_flags(argv, cli.ShardOptions) == ["kinetix", "run", "--out", "x", "--seed", "3"]
+
+
+def test_a_recorded_config_comes_back_as_the_config_that_ran(tmp_path):
+    """``config_from_record`` inverts ``dataclasses.asdict`` through JSON (tuples, nested configs, None), a
+    field the record lacks keeps the base's value, and ``recorded_config`` reads a sweep's record."""
+    import dataclasses
+    import json
+
+    from rtc.bench.pipeline import config_path, recorded_config
+    from rtc.bench.presets import CPU, SMOKE
+    from rtc.utils.flags import config_from_record
+
+    ran = dataclasses.replace(
+        CPU,
+        rollouts=17,
+        methods=("naive", "a2c2"),
+        delays=(1, 3),
+        train=dataclasses.replace(CPU.train, steps=123),
+        command="rtc bench --rollouts 17",
+    )
+    record = json.loads(json.dumps(dataclasses.asdict(ran)))
+    assert config_from_record(SMOKE, record) == ran
+    del record["rollouts"]
+    assert config_from_record(SMOKE, record).rollouts == SMOKE.rollouts
+    assert recorded_config(ran, tmp_path) == ran  # nothing recorded: the config given
+    config_path(ran, tmp_path).write_text(json.dumps({"config": dataclasses.asdict(ran)}))
+    assert recorded_config(CPU, tmp_path) == ran

@@ -40,11 +40,12 @@ def test_merge_refuses_disagreement_and_names_what_is_missing():
 
 def test_the_cli_hands_the_shard_to_the_sweep_and_refuses_bad_combinations(monkeypatch, tmp_path):
     from rtc import cli
+    from rtc.cli import kinetix_command
     from rtc.kinetix import pipeline
 
     seen = {}
     monkeypatch.setattr(pipeline, "run", lambda *a, **kw: seen.update(kw) or tmp_path)
-    monkeypatch.setattr(cli, "_levels_folder", lambda _dir: tmp_path)  # no level is read: run is replaced
+    monkeypatch.setattr(kinetix_command, "_levels_folder", lambda _dir: tmp_path)  # no level is read: run is replaced
     cli.main(
         ["kinetix", "run", "--preset", "smoke", "--levels-dir", str(tmp_path), "--shard", "1/3", "--out", str(tmp_path)]
     )
@@ -62,6 +63,7 @@ def test_the_cli_hands_the_shard_to_the_sweep_and_refuses_bad_combinations(monke
 
 def test_ppo_units_are_levels_and_train_expert_runs_only_its_shard(monkeypatch, tmp_path):
     from rtc import cli
+    from rtc.cli import kinetix_command
     from rtc.kinetix import LEVELS, pipeline
 
     levels = pipeline.PRESETS["cpu"].levels  # what train-expert trains without --levels
@@ -70,7 +72,7 @@ def test_ppo_units_are_levels_and_train_expert_runs_only_its_shard(monkeypatch, 
     assert pipeline.expert_units(LEVELS, None) == LEVELS
     trained = []
     monkeypatch.setattr(pipeline, "experts_for", lambda level, *a, **kw: trained.append(level))
-    monkeypatch.setattr(cli, "_levels_folder", lambda _dir: tmp_path)
+    monkeypatch.setattr(kinetix_command, "_levels_folder", lambda _dir: tmp_path)
     for i in range(3):
         argv = ["kinetix", "train-expert", "--levels-dir", str(tmp_path), "--shard", f"{i}/3", "--out", str(tmp_path)]
         before = len(trained)

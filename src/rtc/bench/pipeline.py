@@ -46,6 +46,7 @@ from rtc.training import (
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.config import cache_key, config_record
 from rtc.training.correction import Score, correction_record, matched_base_chunks, train_correction
+from rtc.utils.flags import config_from_record
 from rtc.utils.progress import progress_bar
 from rtc.utils.workunits import Shard, merge_rows, select
 
@@ -415,6 +416,20 @@ def train_policies(
     return [t.name for t in owned]
 
 
+def config_path(cfg: BenchConfig, out_dir: Path) -> Path:
+    """Where a sweep records the config it ran with (``run_bench`` writes it, a report reads it)."""
+    return out_dir / f"config-{cfg.name}.json"
+
+
+def recorded_config(cfg: BenchConfig, out_dir: Path) -> BenchConfig:
+    """``cfg`` as the last sweep in ``out_dir`` ran it (its rollouts, methods and command), from
+    ``config_path``; ``cfg`` itself where no sweep ran there (a folder of committed rows)."""
+    path = config_path(cfg, out_dir)
+    if not path.exists():
+        return cfg
+    return config_from_record(cfg, json.loads(path.read_text())["config"])
+
+
 def run_bench(
     cfg: BenchConfig,
     out_dir: Path,
@@ -447,7 +462,7 @@ def run_bench(
     out_dir.mkdir(parents=True, exist_ok=True)
     whole_csv = out_dir / f"results-{cfg.name}.csv"
     csv_path = whole_csv if shard is None else out_dir / f"results-{cfg.name}.{shard.suffix}.csv"
-    (out_dir / f"config-{cfg.name}.json").write_text(
+    config_path(cfg, out_dir).write_text(
         json.dumps({"config": dataclasses.asdict(cfg), "versions": versions()}, indent=2, default=str)
     )
     mesh = batch_mesh("rollouts", cfg.rollouts, devices, log)

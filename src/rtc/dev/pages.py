@@ -253,7 +253,7 @@ def protocol_section(single_dir: Path = KINETIX_RESULTS, paper_dir: Path = PROTO
         parts += _guidance_parts(rows, sorted({r["task"] for r in rows}))
     parts.append(
         "Modes, from `modes-<preset>.json` beside each level's rows (reproduce: `rtc kinetix modes` with the "
-        "flags and --out of the rows' run; the same cached policy): the policy's chunks drawn from fresh noise "
+        "policy's flags and --out of the rows' run, less the sweep's own flags; the same cached policy): the policy's chunks drawn from fresh noise "
         "at states the demonstrators visit, as recorded and clipped to what the engine executes:"
     )
     parts.append(_modes_table(measured) if measured else "No mode measurement is committed yet.")

@@ -435,12 +435,14 @@ def measure_modes(
 
 def report(preset: KinetixPreset, out_dir: Path, levels: tuple[str, ...] | None = None, log: Any = print) -> Path:
     """The summary and figures of ``levels`` (default: the preset's) from the rows already in
-    ``out_dir``'s CSV and its ``experts-<preset>.json``; nothing is trained or swept. Returns the
-    summary. A level without rows is refused (a pooled table silently missing a level misleads)."""
+    ``out_dir``'s CSV and its ``experts-<preset>.json``, described by the config the sweep there
+    recorded (its rollouts and reproduce line; the preset's where none was recorded); nothing is
+    trained or swept. Returns the summary. A level without rows is refused (a pooled table silently missing a level misleads)."""
     from rtc.bench import report as bench_report
+    from rtc.bench.pipeline import recorded_config
     from rtc.bench.sweep import read_rows
 
-    cfg = preset.bench
+    cfg = recorded_config(preset.bench, out_dir)
     csv_path = out_dir / f"results-{cfg.name}.csv"
     names = tuple(task_name(level) for level in levels or preset.levels)
     present = {r["task"] for r in read_rows(csv_path)}

@@ -129,6 +129,26 @@ def config_from_args(base: Any, args: argparse.Namespace, _prefix: str = "") -> 
     return dataclasses.replace(base, **changes) if changes else base
 
 
+def config_from_record(base: Any, record: dict[str, Any]) -> Any:
+    """``base`` with the fields a ``dataclasses.asdict`` record holds (a run's ``config-*.json``),
+    nested configs included and JSON lists back as tuples; a field the record lacks (it predates
+    the field) keeps ``base``'s value, and a key ``base`` lacks is ignored."""
+    changes = {}
+    for field in dataclasses.fields(base):
+        if field.name not in record:
+            continue
+        value, given = getattr(base, field.name), record[field.name]
+        if dataclasses.is_dataclass(value) and isinstance(given, dict):
+            changes[field.name] = config_from_record(value, given)
+        else:
+            changes[field.name] = _tuples(given)
+    return dataclasses.replace(base, **changes)
+
+
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def command_line(argv: Iterable[str], start: str | os.PathLike[str] | None = None) -> str:
     """``rtc <argv>`` as a shell line, every absolute path relative to ``start`` (default: the
     working directory), so a recorded command reads the same on every machine's checkout
