@@ -28,7 +28,8 @@ def main() -> None:
     from rtc.bench.pipeline import policy_for
     from rtc.kinetix.env import KinetixTask
     from rtc.kinetix.levels import levels_dir as resolve
-    from rtc.kinetix.pipeline import PRESETS, experts_for
+    from rtc.kinetix.ppo_experts import experts_for
+    from rtc.kinetix.presets import PRESETS
     from rtc.models import as_velocity_fn
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -71,7 +71,8 @@ def _waste(level: str, levels_dir: str | None, episodes: int) -> dict[str, float
 
     import jax
 
-    from rtc.kinetix.pipeline import PRESETS, demonstrator_task
+    from rtc.kinetix.ppo_experts import demonstrator_task
+    from rtc.kinetix.presets import PRESETS
     from rtc.training.data import _expert_episodes
 
     # the cpu-paper-data preset's shipped demonstrators (no PPO runs: they ship with the package)

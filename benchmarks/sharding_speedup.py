@@ -44,8 +44,8 @@ def _ppo(levels_dir: str | None) -> None:
     import jax
 
     from rtc.kinetix.env import KinetixTask
-    from rtc.kinetix.pipeline import PRESETS
     from rtc.kinetix.ppo import ppo_mesh, train_experts
+    from rtc.kinetix.presets import PRESETS
 
     task = KinetixTask("hard_lunar_lander", levels_dir)
     cfg = PRESETS["cpu"].ppo

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rtc.kinetix import pipeline
+from rtc.kinetix import pipeline, ppo_experts
 from rtc.kinetix.ppo import Snapshots, acting_params, actor_mean, init_params, sample_action
 from rtc.kinetix.protocol import PAPER_ELIGIBLE_SOLVE_RATE, DataProtocol, choose_checkpoints, demonstrators
 
@@ -166,7 +166,7 @@ def test_a_kinetix_expert_samples_apart_from_the_execution_noise_and_is_drawn_pe
 @needs_levels
 def test_experts_for_draws_the_demonstrators_from_the_ppo_snapshots(tmp_path, monkeypatch):
     # nothing here may train: a refusal that regressed would otherwise run the cpu preset's PPO for hours
-    monkeypatch.setattr(pipeline, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
+    monkeypatch.setattr(ppo_experts, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
     preset = dataclasses.replace(pipeline.PRESETS["smoke"], levels=("mjc_swimmer",), data=DataProtocol.paper())
     folder, fingerprint = pipeline.cache_folder("mjc_swimmer", preset, tmp_path)
     folder.mkdir(parents=True)

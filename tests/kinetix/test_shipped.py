@@ -11,7 +11,7 @@ import pytest
 from flax import serialization
 
 from rtc.cli import main
-from rtc.kinetix import pipeline, shipped
+from rtc.kinetix import pipeline, ppo_experts, shipped
 from rtc.kinetix.ppo import RunningStats, acting_params, actor_mean, config_record, init_params
 
 from .test_env import LEVELS_DIR
@@ -139,7 +139,7 @@ def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch
     def no_ppo(*args, **kwargs):
         raise AssertionError("PPO ran")
 
-    monkeypatch.setattr(pipeline, "train_experts", no_ppo)
+    monkeypatch.setattr(ppo_experts, "train_experts", no_ppo)
     logs = []
     _ship_fake("cartpole_thrust", LEVELS_DIR, tmp_path / "experts")
     params, fingerprint, _ = pipeline.experts_for(
@@ -164,7 +164,7 @@ def test_a_shipped_expert_replaces_ppo_for_its_config_only(tmp_path, monkeypatch
 def test_a_paper_protocol_expert_is_shipped_with_its_choice_and_serves_that_protocol_only(tmp_path, monkeypatch):
     from rtc.kinetix.protocol import DataProtocol
 
-    monkeypatch.setattr(pipeline, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
+    monkeypatch.setattr(ppo_experts, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
     paper = dataclasses.replace(SMOKE, data=DataProtocol.paper())
     choice = {"kept": [0, 1], "chosen_update": [25, 50], "eligible": [True, True]}
     extra = shipped.protocol_record(paper.data) | {"demonstrators": choice}
@@ -202,7 +202,7 @@ def test_a_paper_protocol_expert_is_shipped_with_its_choice_and_serves_that_prot
 def test_an_expert_shipped_under_one_protocol_is_refused_for_the_other_not_trained_over(tmp_path, monkeypatch):
     from rtc.kinetix.protocol import DataProtocol
 
-    monkeypatch.setattr(pipeline, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
+    monkeypatch.setattr(ppo_experts, "train_experts", lambda *a, **kw: (_ for _ in ()).throw(AssertionError("PPO ran")))
     paper = dataclasses.replace(SMOKE, data=DataProtocol.paper())
     extra = shipped.protocol_record(paper.data) | {"demonstrators": {"kept": [0, 1]}}
     for have, want, named in ((SMOKE, paper, "best"), (paper, SMOKE, "eligible")):  # each protocol's own file

@@ -64,14 +64,15 @@ def test_the_cli_hands_the_shard_to_the_sweep_and_refuses_bad_combinations(monke
 def test_ppo_units_are_levels_and_train_expert_runs_only_its_shard(monkeypatch, tmp_path):
     from rtc import cli
     from rtc.cli import kinetix_command
-    from rtc.kinetix import LEVELS, pipeline
+    from rtc.kinetix import LEVELS, ppo_experts
+    from rtc.kinetix.presets import PRESETS
 
-    levels = pipeline.PRESETS["cpu"].levels  # what train-expert trains without --levels
-    parts = [pipeline.expert_units(levels, Shard(i, 3)) for i in range(3)]
+    levels = PRESETS["cpu"].levels  # what train-expert trains without --levels
+    parts = [ppo_experts.expert_units(levels, Shard(i, 3)) for i in range(3)]
     assert sorted(level for p in parts for level in p) == sorted(levels)  # every level once, none twice
-    assert pipeline.expert_units(LEVELS, None) == LEVELS
+    assert ppo_experts.expert_units(LEVELS, None) == LEVELS
     trained = []
-    monkeypatch.setattr(pipeline, "experts_for", lambda level, *a, **kw: trained.append(level))
+    monkeypatch.setattr(ppo_experts, "experts_for", lambda level, *a, **kw: trained.append(level))
     monkeypatch.setattr(kinetix_command, "_levels_folder", lambda _dir: tmp_path)
     for i in range(3):
         argv = ["kinetix", "train-expert", "--levels-dir", str(tmp_path), "--shard", f"{i}/3", "--out", str(tmp_path)]

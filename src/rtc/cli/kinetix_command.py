@@ -123,7 +123,7 @@ def kinetix_stages() -> dict[str, KinetixStage]:
 
 
 def add_parser(sub: Any) -> None:
-    from rtc.kinetix.pipeline import PRESETS, KinetixPreset
+    from rtc.kinetix.presets import PRESETS, KinetixPreset
 
     kin = sub.add_parser(
         "kinetix",
@@ -155,10 +155,11 @@ def _levels_folder(path: str | None) -> Path:
 def run(args: argparse.Namespace) -> None:
     from rtc.kinetix import pipeline
     from rtc.kinetix.levels import check_levels
+    from rtc.kinetix.presets import PRESETS
 
     cmd, opts = config_from_args(KinetixCommand(), args), config_from_args(RunOptions(), args)
     levels_dir = config_from_args(LevelsDir(), args).levels_dir
-    base = preset_named(pipeline.PRESETS, cmd.preset)
+    base = preset_named(PRESETS, cmd.preset)
     preset = config_from_args(base, args)
     if preset != base:
         line = command_line_of(args, {"report": "run"})  # a report's rows came from the sweep with its flags
@@ -207,21 +208,21 @@ def _modes(args: argparse.Namespace, preset: Any, out: Path, folder: Path, opts:
 
 
 def _experts(args: argparse.Namespace, preset: Any, out: Path, folder: Path, opts: RunOptions) -> None:
-    from rtc.kinetix import pipeline
+    from rtc.kinetix import ppo_experts
 
     levels = preset.levels
     if args.stage == "train-expert":
-        levels = pipeline.expert_units(levels, shard_of(config_from_args(ExpertShard(), args).shard))
+        levels = ppo_experts.expert_units(levels, shard_of(config_from_args(ExpertShard(), args).shard))
         if not levels:
             print("this shard owns none of the levels: nothing to train")
     for level in levels:
         if args.stage == "ship-expert":
             try:
-                pipeline.ship(level, preset, folder, out)
+                ppo_experts.ship(level, preset, folder, out)
             except (ValueError, FileNotFoundError) as exc:  # a refusal (nothing trained, too weak): one line
                 raise SystemExit(f"rtc kinetix ship-expert: {exc}") from exc
         else:
-            pipeline.experts_for(level, preset, folder, out, opts.progress, devices=opts.devices, retrain=True)
+            ppo_experts.experts_for(level, preset, folder, out, opts.progress, devices=opts.devices, retrain=True)
 
 
 def _run(preset: Any, out: Path, folder: Path, units: ShardOptions, args: argparse.Namespace, opts: RunOptions) -> None:

@@ -916,7 +916,7 @@ def cost_model_page(results_dir: Path = KINETIX_RESULTS) -> str:
     import statistics
 
     from rtc.kinetix.levels import LEVELS
-    from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
+    from rtc.kinetix.presets import PRESETS as KINETIX_PRESETS
     from rtc.kinetix.shipped import shipped_meta
 
     paper, cpu = KINETIX_PRESETS["paper"], KINETIX_PRESETS["cpu"]

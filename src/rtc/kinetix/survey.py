@@ -27,8 +27,9 @@ from rtc.kinetix.curves import write_learning_curve
 from rtc.kinetix.env import KinetixTask, load_level
 from rtc.kinetix.levels import LEVELS, level_path
 from rtc.kinetix.outcomes import EpisodeOutcomes
-from rtc.kinetix.pipeline import CHECKPOINT, FINAL, KinetixPreset, cache_folder, stacked_template
 from rtc.kinetix.ppo import ExpertResult, init_params
+from rtc.kinetix.ppo_experts import CHECKPOINT, FINAL, cache_folder, stacked_template
+from rtc.kinetix.presets import KinetixPreset
 
 
 def _best(history: np.ndarray) -> float:

@@ -71,8 +71,8 @@ def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any,
     if not cfg.task.startswith("kinetix-"):
         return get_task(cfg.task), dataclasses.replace(PRESETS[cfg.preset], tasks=(cfg.task,))
     from rtc.kinetix.levels import levels_dir
-    from rtc.kinetix.pipeline import PRESETS as KINETIX_PRESETS
-    from rtc.kinetix.pipeline import demonstrator_task
+    from rtc.kinetix.ppo_experts import demonstrator_task
+    from rtc.kinetix.presets import PRESETS as KINETIX_PRESETS
 
     level, preset, folder = cfg.task.removeprefix("kinetix-"), KINETIX_PRESETS[cfg.preset], levels_dir(cfg.levels_dir)
     task, _ = demonstrator_task(level, preset, folder, out_dir, log=log)
@@ -82,23 +82,16 @@ def _task_and_bench(cfg: WallClockConfig, out_dir: Path, log: Any) -> tuple[Any,
 
 
 def load_models(cfg: WallClockConfig, out_dir: Path, log: Any = print) -> Models:
-    """The task and its ``rtc bench`` policies (trained now or loaded from the cache); the
-    twins trained for a method and the correction head only when a method in ``cfg.methods``
-    needs them."""
-    from rtc.bench.pipeline import budgeted, correction_for, policy_for
+    """The task and its ``rtc bench`` policies (trained now or loaded from the cache, by the
+    bench's own ``policies_for``); the twins trained for a method and the correction head only
+    when a method in ``cfg.methods`` needs them."""
+    from rtc.bench.pipeline import policies_for
 
     task, bench_cfg = _task_and_bench(cfg, out_dir, log)
-    bench_cfg = budgeted(bench_cfg, task, out_dir, progress=True, log=log)  # the steps rtc bench chose for it
-    policy = policy_for(bench_cfg, task, out_dir, progress=True, log=log)[0]
-    twins = {
-        model: policy_for(bench_cfg, task, out_dir, progress=True, log=log, train_cfg=bench_cfg.train_for(model))[0]
-        for model in sorted({get_method(m).model for m in cfg.methods} - {"base"})
-    }
-    correction = None
-    if any(get_method(m).corrected for m in cfg.methods):
-        correction = correction_for(bench_cfg, task, out_dir, policy, progress=True, log=log)
+    bench_cfg = dataclasses.replace(bench_cfg, measure_experts=False)  # the quality table is the sweep's
+    loaded = policies_for(bench_cfg, task, out_dir, set(cfg.methods), progress=True, log=log)
     obs0 = np.asarray(task.reset(jax.random.key(0))[1])
-    return Models(task, bench_cfg, policy, obs0, twins, correction)
+    return Models(task, loaded.cfg, loaded.strong, obs0, loaded.twins, loaded.correction)
 
 
 def local_policy(models: Models, method: str, latency_ms: float) -> LatencyInjected:
