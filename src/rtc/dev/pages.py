@@ -691,11 +691,35 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
                     ["method", *(f"{shape}, b={b}" for shape, b in columns), *(f"d={d}: - naive" for d in delays)],
                     table,
                 ),
+                *_official_section(timing_dir),
                 *_method_cost_section(FOLLOW_UPS),
             ]
         )
         + "\n"
     )
+
+
+def _official_section(timing_dir: Path) -> list[str]:
+    """Exact RTC and plain sampling against the official implementation on the same network
+    (``official_rtc_speed.json``); nothing until that benchmark has been committed."""
+    if not (timing_dir / "official_rtc_speed.json").exists():
+        return []
+    payload = _timing("official_rtc_speed", timing_dir)
+    settings = payload["settings"]
+    rows = [
+        [r["sampler"], r["batch"], r["official_ms"], r["ours_ms"], f"{r['ratio']:.3f}", f"{r['max_abs_diff']:.1e}"]
+        for r in payload["rows"]
+    ]
+    return [
+        "## Against the official implementation",
+        "The official `FlowPolicy` (its default sizes; `realtime_action` and `action`) and `rtc.models.FlowMixer` "
+        f"with the same weights, sampling from the same noise (n = {settings['n']}, d = {settings['d']}, "
+        f"s = {settings['s']}, observation {settings['obs_dim']}-D, {settings['action_dim']} actions per step); median "
+        "ms per chunk timed alternately, ours as a ratio of the official's, and the largest difference between the "
+        f"two chunks. The machine's load average while it ran: {settings.get('load_average', float('nan')):.1f}. "
+        + _measured(payload),
+        _table(["sampler", "batch", "official ms", "ours ms", "ours / official", "max abs diff"], rows),
+    ]
 
 
 def _fleet_section(soak: dict[str, Any]) -> list[str]:
