@@ -201,6 +201,23 @@ def test_engine_skips_the_steps_after_every_rollout_has_ended(policy):
     assert calls[True] == per_step * int(np.max(results[True].elapsed)) < calls[False]
 
 
+def test_the_mask_horizon_decouples_the_soft_region_from_the_execution_horizon(policy):
+    """``mask_horizon = s`` is the paper's coupling (the default), exactly; ``mask_horizon = H - d``
+    leaves no soft region, so RTC's exponential mask is the hard mask: ``hard``'s actions, exactly;
+    anything between executes other actions (the pull of the overlap changes the chunks)."""
+    apply, params = policy
+    d, s = 1, 1  # s >= d: the engine executes max(d, s) per chunk otherwise
+
+    def actions(method: str, mask_horizon=None) -> np.ndarray:
+        fn = make_rollout_fn(TASK, apply, method, H, TASK.action_dim, 4, record_actions=True)
+        return np.asarray(fn(params, params, jax.random.key(7), d, s, 5.0, 5, None, mask_horizon)[1])
+
+    paper = actions("rtc")
+    np.testing.assert_array_equal(actions("rtc", s), paper)
+    np.testing.assert_array_equal(actions("rtc", H - d), actions("hard"))
+    assert not np.array_equal(actions("rtc", H - d - 2), paper)
+
+
 @pytest.mark.slow
 def test_a_corrected_method_with_an_untrained_head_is_its_base_method(policy):
     """A2C2's head starts at zero: a2c2 executes exactly naive's actions, rtc_a2c2 exactly rtc's."""

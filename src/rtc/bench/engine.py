@@ -151,9 +151,12 @@ def make_rollout_fn(
     state_of: Callable[[jax.Array], jax.Array] | None = None,
     anchor: Anchor = "new",
 ) -> Callable[..., Any]:
-    """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None) -> RolloutStats``
-    (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A], running [T, N])``
-    instead. ``correction``: the head's apply function (``rtc.models.correction.as_correction_fn``) that a
+    """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None, mask_horizon=None)
+    -> RolloutStats`` (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A],
+    running [T, N])`` instead. ``mask_horizon``: the s a guided method's prefix mask is computed
+    with, so its soft region ends at ``H - mask_horizon`` while ``s`` actions execute per chunk
+    (the official code's ``prefix_attention_horizon`` decoupled from the execution horizon: what
+    ``benchmarks/overlap_sweep.py`` varies); None: ``s``, the paper's coupling. ``correction``: the head's apply function (``rtc.models.correction.as_correction_fn``) that a
     corrected method (A2C2) adds to every executed action, with ``head_params``; the chunk a step
     executes from was generated under delay 0 (the episode's first) or ``d``.
 
@@ -214,10 +217,20 @@ def make_rollout_fn(
         )
 
     def run(
-        params: Any, weak: Any, key: jax.Array, d: Any, s: Any, beta: Any, num_steps: Any, head_params: Any = None
+        params: Any,
+        weak: Any,
+        key: jax.Array,
+        d: Any,
+        s: Any,
+        beta: Any,
+        num_steps: Any,
+        head_params: Any = None,
+        mask_horizon: Any = None,
     ) -> RolloutStats:
         d = jnp.asarray(d, jnp.int32)
         every = inference_interval(spec.dense, d, jnp.asarray(s, jnp.int32), xp=jnp)
+        # the s the guided methods' mask is computed with: its soft region ends at H - mask_horizon
+        guide_s = every if mask_horizon is None else jnp.asarray(mask_horizon, jnp.int32)
         second = jnp.asarray(first_start(spec.dense, every), jnp.int32)  # the inference after step 0's
         lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
@@ -259,7 +272,7 @@ def make_rollout_fn(
             obs = world.obs if robot is None else roll_forward(robot.robot_step, world.obs, prev, d)
             ref = states(world.obs)
             prev_m = to_model(prev, ref, world.anchor)
-            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev_m, d, every, beta, num_steps)
+            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev_m, d, guide_s, beta, num_steps)
             new = to_robot(new, ref)
             slot = (sched.newest + 1) % k_buf
             sched = sched._replace(

@@ -1,0 +1,123 @@
+"""Why the soft mask loses to the hard one on a Kinetix level: the guided overlap's length
+decoupled from the execution horizon (issue 45, item 3).
+
+Run: ``.venv/bin/python benchmarks/overlap_sweep.py --out DIR --levels-dir L [--level mjc_swimmer]
+[--json docs/results/kinetix-cpu-paper-data/overlap-mjc_swimmer.json]`` where ``DIR`` holds the level's
+trained policy (the ``--out`` of its ``rtc kinetix run``: the cache is found by the same
+fingerprint, so ``--transitions``, ``--train-steps`` and ``--batch-size`` must be the run's).
+
+At d = 1 and s = 1 (one action executed per chunk, as the headline cells at small d), RTC's
+exponential mask is computed as if the execution horizon were ``H - d - k``: its soft region
+covers the k actions after the frozen prefix and nothing after them (the official code's
+``get_prefix_weights(start=d, end=d + k, total=H)``), while one action still executes per
+chunk. k = 0 is the hard mask, k = H - d - 1 the paper's RTC at s = 1; beta is swept at the
+paper's overlap. Every configuration runs the same episodes (the sweep's seed: paired with each
+other and with the level's committed cells), so a loss that grows with k is the pull towards the
+older plan, not executing fewer actions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rtc.bench.claims import paired
+from rtc.bench.engine import make_rollout_fn
+from rtc.bench.pipeline import policies_for
+from rtc.bench.stats import wilson_interval
+from rtc.dev.timing import add_json_argument, write_json
+from rtc.kinetix.levels import levels_dir
+from rtc.kinetix.ppo_experts import demonstrator_task
+from rtc.kinetix.presets import PRESETS
+from rtc.methods import GUIDANCE_LIMIT
+from rtc.models import as_velocity_fn
+
+D, S = 1, 1
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="the rtc kinetix run's --out (its cached policy)")
+    parser.add_argument("--levels-dir", default=None)
+    parser.add_argument("--level", default="mjc_swimmer")
+    parser.add_argument("--preset", default="cpu-paper-data")
+    parser.add_argument("--transitions", type=int, default=1_015_808)
+    parser.add_argument("--train-steps", type=int, default=16_000)
+    parser.add_argument("--batch-size", type=int, default=512)
+    parser.add_argument("--rollouts", type=int, default=512)
+    parser.add_argument("--overlaps", type=int, nargs="+", default=None, help="k values (default: 0..H-d-1)")
+    parser.add_argument("--betas", type=float, nargs="+", default=[1.0, 2.0], help="swept at the paper's overlap")
+    add_json_argument(parser)
+    args = parser.parse_args()
+
+    base = PRESETS[args.preset]
+    train = dataclasses.replace(base.bench.train, steps=args.train_steps, batch_size=args.batch_size)
+    bench = dataclasses.replace(
+        base.bench, transitions=args.transitions, train=train, rollouts=args.rollouts, measure_experts=False
+    )
+    preset = dataclasses.replace(base, levels=(args.level,), bench=bench)
+    task, _ = demonstrator_task(args.level, preset, levels_dir(args.levels_dir), args.out, progress=False)
+    if task is None:
+        raise SystemExit(f"{args.level}: no demonstrators at the {args.preset} preset")
+    models = policies_for(bench, task, args.out, {"rtc"}, progress=False)
+    apply, params = as_velocity_fn(models.strong, models.cfg.train.noise_schedule())
+    weak = as_velocity_fn(models.weak, models.cfg.train.noise_schedule())[1]
+    h = bench.horizon
+    full = h - D - S  # the paper's soft region at s = 1
+    overlaps = args.overlaps if args.overlaps is not None else list(range(full + 1))
+    configs = [(k, GUIDANCE_LIMIT) for k in overlaps] + [(full, b) for b in args.betas if b != GUIDANCE_LIMIT]
+    fn = make_rollout_fn(task, apply, "rtc", h, task.action_dim, args.rollouts, bench.bid_samples)
+    successes = {}
+    for k, beta in configs:
+        t0 = time.perf_counter()
+        mask_horizon = h - D - k  # prefix_weights' s: the soft region is [d, H - mask_horizon)
+        stats = fn(params, weak, jax.random.key(bench.seed), D, S, beta, bench.num_flow_steps, None, mask_horizon)
+        successes[(k, beta)] = np.asarray(jax.block_until_ready(stats).success, dtype=np.float64)
+        print(
+            f"k={k} beta={beta:g}: solved {successes[(k, beta)].mean():.3f} ({time.perf_counter() - t0:.0f}s)",
+            flush=True,
+        )
+    hard, rtc = successes[(0, GUIDANCE_LIMIT)], successes[(full, GUIDANCE_LIMIT)]
+    rows = []
+    for (k, beta), won in successes.items():
+        low, high = wilson_interval(int(won.sum()), len(won))
+        minus_hard, minus_rtc = paired([won - hard]), paired([won - rtc])
+        rows.append(
+            {
+                "overlap": k,
+                "beta": beta,
+                "solve_rate": float(won.mean()),
+                "ci_low": low,
+                "ci_high": high,
+                "minus_hard": minus_hard.mean,
+                "minus_hard_low": minus_hard.low,
+                "minus_hard_high": minus_hard.high,
+                "minus_rtc": minus_rtc.mean,
+                "minus_rtc_low": minus_rtc.low,
+                "minus_rtc_high": minus_rtc.high,
+            }
+        )
+        print(f"k={k} beta={beta:g}: {won.mean():.3f}  - hard {minus_hard}  - rtc {minus_rtc}")
+    write_json(
+        args.json,
+        "overlap_sweep",
+        rows,
+        level=args.level,
+        preset=args.preset,
+        transitions=args.transitions,
+        train_steps=args.train_steps,
+        batch_size=args.batch_size,
+        rollouts=args.rollouts,
+        d=D,
+        s=S,
+        horizon=h,
+    )
+
+
+if __name__ == "__main__":
+    main()
