@@ -2,9 +2,10 @@
 # mjc_swimmer at the paper's data size (issue 45 item 1); resumable: rerun this file.
 # The policy is trained (this folder's policy/weak files) and part of the sweep is done (out/:
 # the whole run's first cells and each shard's own, which every command below skips); copy both
-# in first (runs/README.md). One core: the two shards one after the other, then the merge, then
-# A2C2's head and its two methods' cells (issue 47), then the training-time twin (a second
-# 16k-step training) and the modes.
+# in first (runs/README.md). One core: the two shards one after the other, then the merge (all
+# three done), then one collection for A2C2's head (issue 47) and the training-time twin (a second
+# 16k-step training, resumable: twin/ holds its state, copied as resume-to-twin.txt says) and their
+# cells, then the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels mjc_swimmer --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_swimmer --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512"
@@ -13,6 +14,5 @@ METHODS=naive,rtc,hard,bid,te_sparse,synchronous
 rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 0/2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 1/2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --merge \
-  && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2,training_time \
   && rtc kinetix modes $FLAGS
