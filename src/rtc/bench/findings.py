@@ -125,14 +125,16 @@ def training_time_most_robust(rows: list[dict[str, Any]], horizon: int) -> Findi
     def drop(method: str, task: str) -> np.ndarray:
         return _outcome(out, task, method, first) - _outcome(out, task, method, last)
 
-    verdicts, parts = [], [f"training_time's {claims.paired([drop('training_time', t) for t in tasks])}; minus it:"]
+    verdicts, parts = [], []
     for m in methods:
         if not all(_outcome(out, t, m, d) is not None for t in tasks for d in (first, last)):
             continue
         e = claims.paired([drop(m, t) - drop("training_time", t) for t in tasks])
         verdicts.append(claims.verdict("positive", e))
         parts.append(f"{m} {e}")
-    evidence = f"H = {horizon} ({', '.join(tasks)}), solve-rate drop from d = {first} to d = {last}: " + "; ".join(
-        parts
+    own = claims.paired([drop("training_time", t) for t in tasks])
+    evidence = (
+        f"H = {horizon} ({', '.join(tasks)}), solve-rate drop from d = {first} to d = {last}: training_time's {own}; "
+        "each other method's drop minus it (below 0: more robust): " + ", ".join(parts)
     )
     return Finding(claim, claims.combine(verdicts), evidence)
