@@ -87,3 +87,4 @@ nav:
       - "The last faults of one bad frame": notes/2026-12-23-fleet-last-faults.md
       - "The headline job, method costs": notes/2026-12-23-headline-job-and-method-costs.md
       - "mjc_swimmer at the paper's size": notes/2026-12-23-swimmer-paper-size-first-cells.md
+      - "Long chunks and the peer's findings": notes/2026-12-23-long-chunks.md
