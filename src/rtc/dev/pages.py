@@ -301,7 +301,37 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         protocol_section(results_dir, protocol_dir),
     ]
     parts += _ablation_parts(results_dir, KINETIX_PRESET) + _ablation_parts(protocol_dir, PROTOCOL_PRESET)
+    parts += _overlap_parts(protocol_dir)
     return "\n\n".join(parts) + "\n"
+
+
+def _overlap_parts(root: Path) -> list[str]:
+    """The guided overlap's length decoupled from the execution horizon (``overlap-sweep.json`` in
+    an ablation folder, ``benchmarks/overlap_sweep.py``), on that folder's policy."""
+    parts = []
+    for path in sorted(root.glob("*/overlap-sweep.json")):
+        payload = json.loads(path.read_text())
+        st = payload["settings"]
+        rows = [
+            [
+                r["overlap"],
+                f"{r['beta']:g}",
+                f"{r['solve_rate']:.3f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]",
+                f"{r['minus_hard']:+.3f} [{r['minus_hard_low']:+.3f}, {r['minus_hard_high']:+.3f}]",
+                f"{r['minus_rtc']:+.3f} [{r['minus_rtc_low']:+.3f}, {r['minus_rtc_high']:+.3f}]",
+            ]
+            for r in payload["rows"]
+        ]
+        parts += [
+            f"## The guided overlap's length: {st['level']} ({path.parent.name})",
+            f"At d = {st['d']} and s = {st['s']} (one action executed per chunk), RTC's exponential mask with its soft "
+            f"region cut to the k actions after the frozen prefix (k = 0: the hard mask; k = {st['horizon'] - st['d'] - st['s']}: "
+            "the paper's RTC), beta swept at the paper's overlap; "
+            f"{st['rollouts']} episodes, the same for every row (the sweep's), paired against the hard mask and against RTC "
+            "(95% intervals). " + _measured(payload),
+            _table(["overlap k", "beta", "solve rate", "minus hard", "minus rtc"], rows),
+        ]
+    return parts
 
 
 def _against_level_rows(root: Path, main_preset: str, folder: Path, ab_rows: list[dict[str, Any]]) -> list[str]:
