@@ -156,7 +156,9 @@ def make_rollout_fn(
     running [T, N])`` instead. ``mask_horizon``: the s a guided method's prefix mask is computed
     with, so its soft region ends at ``H - mask_horizon`` while ``s`` actions execute per chunk
     (the official code's ``prefix_attention_horizon`` decoupled from the execution horizon: what
-    ``benchmarks/overlap_sweep.py`` varies); None: ``s``, the paper's coupling. ``correction``: the head's apply function (``rtc.models.correction.as_correction_fn``) that a
+    ``benchmarks/overlap_sweep.py`` varies); None: ``s``, the paper's coupling.
+
+    ``correction``: the head's apply function (``rtc.models.correction.as_correction_fn``) that a
     corrected method (A2C2) adds to every executed action, with ``head_params``; the chunk a step
     executes from was generated under delay 0 (the episode's first) or ``d``.
 

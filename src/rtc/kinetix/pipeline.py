@@ -128,7 +128,8 @@ def report(preset: KinetixPreset, out_dir: Path, levels: tuple[str, ...] | None 
     """The summary and figures of ``levels`` (default: the preset's) from the rows already in
     ``out_dir``'s CSV and its ``experts-<preset>.json``, described by the config the sweep there
     recorded (its rollouts and reproduce line; the preset's where none was recorded); nothing is
-    trained or swept. Returns the summary. A level without rows is refused (a pooled table silently missing a level misleads)."""
+    trained or swept. Returns the summary. A level without rows is refused (a pooled table
+    silently missing a level misleads)."""
     from rtc.bench import report as bench_report
     from rtc.bench.pipeline import recorded_config
     from rtc.bench.sweep import read_rows
