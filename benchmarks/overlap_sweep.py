@@ -2,7 +2,7 @@
 decoupled from the execution horizon (issue 45, item 3).
 
 Run: ``.venv/bin/python benchmarks/overlap_sweep.py --out DIR --levels-dir L [--level mjc_swimmer]
-[--json docs/results/kinetix-cpu-paper-data/overlap-mjc_swimmer.json]`` where ``DIR`` holds the level's
+[--json docs/results/kinetix-cpu-paper-data/mjc_swimmer-transitions1m/overlap-sweep.json]`` where ``DIR`` holds the level's
 trained policy (the ``--out`` of its ``rtc kinetix run``: the cache is found by the same
 fingerprint, so ``--transitions``, ``--train-steps`` and ``--batch-size`` must be the run's).
 
