@@ -68,3 +68,11 @@ def test_moved_modules_keep_their_old_import_paths():
     assert rtc.analytic is rtc.models.analytic and rtc.analytic.obstacle_field is rtc.models.analytic.obstacle_field
     assert CorrectionHead is rtc.models.correction.CorrectionHead and FlowMixer is rtc.models.flow.FlowMixer
     assert rtc.analytic is rtc.models.analytic  # the package's lazy attribute too
+    # the lazy re-export list is kept by hand (importing flow to derive it would load Flax): it must
+    # name every public class, function and constant the flow module defines
+    public = {
+        n
+        for n, v in vars(rtc.models.flow).items()
+        if not n.startswith("_") and (getattr(v, "__module__", None) == "rtc.models.flow" or n.isupper())
+    }
+    assert public == set(rtc.models.__all__), sorted(public ^ set(rtc.models.__all__))

@@ -178,8 +178,10 @@ def run(args: argparse.Namespace) -> None:
             raise SystemExit(f"rtc kinetix report: {exc}") from exc
     elif args.stage == "modes":
         _modes(args, preset, out, _levels_folder(levels_dir), opts)
-    elif args.stage in ("train-expert", "ship-expert"):
-        _experts(args, preset, out, _levels_folder(levels_dir), opts)
+    elif args.stage == "train-expert":
+        _train_experts(args, preset, out, _levels_folder(levels_dir), opts)
+    elif args.stage == "ship-expert":
+        _ship_experts(preset, out, _levels_folder(levels_dir))
     else:
         _run(preset, out, _levels_folder(levels_dir), config_from_args(ShardOptions(), args), args, opts)
 
@@ -207,22 +209,24 @@ def _modes(args: argparse.Namespace, preset: Any, out: Path, folder: Path, opts:
         raise SystemExit(f"rtc kinetix modes: {exc}") from exc
 
 
-def _experts(args: argparse.Namespace, preset: Any, out: Path, folder: Path, opts: RunOptions) -> None:
+def _train_experts(args: argparse.Namespace, preset: Any, out: Path, folder: Path, opts: RunOptions) -> None:
     from rtc.kinetix import ppo_experts
 
-    levels = preset.levels
-    if args.stage == "train-expert":
-        levels = ppo_experts.expert_units(levels, shard_of(config_from_args(ExpertShard(), args).shard))
-        if not levels:
-            print("this shard owns none of the levels: nothing to train")
+    levels = ppo_experts.expert_units(preset.levels, shard_of(config_from_args(ExpertShard(), args).shard))
+    if not levels:
+        print("this shard owns none of the levels: nothing to train")
     for level in levels:
-        if args.stage == "ship-expert":
-            try:
-                ppo_experts.ship(level, preset, folder, out)
-            except (ValueError, FileNotFoundError) as exc:  # a refusal (nothing trained, too weak): one line
-                raise SystemExit(f"rtc kinetix ship-expert: {exc}") from exc
-        else:
-            ppo_experts.experts_for(level, preset, folder, out, opts.progress, devices=opts.devices, retrain=True)
+        ppo_experts.experts_for(level, preset, folder, out, opts.progress, devices=opts.devices, retrain=True)
+
+
+def _ship_experts(preset: Any, out: Path, folder: Path) -> None:
+    from rtc.kinetix import ppo_experts
+
+    for level in preset.levels:
+        try:
+            ppo_experts.ship(level, preset, folder, out)
+        except (ValueError, FileNotFoundError) as exc:  # a refusal (nothing trained, too weak): one line
+            raise SystemExit(f"rtc kinetix ship-expert: {exc}") from exc
 
 
 def _run(preset: Any, out: Path, folder: Path, units: ShardOptions, args: argparse.Namespace, opts: RunOptions) -> None:
@@ -230,8 +234,9 @@ def _run(preset: Any, out: Path, folder: Path, units: ShardOptions, args: argpar
 
     if merging(units):
         from rtc.bench.pipeline import merge_shards
+        from rtc.kinetix.levels import task_name
 
-        names = tuple(f"kinetix-{level}" for level in preset.levels)
+        names = tuple(task_name(level) for level in preset.levels)
         merge_shards(dataclasses.replace(preset.bench, tasks=names, control_tasks=()), out)
         return
     made = pipeline.run(
