@@ -32,6 +32,39 @@ def test_flow_matches_hand_euler(nonlinear):
     np.testing.assert_allclose(sample_flow(field, obs, noise, 4), x, atol=1e-5)
 
 
+class _GridField:
+    """A field that offers ``on_grid`` (rtc.jax.times) and records when it is asked."""
+
+    def __init__(self, field):
+        self.field, self.grids = field, []
+
+    def __call__(self, obs, x, t):
+        return self.field(obs, x, t)
+
+    def on_grid(self, obs, taus):
+        self.grids.append(np.asarray(taus))
+        return lambda x, i: self.field(obs, x, jnp.broadcast_to(taus[i], (x.shape[0],)))
+
+
+def test_samplers_condition_once_per_chunk_on_a_field_that_offers_the_grid(nonlinear):
+    field, obs, noise, prev = nonlinear
+    gridded = _GridField(field)
+    for sample in (
+        lambda f, n: sample_flow(f, obs, noise, n),
+        lambda f, n: sample_rtc(f, obs, noise, prev, 2, 3, n),
+        lambda f, n: sample_rtc(f, obs, noise, prev, 1, 2, n, jacobian="identity", guided_steps=2),
+        lambda f, n: sample_inpaint(f, obs, noise, prev, 2, 3, n),
+    ):
+        gridded.grids.clear()
+        np.testing.assert_allclose(sample(gridded, 5), sample(field, 5), atol=1e-6)
+        assert len(gridded.grids) == 1  # once per chunk, for every step's time
+        np.testing.assert_array_equal(gridded.grids[0], np.arange(5, dtype=np.float32) * np.float32(1 / 5))
+    gridded.grids.clear()  # a traced number of steps has no static grid: the field is called per step
+    traced = jax.jit(lambda n: sample_flow(gridded, obs, noise, n))(5)
+    np.testing.assert_allclose(traced, sample_flow(field, obs, noise, 5), atol=1e-6)
+    assert gridded.grids == []
+
+
 def test_rtc_with_zero_guidance_is_plain_flow(nonlinear):
     field, obs, noise, prev = nonlinear
     guided = sample_rtc(field, obs, noise, prev, 2, 3, 5, max_guidance_weight=0.0)

@@ -86,7 +86,22 @@ def test_split_input_projection_equals_projecting_the_concatenated_token():
     model = _perturbed()
     obs, x = jax.random.normal(jax.random.key(0), (4, 5)), jax.random.normal(jax.random.key(1), (4, 8, 3))
     tokens = jnp.concatenate([x, jnp.broadcast_to(obs[:, None], (4, 8, 5))], -1)
-    np.testing.assert_allclose(model.embed(obs, x), dense(model.in_proj, tokens), atol=1e-5)
+    np.testing.assert_allclose(model.embed(model.from_obs(obs), x), dense(model.in_proj, tokens), atol=1e-5)
+
+
+def test_on_grid_steps_equal_the_field_at_the_grid_times():
+    # the sampler's once-per-chunk conditioning (rtc.jax.times): every step i is the model at tau_i
+    from rtc.jax.times import grid_time, shared_time
+
+    model = _perturbed()
+    obs, x = jax.random.normal(jax.random.key(0), (4, 5)), jax.random.normal(jax.random.key(1), (4, 8, 3))
+    taus = grid_time(jnp.arange(5), 5)
+    step = model.on_grid(obs, taus)
+    for i in range(5):
+        expected = model(obs, x, shared_time(taus[i], 8))
+        np.testing.assert_allclose(step(x, jnp.int32(i)), expected, atol=1e-5)
+        np.testing.assert_allclose(step(x, jnp.int32(i)), model(obs, x, jnp.full((4,), taus[i])), atol=1e-5)
+    assert not np.allclose(step(x, jnp.int32(0)), step(x, jnp.int32(4)), atol=1e-3)  # the row is read
 
 
 def test_bound_fields_accept_factored_times_only_for_flow_models():

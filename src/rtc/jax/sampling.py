@@ -21,7 +21,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from rtc.jax.times import accepts_token_times, shared_time
+from rtc.jax.times import GridStep, accepts_token_times, grid_time, shared_time
 from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
 from rtc.methods import GUIDANCE_LIMIT, Jacobian, check_jacobian
 from rtc.validation import (
@@ -30,11 +30,14 @@ from rtc.validation import (
     check_guidance_weight,
     check_num_steps,
     check_shape,
+    concrete_int,
 )
 
 VelocityFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
-# update(x, tau, dt) -> x at tau + dt
-EulerUpdate = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+# update(x, i, tau, dt) -> x at tau + dt, for Euler step i at tau = grid_time(i, n)
+EulerUpdate = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
+# field(x, i, tau) -> v: a velocity field at one observation, evaluated at Euler step i (``on_grid``)
+StepField = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) -> jax.Array:
@@ -44,7 +47,10 @@ def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) ->
         t = shared_time(tau, x.shape[1])
     else:
         t = jnp.full((x.shape[0],), tau, dtype=jnp.float32)
-    v = velocity_fn(obs, x, t)
+    return _checked(velocity_fn(obs, x, t), x)
+
+
+def _checked(v: jax.Array, x: jax.Array) -> jax.Array:
     if tuple(v.shape) != tuple(x.shape):
         raise ValueError(
             f"velocity_fn must return an array shaped like x_t {tuple(x.shape)} "
@@ -53,14 +59,28 @@ def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) ->
     return v.astype(x.dtype)
 
 
+def on_grid(velocity_fn: VelocityFn, obs: Any, num_steps: Any) -> StepField:
+    """``velocity_fn`` at ``obs`` as a function of the Euler step: ``field(x, i, tau)``.
+
+    A field that offers ``on_grid`` (``rtc.jax.times``; the Mixer) conditions on the observation
+    and on every grid time once, here, before the loop, when ``num_steps`` is concrete; any other
+    field (or a traced ``num_steps``, whose grid has no static size) is called at ``tau`` each step.
+    """
+    n = concrete_int(num_steps)
+    grid = getattr(velocity_fn, "on_grid", None)
+    if grid is None or n is None:
+        return lambda x, i, tau: velocity(velocity_fn, obs, x, tau)
+    step: GridStep = grid(obs, grid_time(jnp.arange(n), n))
+    return lambda x, i, tau: _checked(step(x, i), x)
+
+
 def integrate(update: EulerUpdate, noise: jax.Array, num_steps: Any, start: Any = 0, stop: Any = None) -> jax.Array:
     """Run Euler updates ``start .. stop - 1`` (default: all ``num_steps``) of the grid tau = i / n,
-    from ``noise``; ``update`` sees tau and dt as float32 scalars."""
-    n = jnp.asarray(num_steps, dtype=jnp.float32)
-    dt = 1.0 / n
+    from ``noise``; ``update`` sees the step index, and tau and dt as float32 scalars."""
+    dt = 1.0 / jnp.asarray(num_steps, dtype=jnp.float32)
 
     def body(i: jax.Array, x: jax.Array) -> jax.Array:
-        return update(x, i.astype(jnp.float32) * dt, dt).astype(x.dtype)
+        return update(x, i, grid_time(i, num_steps), dt).astype(x.dtype)
 
     return jax.lax.fori_loop(start, num_steps if stop is None else stop, body, noise)
 
@@ -81,9 +101,10 @@ def _check_guided(
 def sample_flow(velocity_fn: VelocityFn, obs: Any, noise: jax.Array, num_steps: Any) -> jax.Array:
     """Plain Euler flow sampling: ``A <- A + v(obs, A, tau) / n``. Returns ``[batch, horizon, action_dim]``."""
     _check_common(noise, num_steps)
+    field = on_grid(velocity_fn, obs, num_steps)
 
-    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
-        return x + dt * velocity(velocity_fn, obs, x, tau)
+    def update(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        return x + dt * field(x, i, tau)
 
     return integrate(update, noise, num_steps)
 
@@ -106,19 +127,33 @@ def guided_velocity(
     ``jacobian="identity"`` skips the backward pass and takes dA1_hat/dA_tau = I, so the
     correction is the weighted error itself (a cheaper shortcut; the benchmark measures its cost).
     """
+    return _guided(
+        lambda x_: velocity(velocity_fn, obs, x_, tau), x, tau, target, weights, max_guidance_weight, jacobian
+    )
+
+
+def _guided(
+    field: Callable[[jax.Array], jax.Array],
+    x: jax.Array,
+    tau: jax.Array,
+    target: jax.Array,
+    weights: jax.Array,
+    max_guidance_weight: Any,
+    jacobian: Jacobian,
+) -> jax.Array:
+    """``guided_velocity`` for the field ``x -> v`` at one observation and flow time."""
     check_jacobian(jacobian)
+    w = weights[None, :, None]
     if jacobian == "identity":
-        v = velocity(velocity_fn, obs, x, tau)
-        w = weights[None, :, None]
+        v = field(x)
         error = jnp.where(w > 0, (target - (x + (1.0 - tau) * v)) * w, 0.0).astype(x.dtype)
         return v + guidance_weight(tau, max_guidance_weight, xp=jnp).astype(x.dtype) * error
 
     def denoise(x_: jax.Array) -> tuple[jax.Array, jax.Array]:
-        v_ = velocity(velocity_fn, obs, x_, tau)
+        v_ = field(x_)
         return x_ + (1.0 - tau) * v_, v_
 
     x1_hat, vjp_fn, v = jax.vjp(denoise, x, has_aux=True)
-    w = weights[None, :, None]
     error = jnp.where(w > 0, (target - x1_hat) * w, 0.0).astype(x1_hat.dtype)
     (correction,) = vjp_fn(error)
     scale = guidance_weight(tau, max_guidance_weight, xp=jnp).astype(x.dtype)
@@ -161,16 +196,17 @@ def sample_rtc(
     check_guidance_weight(max_guidance_weight)
     weights = prefix_weights(inference_delay, execution_horizon, noise.shape[1], schedule, xp=jnp)
     target = prev_chunk.astype(noise.dtype)
+    field = on_grid(velocity_fn, obs, num_steps)
 
-    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
-        v = guided_velocity(velocity_fn, obs, x, tau, target, weights, max_guidance_weight, jacobian)
+    def update(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        v = _guided(lambda x_: field(x_, i, tau), x, tau, target, weights, max_guidance_weight, jacobian)
         return x + dt * v
 
     if guided_steps is None:
         return integrate(update, noise, num_steps)
 
-    def plain(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
-        return x + dt * velocity(velocity_fn, obs, x, tau)
+    def plain(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+        return x + dt * field(x, i, tau)
 
     k = jnp.minimum(guided_steps, num_steps)
     return integrate(plain, integrate(update, noise, num_steps, 0, k), num_steps, k)
@@ -206,8 +242,10 @@ def sample_inpaint(
         y_tau = (1.0 - tau) * noise + tau * target
         return w * y_tau + (1.0 - w) * x
 
-    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+    field = on_grid(velocity_fn, obs, num_steps)
+
+    def update(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
         x = overwrite(x, tau)
-        return x + dt * velocity(velocity_fn, obs, x, tau)
+        return x + dt * field(x, i, tau)
 
     return overwrite(integrate(update, noise, num_steps), jnp.float32(1.0)).astype(noise.dtype)

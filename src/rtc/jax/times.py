@@ -8,6 +8,14 @@ projections cost more than the rest of it at H = 8) can condition once per disti
 is handed them factored: a ``TokenTimes``. A field opts in by saying ``accepts_token_times =
 True`` (an attribute; ``with_token_times`` marks a closure); every other field keeps getting the
 dense arrays, so no user field sees a type it does not expect.
+
+A step of a sampler is at a grid time tau = i / n, known before the loop starts; a field whose
+conditioning on the time and the observation does not depend on ``x_t`` (the Mixer's time MLP,
+adaLN projections and observation path) can compute it for every grid time at once, before the
+loop, if it offers ``on_grid(obs, taus [n]) -> step(x_t, i)`` (``with_token_times(fn, on_grid)``
+marks a closure). Its results are those of the field at ``grid_time(i, n)``; the samplers use it
+when ``n`` is concrete (``rtc.jax.sampling.on_grid``). At batch 1 the per-step conditioning is
+most of the step's cost (benchmarks/official_rtc_speed.py).
 """
 
 from __future__ import annotations
@@ -38,21 +46,34 @@ def shared_time(tau: Any, horizon: int) -> TokenTimes:
     return TokenTimes(jnp.asarray(tau, jnp.float32).reshape(1, 1), jnp.zeros((1, horizon), jnp.int32))
 
 
+def grid_time(i: Any, num_steps: Any) -> jax.Array:
+    """The flow time of Euler step ``i`` of ``num_steps``, float32, the one definition every sampler
+    and ``on_grid`` table uses (so a table row is the very time the step would have passed)."""
+    return jnp.asarray(i).astype(jnp.float32) * (1.0 / jnp.asarray(num_steps, jnp.float32))
+
+
+GridStep = Callable[[jax.Array, jax.Array], jax.Array]  # step(x_t [B, H, A], i) -> v [B, H, A]
+OnGrid = Callable[[Any, jax.Array], GridStep]  # on_grid(obs, taus [n]) -> step
+
+
 class _TokenTimesField:
     """A velocity field marked as accepting ``TokenTimes`` (see ``with_token_times``)."""
 
     accepts_token_times = True
 
-    def __init__(self, fn: Callable[..., jax.Array]) -> None:
+    def __init__(self, fn: Callable[..., jax.Array], on_grid: OnGrid | None = None) -> None:
         self.fn = fn
+        if on_grid is not None:
+            self.on_grid = on_grid
 
     def __call__(self, obs: Any, x_t: jax.Array, t: Any) -> jax.Array:
         return self.fn(obs, x_t, t)
 
 
-def with_token_times(fn: Callable[..., jax.Array]) -> Callable[..., jax.Array]:
-    """Mark ``fn`` (e.g. a closure around ``rtc.models.FlowMixer``) as accepting ``TokenTimes``."""
-    return _TokenTimesField(fn)
+def with_token_times(fn: Callable[..., jax.Array], on_grid: OnGrid | None = None) -> Callable[..., jax.Array]:
+    """Mark ``fn`` (e.g. a closure around ``rtc.models.FlowMixer``) as accepting ``TokenTimes``,
+    and, given ``on_grid``, as conditioning once per chunk on the sampler's grid (module doc)."""
+    return _TokenTimesField(fn, on_grid)
 
 
 def accepts_token_times(velocity_fn: Any) -> bool:

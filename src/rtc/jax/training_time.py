@@ -97,7 +97,7 @@ def sample_training_time(
     def clamp(x: jax.Array) -> jax.Array:
         return jnp.where(prefix[..., None], target, x)
 
-    def update(x: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
+    def update(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
         x = clamp(x)
         times = prefix_times(prefix, tau)  # values [1, 2], index [1 or B, H]
         v = velocity_fn(obs, x, times_for(velocity_fn, times, x.shape[0]))

@@ -15,6 +15,9 @@ paper:
 - the input projection of a token ``[action, obs]`` is split into its action and observation parts,
   the latter computed once per example (the same weights, so old checkpoints load unchanged): with
   the Kinetix levels' 679-D observations it was most of the first layer's cost, per token;
+- everything that does not depend on ``x_t`` (that observation part, the time MLP and every adaLN
+  projection) is a ``Conditioning``, so a sampler on a known grid of times computes it once per
+  chunk for all its steps (``FlowMixer.on_grid``), not once per Euler step;
 - the observation is standardised inside the model by statistics of the training data
   (``ObsNorm`` variables, not trained, saved with the checkpoint), so every consumer (the sweep,
   the runtime, the server) feeds raw observations and none can forget the normalisation.
@@ -26,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import flax.nnx as nnx
 import jax
@@ -63,18 +66,27 @@ def _modulate(x: jax.Array, scale: jax.Array, shift: jax.Array) -> jax.Array:
     return x * (1 + scale) + shift
 
 
-def _condition(layer: nnx.Linear, cond: jax.Array, index: jax.Array | None) -> jax.Array:
-    """``layer`` on the time features ``cond [batch or 1, K, channel]``, then onto the tokens:
-    selected by ``index [batch, horizon]`` when given, else broadcast (K = 1) or per token (K = H)."""
-    out = dense(layer, cond)
+def _on_tokens(mod: jax.Array, index: jax.Array | None) -> jax.Array:
+    """A time's modulation ``[batch or 1, K, features]`` onto the tokens: selected by ``index
+    [batch, horizon]`` when given, else broadcast (K = 1) or per token (K = H)."""
     if index is None:
-        return out
+        return mod
     # a chain of selects, not a gather: XLA fuses it into the modulation that reads it, where a
     # gather would write [batch, horizon, 6 channel] to memory per block (K is small: 2 for RTC)
-    picked = out[:, :1]
-    for k in range(1, out.shape[1]):
-        picked = jnp.where(index[..., None] == k, out[:, k : k + 1], picked)
+    picked = mod[:, :1]
+    for k in range(1, mod.shape[1]):
+        picked = jnp.where(index[..., None] == k, mod[:, k : k + 1], picked)
     return picked
+
+
+class Conditioning(NamedTuple):
+    """What a Mixer's output depends on besides ``x_t``: computed once per call, or, on a sampler's
+    grid (``FlowMixer.on_grid``), once per chunk for every step."""
+
+    obs: jax.Array  # [B, C]: the observation's part of every token's input projection
+    blocks: tuple[jax.Array, ...]  # per block, the adaLN modulation [B or 1, K, 6C]
+    final: jax.Array  # the final adaLN modulation [B or 1, K, 2C]
+    index: jax.Array | None  # [B, H]: which of the K times each token is at (None: K = 1 or H)
 
 
 class MixerBlock(nnx.Module):
@@ -89,9 +101,10 @@ class MixerBlock(nnx.Module):
         zeros = nnx.initializers.zeros_init()
         self.ada = nnx.Linear(c, 6 * c, kernel_init=zeros, bias_init=zeros, rngs=rngs)
 
-    def __call__(self, x: jax.Array, cond: jax.Array, index: jax.Array | None = None) -> jax.Array:
-        """``x``: ``[batch, horizon, channel]``; ``cond``: ``[batch, K, channel]``, see ``_condition``."""
-        s1, b1, g1, s2, b2, g2 = jnp.split(_condition(self.ada, cond, index), 6, axis=-1)
+    def __call__(self, x: jax.Array, mod: jax.Array, index: jax.Array | None = None) -> jax.Array:
+        """``x``: ``[batch, horizon, channel]``; ``mod``: ``self.ada`` of the time features,
+        ``[batch or 1, K, 6 channel]``, put on the tokens by ``_on_tokens``."""
+        s1, b1, g1, s2, b2, g2 = jnp.split(_on_tokens(mod, index), 6, axis=-1)
         y = _modulate(self.norm1(x), s1, b1).transpose(0, 2, 1)  # [B, C, H]: mix over tokens
         y = dense(self.token_out, nnx.gelu(dense(self.token_in, y))).transpose(0, 2, 1)
         x = x + g1 * y
@@ -134,21 +147,32 @@ class FlowMixer(nnx.Module):
         self.obs_mean.set_value(mean)
         self.obs_std.set_value(std)
 
-    def embed(self, obs: jax.Array, x_t: jax.Array) -> jax.Array:
-        """``in_proj`` of every token ``[action, obs]`` (``obs [B, O]`` standardised, ``x_t [B, H, A]``)
-        -> ``[B, H, C]``, split: the observation's part once per example, not per token, and RTC's
-        VJP (with respect to the actions) never touches the observation's columns."""
-        b, h, a = x_t.shape
-        kernel, bias = self.in_proj.kernel[...], self.in_proj.bias[...]
-        from_obs = obs @ kernel[a:] + bias  # [B, C]
-        return (x_t.reshape(b * h, a) @ kernel[:a]).reshape(b, h, -1) + from_obs[:, None]
+    def from_obs(self, obs: jax.Array) -> jax.Array:
+        """The observation's part of ``in_proj`` for every token of an example, ``obs [B, O]`` raw
+        -> ``[B, C]``: standardised and projected once per example, not per token (with the
+        Kinetix levels' 679-D observations it was most of the first layer's cost), and RTC's VJP
+        (with respect to the actions) never touches the observation's columns."""
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"obs must be [batch, obs_dim={self.obs_dim}], got {obs.shape}")
+        obs = (obs.astype(jnp.float32) - self.obs_mean[...]) / self.obs_std[...]
+        return obs @ self.in_proj.kernel[...][self.action_dim :] + self.in_proj.bias[...]
 
-    def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
+    def embed(self, from_obs: jax.Array, x_t: jax.Array) -> jax.Array:
+        """``in_proj`` of every token ``[action, obs]`` -> ``[B, H, C]``, given the observation's
+        part ``from_obs [B, C]`` (``self.from_obs``): only the actions' columns run per token."""
         b, h, a = x_t.shape
-        if (h, a) != (self.cfg.horizon, self.action_dim):
-            raise ValueError(f"x_t must be [batch, {self.cfg.horizon}, {self.action_dim}], got {x_t.shape}")
-        if obs.shape != (b, self.obs_dim):
-            raise ValueError(f"obs must be [batch={b}, obs_dim={self.obs_dim}], got {obs.shape}")
+        return (x_t.reshape(b * h, a) @ self.in_proj.kernel[...][:a]).reshape(b, h, -1) + from_obs[:, None]
+
+    def time_modulations(self, values: jax.Array) -> tuple[tuple[jax.Array, ...], jax.Array]:
+        """Every adaLN modulation of the flow times ``values [R, K]``: per block ``[R, K, 6C]`` and
+        the final one ``[R, K, 2C]`` (time MLP, then each projection, once per distinct time)."""
+        cond = time_embedding(values.astype(jnp.float32), self.cfg.channel_dim)
+        cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
+        return tuple(dense(block.ada, cond) for block in self.blocks), dense(self.final_ada, cond)
+
+    def conditioning(self, obs: jax.Array, t: Any) -> Conditioning:
+        """Everything but ``x_t``'s path, for ``t`` ``[B]``, ``[B, H]`` or ``TokenTimes``."""
+        b, h = obs.shape[0], self.cfg.horizon
         # Condition once per distinct time ([B, K, C]) and put it on the tokens afterwards: per
         # example (K = 1) is 8x cheaper than per token for the time MLP and every adaLN projection.
         if isinstance(t, TokenTimes):  # values [B or 1, K]: a time shared by the batch is conditioned once
@@ -161,14 +185,41 @@ class FlowMixer(nnx.Module):
             # their consumers, where they run as slow loops; two equal rows keep them matmuls
             # (benchmarks/sampler_latency.py measures plain sampling at batch 1).
             values, index = jnp.concatenate([values, values], axis=1), jnp.zeros((b, h), jnp.int32)
-        cond = time_embedding(values.astype(jnp.float32), self.cfg.channel_dim)
-        cond = nnx.swish(dense(self.time2, nnx.swish(dense(self.time1, cond))))
-        obs = (obs.astype(jnp.float32) - self.obs_mean[...]) / self.obs_std[...]
-        x = self.embed(obs, x_t.astype(jnp.float32))
-        for block in self.blocks:
-            x = block(x, cond, index)
-        scale, shift = jnp.split(_condition(self.final_ada, cond, index), 2, axis=-1)
+        blocks, final = self.time_modulations(values)
+        return Conditioning(self.from_obs(obs), blocks, final, index)
+
+    def conditioned(self, cond: Conditioning, x_t: jax.Array) -> jax.Array:
+        """The velocity ``[B, H, A]`` at ``x_t [B, H, A]`` under ``cond``."""
+        b, h, a = x_t.shape
+        if (h, a) != (self.cfg.horizon, self.action_dim):
+            raise ValueError(f"x_t must be [batch, {self.cfg.horizon}, {self.action_dim}], got {x_t.shape}")
+        if cond.obs.shape[0] != b:
+            raise ValueError(f"obs must be [batch={b}, obs_dim={self.obs_dim}], got batch {cond.obs.shape[0]}")
+        x = self.embed(cond.obs, x_t.astype(jnp.float32))
+        for block, mod in zip(self.blocks, cond.blocks, strict=True):
+            x = block(x, mod, cond.index)
+        scale, shift = jnp.split(_on_tokens(cond.final, cond.index), 2, axis=-1)
         return dense(self.out_proj, _modulate(self.final_norm(x), scale, shift)).astype(x_t.dtype)
+
+    def __call__(self, obs: jax.Array, x_t: jax.Array, t: jax.Array) -> jax.Array:
+        return self.conditioned(self.conditioning(obs, t), x_t)
+
+    def on_grid(self, obs: jax.Array, taus: jax.Array) -> Callable[[jax.Array, jax.Array], jax.Array]:
+        """``step(x_t, i)``: the velocity at the sampler's grid time ``taus[i]`` (``taus [n]``, shared
+        by the batch), with the observation and all n times conditioned here, once per chunk
+        (``rtc.jax.times``): at batch 1 the per-step time MLP and adaLN projections, which read
+        more weights than the rest of a step, were a quarter of a chunk's time."""
+        from_obs = self.from_obs(obs)
+        blocks, final = self.time_modulations(taus[:, None])  # [n, 1, .]
+
+        def step(x_t: jax.Array, i: jax.Array) -> jax.Array:
+            def row(table: jax.Array) -> jax.Array:
+                return jax.lax.dynamic_slice_in_dim(table, i, 1, axis=0)  # [1, 1, .]: the batch's time
+
+            cond = Conditioning(from_obs, tuple(row(m) for m in blocks), row(final), None)
+            return self.conditioned(cond, x_t)
+
+        return step
 
 
 def diffusion_time(k: jax.Array, schedule: NoiseSchedule) -> jax.Array:
@@ -199,23 +250,31 @@ def as_velocity_fn(
     model: FlowMixer, schedule: NoiseSchedule | None = None
 ) -> tuple[Callable[[Any, Any, Any, Any], jax.Array], Any]:
     """Split a model into ``(apply(params, obs, x_t, t), params)``: a pure velocity function and its
-    weights, so one jitted sweep serves any checkpoint; ``schedule``: see ``policy_velocity``."""
+    weights, so one jitted sweep serves any checkpoint; ``schedule``: see ``policy_velocity``.
+    A flow-matching Mixer's ``apply`` is marked as accepting ``TokenTimes`` and carries
+    ``apply.on_grid(params, obs, taus)`` (``rtc.jax.times``; ``bind`` hands both on)."""
     graphdef, params = nnx.split(model)
 
     def apply(p: Any, obs: Any, x_t: jax.Array, t: jax.Array) -> jax.Array:
         return policy_velocity(nnx.merge(graphdef, p), schedule)(obs, x_t, t)
 
     apply.accepts_token_times = schedule is None  # type: ignore[attr-defined]  # see ``bind``
+    if schedule is None:  # a diffusion policy's conversion reads the time per step: no grid tables
+        apply.on_grid = lambda p, obs, taus: nnx.merge(graphdef, p).on_grid(obs, taus)  # type: ignore[attr-defined]
     return apply, params
 
 
 def bind(apply: Callable[..., jax.Array], params: Any) -> Callable[..., jax.Array]:
     """The field ``v(obs, x_t, t)`` of ``apply`` (from ``as_velocity_fn``) at ``params``. It keeps
     ``apply``'s ``accepts_token_times`` mark (a flow-matching Mixer's: training-time RTC then
-    conditions once per distinct time; a diffusion policy's conversion takes dense times only)."""
+    conditions once per distinct time; a diffusion policy's conversion takes dense times only)
+    and its ``on_grid`` (the samplers then condition once per chunk)."""
     from rtc.jax.times import with_token_times
 
     def field(obs: Any, x_t: jax.Array, t: Any) -> jax.Array:
         return apply(params, obs, x_t, t)
 
-    return with_token_times(field) if getattr(apply, "accepts_token_times", False) else field
+    if not getattr(apply, "accepts_token_times", False):
+        return field
+    grid = getattr(apply, "on_grid", None)
+    return with_token_times(field, None if grid is None else lambda obs, taus: grid(params, obs, taus))
