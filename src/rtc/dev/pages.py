@@ -722,6 +722,7 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
                     table,
                 ),
                 *_official_section(timing_dir),
+                *_headline_job_section(timing_dir),
                 *_method_cost_section(FOLLOW_UPS),
             ]
         )
@@ -749,6 +750,28 @@ def _official_section(timing_dir: Path) -> list[str]:
         f"two chunks. The machine's load average while it ran: {settings.get('load_average', float('nan')):.1f}. "
         + _measured(payload),
         _table(["sampler", "batch", "official ms", "ours ms", "ours / official", "max abs diff"], rows),
+    ]
+
+
+def _headline_job_section(timing_dir: Path) -> list[str]:
+    """The main job's wall time on a fresh clone and where it went (``headline_job.json``: the
+    job's own ``timings-<preset>.json`` and the clock around ``make run``)."""
+    if not (timing_dir / "headline_job.json").exists():
+        return []
+    payload = _timing("headline_job", timing_dir)
+    cfg, rows = payload["settings"], payload["rows"]
+    total = sum(r["seconds"] for r in rows)
+    return [
+        "## The main job's time",
+        f"`make run` (the `{cfg['preset']}` preset, `--jobs {cfg['jobs']}`) on a fresh clone after its install, "
+        f"nothing else running: **{cfg['wall_s'] / 60:.1f} min** of wall time ({cfg['user_s']:.0f} s user, "
+        f"{cfg['system_s']:.0f} s system, {cfg['max_rss_mb']} MB at most). {cfg['rows_equal_to_committed_cpu_rows']} "
+        f"of its {cfg['rows']} rows have exactly the successes of the committed cpu-preset rows for the same cells. "
+        + _measured(payload),
+        _table(
+            ["task", "stage", "seconds", "share"],
+            [[r["task"], r["stage"], f"{r['seconds']:.1f}", f"{r['seconds'] / total:.0%}"] for r in rows],
+        ),
     ]
 
 
