@@ -12,6 +12,7 @@ from typing import Any
 
 _FLOW = (
     "DIFFUSION_SPEC",
+    "Conditioning",
     "FlowMixer",
     "MixerBlock",
     "MixerConfig",
