@@ -88,3 +88,4 @@ nav:
       - "The headline job, method costs": notes/2026-12-23-headline-job-and-method-costs.md
       - "mjc_swimmer at the paper's size": notes/2026-12-23-swimmer-paper-size-first-cells.md
       - "Long chunks and the peer's findings": notes/2026-12-23-long-chunks.md
+      - "Exact RTC against the official code": notes/2026-12-24-exact-rtc-against-the-official.md
