@@ -2,16 +2,16 @@
 decoupled from the execution horizon (issue 45, item 3).
 
 Run: ``.venv/bin/python benchmarks/overlap_sweep.py --out DIR --levels-dir L [--level mjc_swimmer]
-[--json docs/results/kinetix-cpu-paper-data/mjc_swimmer-transitions1m/overlap-sweep.json]`` where ``DIR`` holds the level's
+[--delay D] [--json docs/results/kinetix-cpu-paper-data/mjc_swimmer-transitions1m/overlap-sweep.json]`` where ``DIR`` holds the level's
 trained policy (the ``--out`` of its ``rtc kinetix run``: the cache is found by the same
 fingerprint, so ``--transitions``, ``--train-steps`` and ``--batch-size`` must be the run's).
 
-At d = 1 and s = 1 (one action executed per chunk, as the headline cells at small d), RTC's
-exponential mask is computed as if the execution horizon were ``H - d - k``: its soft region
-covers the k actions after the frozen prefix and nothing after them (the official code's
-``get_prefix_weights(start=d, end=d + k, total=H)``), while one action still executes per
-chunk. k = 0 is the hard mask, k = H - d - 1 the paper's RTC at s = 1; beta is swept at the
-paper's overlap. Every configuration runs the same episodes (the sweep's seed: paired with each
+At delay d (default 1) and s = max(d, 1) (one action executed per chunk at d <= 1, as the
+headline cells at small d), RTC's exponential mask is computed as if the execution horizon were
+``H - d - k``: its soft region covers the k actions after the frozen prefix and nothing after them
+(the official code's ``get_prefix_weights(start=d, end=d + k, total=H)``), while s actions still
+execute per chunk. k = 0 is the hard mask (at d = 0: no guidance at all, naive sampling), k =
+H - d - s the paper's RTC; beta is swept at the paper's overlap. Every configuration runs the same episodes (the sweep's seed: paired with each
 other and with the level's committed cells), so a loss that grows with k is the pull towards the
 older plan, not executing fewer actions.
 """
@@ -37,8 +37,6 @@ from rtc.kinetix.presets import PRESETS
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn
 
-D, S = 1, 1
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,6 +48,7 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=16_000)
     parser.add_argument("--batch-size", type=int, default=512)
     parser.add_argument("--rollouts", type=int, default=512)
+    parser.add_argument("--delay", type=int, default=1, help="d; the execution horizon is max(d, 1)")
     parser.add_argument("--overlaps", type=int, nargs="+", default=None, help="k values (default: 0..H-d-1)")
     parser.add_argument("--betas", type=float, nargs="+", default=[1.0, 2.0], help="swept at the paper's overlap")
     add_json_argument(parser)
@@ -68,15 +67,18 @@ def main() -> None:
     apply, params = as_velocity_fn(models.strong, models.cfg.train.noise_schedule())
     weak = as_velocity_fn(models.weak, models.cfg.train.noise_schedule())[1]
     h = bench.horizon
-    full = h - D - S  # the paper's soft region at s = 1
+    d, s = args.delay, max(args.delay, 1)
+    if not 0 <= d <= h // 2:
+        raise SystemExit(f"--delay must satisfy 0 <= d <= H / 2 = {h // 2} (so that max(d, 1) <= s <= H - d), got {d}")
+    full = h - d - s  # the paper's soft region
     overlaps = args.overlaps if args.overlaps is not None else list(range(full + 1))
     configs = [(k, GUIDANCE_LIMIT) for k in overlaps] + [(full, b) for b in args.betas if b != GUIDANCE_LIMIT]
     fn = make_rollout_fn(task, apply, "rtc", h, task.action_dim, args.rollouts, bench.bid_samples)
     successes = {}
     for k, beta in configs:
         t0 = time.perf_counter()
-        mask_horizon = h - D - k  # prefix_weights' s: the soft region is [d, H - mask_horizon)
-        stats = fn(params, weak, jax.random.key(bench.seed), D, S, beta, bench.num_flow_steps, None, mask_horizon)
+        mask_horizon = h - d - k  # prefix_weights' s: the soft region is [d, H - mask_horizon)
+        stats = fn(params, weak, jax.random.key(bench.seed), d, s, beta, bench.num_flow_steps, None, mask_horizon)
         successes[(k, beta)] = np.asarray(jax.block_until_ready(stats).success, dtype=np.float64)
         print(
             f"k={k} beta={beta:g}: solved {successes[(k, beta)].mean():.3f} ({time.perf_counter() - t0:.0f}s)",
@@ -113,8 +115,8 @@ def main() -> None:
         train_steps=args.train_steps,
         batch_size=args.batch_size,
         rollouts=args.rollouts,
-        d=D,
-        s=S,
+        d=d,
+        s=s,
         horizon=h,
     )
 

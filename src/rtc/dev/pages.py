@@ -309,7 +309,7 @@ def _overlap_parts(root: Path) -> list[str]:
     """The guided overlap's length decoupled from the execution horizon (``overlap-sweep.json`` in
     an ablation folder, ``benchmarks/overlap_sweep.py``), on that folder's policy."""
     parts = []
-    for path in sorted(root.glob("*/overlap-sweep.json")):
+    for path in sorted(root.glob("*/overlap-sweep*.json")):
         payload = json.loads(path.read_text())
         st = payload["settings"]
         rows = [
@@ -323,10 +323,11 @@ def _overlap_parts(root: Path) -> list[str]:
             for r in payload["rows"]
         ]
         parts += [
-            f"## The guided overlap's length: {st['level']} ({path.parent.name})",
-            f"At d = {st['d']} and s = {st['s']} (one action executed per chunk), RTC's exponential mask with its soft "
-            f"region cut to the k actions after the frozen prefix (k = 0: the hard mask; k = {st['horizon'] - st['d'] - st['s']}: "
-            "the paper's RTC), beta swept at the paper's overlap; "
+            f"## The guided overlap's length: {st['level']} ({path.parent.name}), d = {st['d']}",
+            f"At d = {st['d']} and s = {st['s']} ({st['s']} action(s) executed per chunk), RTC's exponential mask with its "
+            f"soft region cut to the k actions after the frozen prefix (k = 0: the hard mask"
+            f"{', which at d = 0 guides nothing: naive sampling' if st['d'] == 0 else ''}; "
+            f"k = {st['horizon'] - st['d'] - st['s']}: the paper's RTC), beta swept at the paper's overlap; "
             f"{st['rollouts']} episodes, the same for every row (the sweep's), paired against the hard mask and against RTC "
             "(95% intervals). " + _measured(payload),
             _table(["overlap k", "beta", "solve rate", "minus hard", "minus rtc"], rows),
