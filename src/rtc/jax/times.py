@@ -14,8 +14,8 @@ conditioning on the time and the observation does not depend on ``x_t`` (the Mix
 adaLN projections and observation path) can compute it for every grid time at once, before the
 loop, if it offers ``on_grid(obs, taus [n]) -> step(x_t, i)`` (``with_token_times(fn, on_grid)``
 marks a closure). Its results are those of the field at ``grid_time(i, n)``; the samplers use it
-when ``n`` is concrete (``rtc.jax.sampling.on_grid``). At batch 1 the per-step conditioning is
-most of the step's cost (benchmarks/official_rtc_speed.py).
+when ``n`` is concrete (``rtc.jax.sampling.on_grid``). At batch 1 the per-step conditioning was
+about a quarter of a chunk's time (benchmarks/official_rtc_speed.py).
 """
 
 from __future__ import annotations
