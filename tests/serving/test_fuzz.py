@@ -107,7 +107,9 @@ def test_every_malformed_request_gets_a_text_error_frame(server, frame):
         ws.send(frame)
         reply = ws.recv(timeout=30)
         assert isinstance(reply, str) and reply.startswith("rtc server error: "), reply
-        assert "Traceback" not in reply and "jax" not in reply.lower()
+        # no internals leak; a quoted value is the client's own input echoed back (e.g. got str 'JAX')
+        ours = re.sub(r"'[^']*'", "''", reply)
+        assert "Traceback" not in ours and "jax" not in ours.lower(), reply
         with pytest.raises(Exception):  # noqa: B017 - the server closed the connection
             ws.recv(timeout=5)
         assert ws.close_code == 1011
