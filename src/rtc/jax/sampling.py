@@ -47,10 +47,11 @@ def velocity(velocity_fn: VelocityFn, obs: Any, x: jax.Array, tau: jax.Array) ->
         t = shared_time(tau, x.shape[1])
     else:
         t = jnp.full((x.shape[0],), tau, dtype=jnp.float32)
-    return _checked(velocity_fn(obs, x, t), x)
+    return checked_velocity(velocity_fn(obs, x, t), x)
 
 
-def _checked(v: jax.Array, x: jax.Array) -> jax.Array:
+def checked_velocity(v: jax.Array, x: jax.Array) -> jax.Array:
+    """A field's output ``v`` for ``x_t``: refused unless shaped like it, cast to its dtype."""
     if tuple(v.shape) != tuple(x.shape):
         raise ValueError(
             f"velocity_fn must return an array shaped like x_t {tuple(x.shape)} "
@@ -71,7 +72,7 @@ def on_grid(velocity_fn: VelocityFn, obs: Any, num_steps: Any) -> StepField:
     if grid is None or n is None:
         return lambda x, i, tau: velocity(velocity_fn, obs, x, tau)
     step: GridStep = grid(obs, grid_time(jnp.arange(n), n))
-    return lambda x, i, tau: _checked(step(x, i), x)
+    return lambda x, i, tau: checked_velocity(step(x, i), x)
 
 
 def integrate(update: EulerUpdate, noise: jax.Array, num_steps: Any, start: Any = 0, stop: Any = None) -> jax.Array:

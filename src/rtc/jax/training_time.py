@@ -19,7 +19,7 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 
-from rtc.jax.sampling import VelocityFn, integrate
+from rtc.jax.sampling import VelocityFn, checked_velocity, integrate
 from rtc.jax.times import TokenTimes, times_for
 from rtc.validation import check_chunk_ndim, check_num_steps, check_shape, concrete_int
 
@@ -100,9 +100,6 @@ def sample_training_time(
     def update(x: jax.Array, i: jax.Array, tau: jax.Array, dt: jax.Array) -> jax.Array:
         x = clamp(x)
         times = prefix_times(prefix, tau)  # values [1, 2], index [1 or B, H]
-        v = velocity_fn(obs, x, times_for(velocity_fn, times, x.shape[0]))
-        if tuple(v.shape) != tuple(x.shape):
-            raise ValueError(f"velocity_fn must return an array shaped like x_t {tuple(x.shape)}, got {tuple(v.shape)}")
-        return x + dt * v.astype(x.dtype)
+        return x + dt * checked_velocity(velocity_fn(obs, x, times_for(velocity_fn, times, x.shape[0])), x)
 
     return clamp(integrate(update, noise, num_steps))
