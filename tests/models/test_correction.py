@@ -177,3 +177,29 @@ def test_the_base_chunk_of_a_pair_is_the_sample_nearest_the_experts_chunk():
     np.testing.assert_array_equal(matched, expert)  # 16 fair draws all miss a row's mode with p = 2^-16
     with pytest.raises(ValueError, match="base_samples must be >= 1"):
         CorrectionTrainConfig(base_samples=0)
+
+
+def test_matching_resumed_after_any_draw_equals_an_uninterrupted_run():
+    """The state saved after each draw, handed back as ``start``, gives the same chunks as one
+    uninterrupted call; a state of another shape is refused."""
+    import jax
+
+    from rtc.training.correction import Matched, matched_base_chunks
+
+    def sample(obs, key):
+        return jax.random.normal(key, (obs.shape[0], 4, 2))
+
+    data = Dataset(np.zeros((40, 3), np.float32), np.ones((40, 4, 2), np.float32), 1.0)
+    saved: list[Matched] = []
+
+    def keep(state: Matched) -> None:
+        saved.append(Matched(state.draws, state.chunks.copy(), state.dist.copy()))
+
+    whole = matched_base_chunks(sample, data, samples=5, batch=16, after_draw=keep)
+    assert [state.draws for state in saved] == [1, 2, 3, 4, 5]
+    assert np.all(np.diff([state.dist.sum() for state in saved]) <= 0)  # nearer or equal after every draw
+    for state in saved:
+        resumed = matched_base_chunks(sample, data, samples=5, batch=16, start=state)
+        np.testing.assert_array_equal(resumed, whole)
+    with pytest.raises(ValueError, match="start"):
+        matched_base_chunks(sample, data, samples=2, batch=16, start=saved[-1])

@@ -10,6 +10,7 @@ policy's training saves its state every epoch and resumes from it (``rtc.trainin
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import platform
 import shutil
@@ -45,7 +46,7 @@ from rtc.training import (
 )
 from rtc.training.checkpoints import load_state, write_atomically
 from rtc.training.config import cache_key, config_record
-from rtc.training.correction import Score, correction_record, matched_base_chunks, train_correction
+from rtc.training.correction import Matched, Score, correction_record, matched_base_chunks, train_correction
 from rtc.utils.flags import config_from_record
 from rtc.utils.progress import progress_bar
 from rtc.utils.workunits import Shard, merge_rows, select
@@ -274,7 +275,7 @@ def correction_for(
     def sample(obs: jax.Array, key: jax.Array) -> jax.Array:
         return sample_flow(bind(apply, params), obs, jax.random.normal(key, (obs.shape[0], *shape)), cfg.num_flow_steps)
 
-    base = matched_base_chunks(sample, data, cfg.correction.base_samples)
+    base = _matched_base_chunks(sample, data, cfg, task, path.parent, log, progress)
     stats = (np.asarray(strong.obs_mean[...]), np.asarray(strong.obs_std[...]))
     log(f"[{task.name}] training the correction head ({cfg.correction.steps} steps of {cfg.correction.batch_size}):")
     score = closed_loop_score(cfg, task, apply, params) if cfg.correction.selection == "closed_loop" else None
@@ -295,6 +296,36 @@ def correction_for(
         f"{result.base_val_loss:.4f} uncorrected -> {min(result.val_losses):.4f} (epoch {result.best_epoch})"
     )
     return result.head
+
+
+def _matched_base_chunks(
+    sample: Any, data: Dataset, cfg: BenchConfig, task: Task, folder: Path, log: Any, progress: bool
+) -> np.ndarray:
+    """``matched_base_chunks`` saved after every draw into the policy's checkpoint folder and resumed
+    from there: on a paper-size dataset one draw is a long stage of its own. The draws depend on the
+    policy and its data (the folder's fingerprint) and the number of flow steps (the file's name);
+    a run asking for more draws than a saved file has goes on from it."""
+    path = folder / f"base-chunks-n{cfg.num_flow_steps}.npz"
+    start = None
+    if path.exists():
+        with np.load(path) as saved:
+            start = Matched(int(saved["draws"]), saved["chunks"], saved["dist"])
+        if start.draws > cfg.correction.base_samples or start.chunks.shape != data.chunks.shape:
+            start = None  # made for another pairing: recomputed, and the file replaced
+        else:
+            log(
+                f"[{task.name}] resuming the base chunks from draw {start.draws} of {cfg.correction.base_samples} ({path})"
+            )
+
+    def save(state: Matched) -> None:
+        buffer = io.BytesIO()
+        np.savez(buffer, draws=state.draws, chunks=state.chunks, dist=state.dist)
+        write_atomically(path, buffer.getvalue())
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return matched_base_chunks(
+        sample, data, cfg.correction.base_samples, start=start, after_draw=save, progress=progress
+    )
 
 
 def closed_loop_score(cfg: BenchConfig, task: Task, apply: Any, params: Any) -> Score:

@@ -145,29 +145,66 @@ def delayed_examples(data: Dataset, rows: np.ndarray, horizon: int, max_delay: i
     return CorrectionExamples(rows[inside], k[inside], d[inside])
 
 
-def base_chunks(sample: Any, obs: np.ndarray, batch: int = 2048, draw: int = 0) -> np.ndarray:
+def base_chunks(sample: Any, obs: np.ndarray, batch: int = 2048, draw: int = 0, bar: Any = None) -> np.ndarray:
     """``sample(obs [B, O], key) -> [B, H, A]`` (the base policy) over every row of ``obs``, in batches
-    (the last one padded, so one program compiles); ``draw`` picks an independent set of keys."""
+    (the last one padded, so one program compiles); ``draw`` picks an independent set of keys;
+    ``bar`` (a progress bar) advances by one per batch."""
     out = []
     for start in range(0, len(obs), batch):
         part = obs[start : start + batch]
         padded = np.concatenate([part, np.repeat(part[-1:], batch - len(part), axis=0)]) if len(part) < batch else part
         key = jax.random.fold_in(jax.random.key(start), draw)
         out.append(np.asarray(sample(jnp.asarray(padded), key))[: len(part)])
+        if bar is not None:
+            bar.update(1)
     return np.concatenate(out)
 
 
-def matched_base_chunks(sample: Any, data: Dataset, samples: int, batch: int = 2048) -> np.ndarray:
+@dataclasses.dataclass
+class Matched:
+    """The nearest base chunk per transition over the first ``draws`` draws: what
+    ``matched_base_chunks`` has done so far, so that a caller can save it and resume."""
+
+    draws: int
+    chunks: np.ndarray  # [N, H, A]
+    dist: np.ndarray  # [N] squared L2 to the expert's chunk
+
+
+def matched_base_chunks(
+    sample: Any,
+    data: Dataset,
+    samples: int,
+    batch: int = 2048,
+    start: Matched | None = None,
+    after_draw: Callable[[Matched], None] | None = None,
+    progress: bool = False,
+) -> np.ndarray:
     """Per transition, of ``samples`` base chunks (``base_chunks`` draws), the one nearest the
-    recorded expert chunk ``data.chunks`` (squared L2): a pair that agrees on the mode (module doc)."""
-    best = base_chunks(sample, data.obs, batch)
-    best_dist = np.sum((best - data.chunks) ** 2, axis=(1, 2))
-    for draw in range(1, samples):
-        chunks = base_chunks(sample, data.obs, batch, draw)
+    recorded expert chunk ``data.chunks`` (squared L2): a pair that agrees on the mode (module doc).
+
+    ``start`` resumes from a saved ``Matched`` (the same draws in the same order, so the result
+    equals an uninterrupted run's); ``after_draw`` receives the state after every draw."""
+    if start is not None and (start.draws > samples or start.chunks.shape != data.chunks.shape):
+        raise ValueError(
+            f"start: {start.draws} draws of chunks {start.chunks.shape} cannot resume {samples} draws of {data.chunks.shape}"
+        )
+    state = start
+    first = 0 if state is None else state.draws
+    bar = progress_bar((samples - first) * -(-len(data.obs) // batch), "base chunks", progress)
+    for draw in range(first, samples):
+        chunks = base_chunks(sample, data.obs, batch, draw, bar)
         dist = np.sum((chunks - data.chunks) ** 2, axis=(1, 2))
-        closer = dist < best_dist
-        best[closer], best_dist[closer] = chunks[closer], dist[closer]
-    return best
+        if state is None:
+            state = Matched(1, chunks, dist)
+        else:
+            closer = dist < state.dist
+            state.chunks[closer], state.dist[closer] = chunks[closer], dist[closer]
+            state.draws = draw + 1
+        if after_draw is not None:
+            after_draw(state)
+    bar.close()
+    assert state is not None  # samples >= 1 (CorrectionTrainConfig checks it)
+    return state.chunks
 
 
 def _inputs(data: Dataset, base: np.ndarray, ex: CorrectionExamples) -> tuple[jax.Array, ...]:
