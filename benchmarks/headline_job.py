@@ -103,7 +103,7 @@ def main() -> None:
         if args.keep is not None:
             shutil.copytree(out, args.keep, dirs_exist_ok=True)
     equal = sum(committed.get(key) == successes for key, successes in mine.items())
-    print(f"{timed}: {clock['wall_s'] / 60:.1f} min; {equal} of {len(mine)} rows equal to the committed cpu rows")
+    print(f"{timed}: {clock['wall_s'] / 60:.1f} min; {equal} of {len(mine)} rows equal to the committed cpu rows; {clock}")
     write_json(
         args.json,
         "headline_job",
@@ -113,7 +113,7 @@ def main() -> None:
         fresh_clone=not args.here,
         preset=preset,
         jobs=JOBS,
-        rows=len(mine),
+        cells=len(mine),
         rows_equal_to_committed_cpu_rows=equal,
     )
 
