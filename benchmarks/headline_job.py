@@ -103,7 +103,9 @@ def main() -> None:
         if args.keep is not None:
             shutil.copytree(out, args.keep, dirs_exist_ok=True)
     equal = sum(committed.get(key) == successes for key, successes in mine.items())
-    print(f"{timed}: {clock['wall_s'] / 60:.1f} min; {equal} of {len(mine)} rows equal to the committed cpu rows; {clock}")
+    print(
+        f"{timed}: {clock['wall_s'] / 60:.1f} min; {equal} of {len(mine)} rows equal to the committed cpu rows; {clock}"
+    )
     write_json(
         args.json,
         "headline_job",

@@ -755,19 +755,21 @@ def _official_section(timing_dir: Path) -> list[str]:
 
 
 def _headline_job_section(timing_dir: Path) -> list[str]:
-    """The main job's wall time on a fresh clone and where it went (``headline_job.json``: the
-    job's own ``timings-<preset>.json`` and the clock around ``make run``)."""
+    """The main job's wall time on a fresh clone and where it went (``headline_job.json``, written
+    by ``benchmarks/headline_job.py``: the job's own ``timings-<preset>.json`` and the clock around
+    ``make run``)."""
     if not (timing_dir / "headline_job.json").exists():
         return []
     payload = _timing("headline_job", timing_dir)
     cfg, rows = payload["settings"], payload["rows"]
     total = sum(r["seconds"] for r in rows)
+    where = "on a fresh clone after its install" if cfg["fresh_clone"] else f"as `{cfg['timed']}` in a checkout"
     return [
         "## The main job's time",
-        f"`make run` (the `{cfg['preset']}` preset, `--jobs {cfg['jobs']}`) on a fresh clone after its install, "
-        f"nothing else running: **{cfg['wall_s'] / 60:.1f} min** of wall time ({cfg['user_s']:.0f} s user, "
+        f"`make run` (the `{cfg['preset']}` preset, `--jobs {cfg['jobs']}`) {where}, "
+        f"started at a load average of {cfg['load_average_start']:.1f}: **{cfg['wall_s'] / 60:.1f} min** of wall time ({cfg['user_s']:.0f} s user, "
         f"{cfg['system_s']:.0f} s system, {cfg['max_rss_mb']} MB at most). {cfg['rows_equal_to_committed_cpu_rows']} "
-        f"of its {cfg['rows']} rows have exactly the successes of the committed cpu-preset rows for the same cells. "
+        f"of its {cfg['cells']} rows have exactly the successes of the committed cpu-preset rows for the same cells. "
         + _measured(payload),
         _table(
             ["task", "stage", "seconds", "share"],

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import shlex
 import sys
@@ -90,6 +91,21 @@ def add_json_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
 
 
+def machine() -> dict[str, Any]:
+    """What a timing was measured on: the processor (its model name where Linux gives one) and its
+    core count, and Python's version."""
+    processor = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    names = (
+        [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
+        if cpuinfo.exists()
+        else []
+    )
+    if names:
+        processor = f"{names[0]}, {os.cpu_count()} cores"
+    return {"processor": processor, "python": platform.python_version()}
+
+
 def write_json(path: Path | None, benchmark: str, rows: list[dict[str, Any]], **settings: Any) -> Path | None:
     """The rows of one run as ``{"benchmark", "command", "machine", "settings", "rows"}``, so that a
     results page can be generated from the file and say how to reproduce it; nothing for ``None``."""
@@ -98,7 +114,7 @@ def write_json(path: Path | None, benchmark: str, rows: list[dict[str, Any]], **
     payload = {
         "benchmark": benchmark,
         "command": shlex.join(["python", *sys.argv]),
-        "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
+        "machine": machine(),
         "settings": settings,
         "rows": rows,
     }
