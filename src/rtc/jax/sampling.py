@@ -21,6 +21,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from rtc.jax.remat import guided_vjp
 from rtc.jax.times import GridStep, accepts_token_times, grid_time, shared_time
 from rtc.masks import Schedule, check_schedule, guidance_weight, prefix_weights
 from rtc.methods import GUIDANCE_LIMIT, Jacobian, check_jacobian
@@ -154,7 +155,8 @@ def _guided(
         v_ = field(x_)
         return x_ + (1.0 - tau) * v_, v_
 
-    x1_hat, vjp_fn, v = jax.vjp(denoise, x, has_aux=True)
+    with guided_vjp():  # the field may rematerialise its blocks (rtc.jax.remat)
+        x1_hat, vjp_fn, v = jax.vjp(denoise, x, has_aux=True)
     error = jnp.where(w > 0, (target - x1_hat) * w, 0.0).astype(x1_hat.dtype)
     (correction,) = vjp_fn(error)
     scale = guidance_weight(tau, max_guidance_weight, xp=jnp).astype(x.dtype)

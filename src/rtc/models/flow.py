@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from rtc.diffusion import DiffusionSpec, NoiseSchedule
+from rtc.jax import remat
 from rtc.jax.times import TokenTimes
 
 
@@ -103,7 +104,18 @@ class MixerBlock(nnx.Module):
 
     def __call__(self, x: jax.Array, mod: jax.Array, index: jax.Array | None = None) -> jax.Array:
         """``x``: ``[batch, horizon, channel]``; ``mod``: ``self.ada`` of the time features,
-        ``[batch or 1, K, 6 channel]``, put on the tokens by ``_on_tokens``."""
+        ``[batch or 1, K, 6 channel]``, put on the tokens by ``_on_tokens``. Checkpointed under
+        exact guidance's VJP (``rtc.jax.remat``)."""
+        if not remat.remat_active():
+            return self.forward(x, mod, index)
+        graphdef, state = nnx.split(self)  # a pure function of the state for jax.checkpoint
+
+        def pure(state: Any, x: jax.Array, mod: jax.Array, index: jax.Array | None) -> jax.Array:
+            return nnx.merge(graphdef, state).forward(x, mod, index)
+
+        return jax.checkpoint(pure, policy=remat.GUIDANCE_REMAT)(state, x, mod, index)
+
+    def forward(self, x: jax.Array, mod: jax.Array, index: jax.Array | None = None) -> jax.Array:
         s1, b1, g1, s2, b2, g2 = jnp.split(_on_tokens(mod, index), 6, axis=-1)
         y = _modulate(self.norm1(x), s1, b1).transpose(0, 2, 1)  # [B, C, H]: mix over tokens
         y = dense(self.token_out, nnx.gelu(dense(self.token_in, y))).transpose(0, 2, 1)
