@@ -8,7 +8,8 @@ the backward's own fused loops. So while a guided sampler traces the field it di
 of its blocks, ``rtc.models.flow``) under ``GUIDANCE_REMAT``: a block keeps its input and its
 matmuls' outputs (recomputing one would cost a matmul) and recomputes the rest. Per block, not
 around the whole field: each block's checkpoint is a fusion boundary of its own, and a single
-checkpoint around the field was measured slower than none at batch 1. The recomputed values
+checkpoint around the field gained less (``docs/notes/2026-12-24-exact-rtc-against-the-official.md``
+has the ablation). The recomputed values
 are the same operations on the same inputs, so the chunk is the same; training's gradients are
 never rematerialised (their numbers, and the committed results, stay as they were).
 ``benchmarks/official_rtc_speed.py`` measures the result.

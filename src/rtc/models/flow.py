@@ -116,6 +116,7 @@ class MixerBlock(nnx.Module):
         return jax.checkpoint(pure, policy=remat.GUIDANCE_REMAT)(state, x, mod, index)
 
     def forward(self, x: jax.Array, mod: jax.Array, index: jax.Array | None = None) -> jax.Array:
+        """The block itself (``__call__`` without the checkpoint)."""
         s1, b1, g1, s2, b2, g2 = jnp.split(_on_tokens(mod, index), 6, axis=-1)
         y = _modulate(self.norm1(x), s1, b1).transpose(0, 2, 1)  # [B, C, H]: mix over tokens
         y = dense(self.token_out, nnx.gelu(dense(self.token_in, y))).transpose(0, 2, 1)
