@@ -281,3 +281,31 @@ def test_jobs_train_the_tasks_policies_in_processes_and_the_sweep_reads_them(tmp
     assert "| all tasks | policies in 2 processes |" in summary and "--jobs" not in summary
     with pytest.raises(SystemExit, match="--jobs must be >= 1"):
         cli.main(["bench", "--preset", "smoke", "--jobs", "0", "--out", str(tmp_path)])
+
+
+def test_a2c2_base_chunks_resume_from_the_file_saved_after_each_draw(tmp_path):
+    """The pipeline saves the matching's state beside the policy's checkpoint after every draw and
+    resumes from it (the same chunks, and a line saying so); a file for other data is recomputed."""
+    import jax
+    import numpy as np
+
+    from rtc.bench import pipeline
+    from rtc.tasks import get_task
+    from rtc.training import Dataset
+
+    def sample(obs, key):
+        return jax.random.normal(key, (obs.shape[0], 4, 2))
+
+    data = Dataset(np.zeros((40, 3), np.float32), np.ones((40, 4, 2), np.float32), 1.0)
+    task, said = get_task("obstacle"), []
+    whole = pipeline._matched_base_chunks(sample, data, SMOKE, task, tmp_path, said.append, False)
+    (saved,) = tmp_path.glob("base-chunks-n*.npz")
+    assert not said
+    again = pipeline._matched_base_chunks(sample, data, SMOKE, task, tmp_path, said.append, False)
+    np.testing.assert_array_equal(again, whole)
+    assert len(said) == 1 and f"from draw {SMOKE.correction.base_samples}" in said[0]
+    other = Dataset(np.zeros((30, 3), np.float32), np.ones((30, 4, 2), np.float32), 1.0)
+    assert pipeline._matched_base_chunks(sample, other, SMOKE, task, tmp_path, said.append, False).shape == (30, 4, 2)
+    assert len(said) == 1  # not resumed from the other data's file
+    with np.load(saved) as replaced:
+        assert replaced["chunks"].shape == (30, 4, 2)

@@ -310,7 +310,7 @@ def _matched_base_chunks(
     if path.exists():
         with np.load(path) as saved:
             start = Matched(int(saved["draws"]), saved["chunks"], saved["dist"])
-        if start.draws > cfg.correction.base_samples or start.chunks.shape != data.chunks.shape:
+        if not start.resumes(cfg.correction.base_samples, data):
             start = None  # made for another pairing: recomputed, and the file replaced
         else:
             log(

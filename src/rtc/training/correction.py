@@ -169,6 +169,10 @@ class Matched:
     chunks: np.ndarray  # [N, H, A]
     dist: np.ndarray  # [N] squared L2 to the expert's chunk
 
+    def resumes(self, samples: int, data: Dataset) -> bool:
+        """Whether this state is a prefix of ``samples`` draws over ``data``'s transitions."""
+        return self.draws <= samples and self.chunks.shape == data.chunks.shape
+
 
 def matched_base_chunks(
     sample: Any,
@@ -184,7 +188,7 @@ def matched_base_chunks(
 
     ``start`` resumes from a saved ``Matched`` (the same draws in the same order, so the result
     equals an uninterrupted run's); ``after_draw`` receives the state after every draw."""
-    if start is not None and (start.draws > samples or start.chunks.shape != data.chunks.shape):
+    if start is not None and not start.resumes(samples, data):
         raise ValueError(
             f"start: {start.draws} draws of chunks {start.chunks.shape} cannot resume {samples} draws of {data.chunks.shape}"
         )
