@@ -9,7 +9,7 @@ By default the checkout's ``HEAD`` is cloned into an empty temporary folder and 
 instead, into a temporary ``--out`` (nothing is cached outside ``--out``, so it costs what a fresh
 clone's run costs, less the first imports' bytecode). The rows are the job's own per-stage
 ``timings-<preset>.json``, the clock around the job (wall, user and system seconds of it and its
-children, the largest resident set of any of them), and how many of its result rows have exactly
+children, the largest resident set of any of them; the install not included), and how many of its result rows have exactly
 the successes of the committed cpu-preset rows for the same cells (``docs/results/bench-cpu``;
 episodes near a threshold can differ between machines). The load average before the job started
 says how much else was running: the number means something only near zero.
@@ -21,10 +21,10 @@ import argparse
 import csv
 import json
 import os
-import resource
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +35,17 @@ from rtc.dev.timing import add_json_argument, write_json
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "docs" / "results" / "bench-cpu" / "results-cpu.csv"
 JOBS = 2  # what `make run` passes
+
+
+# Runs the timed command in a process of its own, so that its children's resource usage is the
+# job's alone (this process's also counts the clone and the install, and a largest resident set
+# cannot be subtracted); ru_maxrss is in kilobytes on Linux.
+_USAGE = """import json, resource, subprocess, sys
+subprocess.run(sys.argv[2:], check=True)
+r = resource.getrusage(resource.RUSAGE_CHILDREN)
+usage = {"user_s": round(r.ru_utime, 2), "system_s": round(r.ru_stime, 2), "max_rss_mb": round(r.ru_maxrss / 1024)}
+open(sys.argv[1], "w").write(json.dumps(usage))
+"""
 
 
 def _successes(path: Path) -> dict[tuple[str, ...], str]:
@@ -69,18 +80,12 @@ def timed_job(here: bool, work: Path, settle: float) -> tuple[Path, dict[str, fl
         _run(["make", ".venv/.installed"], checkout)
         out, command = checkout / "rtc-results", ["make", "run"]
     load = _settle(settle)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    usage = work / "usage.json"
     t0 = time.perf_counter()
-    _run(command, checkout)
+    print(f"$ {shlex.join(command)}  (in {checkout}; timed)", flush=True)
+    subprocess.run([sys.executable, "-c", _USAGE, str(usage), *command], cwd=checkout, check=True)
     wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    clock = {
-        "wall_s": round(wall, 2),
-        "user_s": round(after.ru_utime - before.ru_utime, 2),
-        "system_s": round(after.ru_stime - before.ru_stime, 2),
-        "max_rss_mb": round(after.ru_maxrss / 1024),  # kilobytes on Linux; the largest child, install included
-        "load_average_start": round(load, 2),
-    }
+    clock = {"wall_s": round(wall, 2), **json.loads(usage.read_text()), "load_average_start": round(load, 2)}
     timed = shlex.join(command) if here else "make run (in a fresh clone, after make .venv/.installed)"
     return out, clock, timed
 
