@@ -267,6 +267,33 @@ def test_a_level_ablation_is_set_beside_the_levels_own_rows(tmp_path):
     assert "Beside the level's own rows" not in page.split(f"## Ablation: {protocol.name}/")[1]
 
 
+def test_a_change_made_on_several_levels_gets_claim_a_per_level_and_pooled(tmp_path):
+    main, protocol = tmp_path / "main", tmp_path / "protocol"
+    shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", main / "mjc_swimmer")
+    for level in ("mjc_swimmer", "hard_lunar_lander"):
+        rows = (pages.KINETIX_RESULTS / level / "results-kinetix-cpu.csv").read_text()
+        (protocol / f"{level}-bigger").mkdir(parents=True)
+        (protocol / f"{level}-bigger" / "results-kinetix-cpu-bigger.csv").write_text(rows)
+    (protocol / "mjc_swimmer-alone").mkdir()  # a change on one level only: nothing to pool
+    (protocol / "mjc_swimmer-alone" / "results-kinetix-cpu-alone.csv").write_text(rows)
+    page = pages.kinetix_page(main, protocol)
+    assert "## Claim (a) at `alone`" not in page
+    section = page.split("## Claim (a) at `bigger`, per level and pooled (protocol)")[1].split("\n## ")[0]
+    table = [line for line in section.splitlines() if line.startswith("| kinetix-") or line.startswith("| pooled")]
+    assert [line.split(" | ")[0] for line in table] == [
+        "| kinetix-hard_lunar_lander",
+        "| kinetix-mjc_swimmer",
+        "| pooled (the levels that rank: hard_lunar_lander, mjc_swimmer)",
+    ]
+    # each level's row is its own rows' claim (a): the same table as from that level alone
+    alone = pages.claim_a_table(
+        pages._level_rows(protocol / "mjc_swimmer-bigger", "kinetix-cpu-bigger")[0],
+        {"kinetix-mjc_swimmer": ("kinetix-mjc_swimmer",)},
+    )
+    assert next(line for line in alone.splitlines() if line.startswith("| kinetix-mjc_swimmer")) == table[1]
+    assert table[2] != table[0] and table[2] != table[1]
+
+
 def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findings(tmp_path):
     """A long-chunk folder (here the H = 8 rows standing in for one) adds its tables and the
     three findings, each with a verdict; without one the page has no such section."""

@@ -301,6 +301,7 @@ def kinetix_page(results_dir: Path = KINETIX_RESULTS, protocol_dir: Path = PROTO
         protocol_section(results_dir, protocol_dir),
     ]
     parts += _ablation_parts(results_dir, KINETIX_PRESET) + _ablation_parts(protocol_dir, PROTOCOL_PRESET)
+    parts += _pooled_change_parts(results_dir) + _pooled_change_parts(protocol_dir)
     parts += _overlap_parts(protocol_dir)
     return "\n\n".join(parts) + "\n"
 
@@ -351,6 +352,49 @@ def _against_level_rows(root: Path, main_preset: str, folder: Path, ab_rows: lis
     ]
 
 
+def _ablation_rows(folder: Path) -> tuple[list[dict[str, Any]], str]:
+    """An ablation folder's rows and the preset its one CSV is named for."""
+    csvs = sorted(folder.glob("results-*.csv"))
+    if len(csvs) != 1:  # e.g. shard files copied beside the merged CSV
+        raise ValueError(f"{folder}: an ablation folder holds one results-<preset>.csv, found {[p.name for p in csvs]}")
+    preset = csvs[0].stem.removeprefix("results-")
+    return _level_rows(folder, preset)[0], preset
+
+
+def _changes_on_several_levels(root: Path) -> dict[str, list[Path]]:
+    """Ablation folders ``<level>-<change>`` under ``root`` by their change, for each change made
+    on two levels or more (e.g. ``transitions1m``: a budget run on every level that ranks)."""
+    from rtc.kinetix.levels import LEVELS
+
+    by_change: dict[str, list[Path]] = {}
+    for folder in sorted(root.iterdir()) if root.is_dir() else ():
+        level, _, change = folder.name.partition("-")
+        if change and level in LEVELS and any(folder.glob("results-*.csv")):
+            by_change.setdefault(change, []).append(folder)
+    return {change: folders for change, folders in by_change.items() if len(folders) > 1}
+
+
+def _pooled_change_parts(root: Path) -> list[str]:
+    """Claim (a) per level and pooled over the levels that rank, for each change (a budget, a data
+    size) ablated on several levels under ``root``: the paper's claims are pooled statements, and a
+    level's own interval is often too wide to decide them."""
+    parts = []
+    for change, folders in _changes_on_several_levels(root).items():
+        rows = [row for folder in folders for row in _ablation_rows(folder)[0]]
+        groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)}
+        if ranking := bench_report.ranking_tasks(rows):
+            names = ", ".join(t.removeprefix("kinetix-") for t in ranking)
+            groups[f"pooled (the levels that rank: {names})"] = ranking
+        parts += [
+            f"## Claim (a) at `{change}`, per level and pooled ({root.name})",
+            f"The ablation folders {', '.join(f'`{f.name}`' for f in folders)} made the same change on "
+            f"{len(folders)} levels; RTC - naive paired over each level's episodes (s = max(d, 1), 95% intervals), "
+            "pooled over the levels whose spread reaches the margin:",
+            claim_a_table(rows, groups),
+        ]
+    return parts
+
+
 def _ablation_parts(root: Path, main_preset: str) -> list[str]:
     """A section per ablation folder under ``root``: a folder not named for a level that holds one
     sweep, its CSV named for its own preset (e.g. ``results-kinetix-cpu-steps16000.csv``); one
@@ -364,14 +408,7 @@ def _ablation_parts(root: Path, main_preset: str) -> list[str]:
     )
     parts = []
     for folder in found:
-        csvs = sorted(folder.glob("results-*.csv"))
-        if len(csvs) != 1:  # e.g. shard files copied beside the merged CSV
-            raise ValueError(
-                f"{folder}: an ablation folder holds one results-<preset>.csv, found {[p.name for p in csvs]}"
-            )
-        (csv_path,) = csvs
-        preset = csv_path.stem.removeprefix("results-")
-        ab_rows, _ = _level_rows(folder, preset)
+        ab_rows, preset = _ablation_rows(folder)
         tasks = tuple(sorted({r["task"] for r in ab_rows}))
         parts += [f"## Ablation: {root.name}/{folder.name}", _reproduce_line(folder), _sweep_section(ab_rows, tasks)]
         parts += _guidance_parts(ab_rows, tasks) + _against_level_rows(root, main_preset, folder, ab_rows)
