@@ -1,15 +1,21 @@
 #!/bin/bash
 # hard_lunar_lander at the paper's data size (issue 45 item 1); resumable: rerun this file.
-# Nothing is trained yet: the first command collects 1,015,808 paper-protocol transitions (~40 min
-# of a core), trains the policy 16,000 steps of batch 512 (~2.3 h; its resume state is written
-# after every epoch: copy checkpoints/<folder>/policy-training.msgpack here before a session ends,
-# see runs/README.md) and sweeps; the second adds A2C2's head and the training-time twin (one
-# collection for both).
+# The first command collects 1,015,808 paper-protocol transitions (~40 min of a core) and trains
+# the policy, 16,000 steps of batch 512 (~2.3 h; its resume state is written after every epoch:
+# copy checkpoints/<folder>/policy-training.msgpack here before a session ends, see
+# runs/README.md). The 42 cells then run as two shards side by side, the second pinned to core 0
+# (each skips the cells already in its own file), and are merged; the last commands add A2C2's
+# head and the training-time twin (one collection for both) and the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels hard_lunar_lander --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_lander --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512"
 SWEEP="--bench-rollouts 512"  # what only the sweeping commands read (rtc kinetix modes refuses it)
 METHODS=naive,rtc,hard,bid,te_sparse,synchronous
-rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS \
+rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --policies-only || exit 1
+taskset -c 0 rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 1/2 &
+other=$!
+rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 0/2 \
+  && wait $other \
+  && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --merge \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2,training_time \
   && rtc kinetix modes $FLAGS
