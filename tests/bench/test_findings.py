@@ -3,7 +3,7 @@
 import numpy as np
 
 from rtc.bench import claims
-from rtc.bench.findings import a2c2_floor, rtc_lead_shrinks, training_time_most_robust
+from rtc.bench.findings import a2c2_floor, rtc_lead_shrinks, tied_delays, training_time_most_robust
 
 N = 400
 
@@ -51,3 +51,14 @@ def test_training_time_rtc_is_the_most_robust_only_if_every_other_method_drops_m
     assert robust.verdict == claims.HOLDS and "rtc +0.500 [" in robust.evidence and "synchronous" not in robust.evidence
     rows += [_row("a2c2", 0, 0.95), _row("a2c2", 8, 0.95)]  # A2C2 does not drop at all
     assert training_time_most_robust(rows, 16).verdict == claims.FAILS
+
+
+def test_delays_where_two_methods_ran_the_same_episodes_are_reported_per_task():
+    rows = [_row(m, d, 0.6) for m in ("rtc", "naive") for d in (0, 8, 16)]  # the same outcomes everywhere
+    rows = [r for r in rows if not (r["method"] == "rtc" and r["d"] == 0)] + [_row("rtc", 0, 0.7)]
+    rows += [_row("rtc", 16, 0.6, task="obstacle"), _row("naive", 16, 0.5, task="obstacle")]
+    assert tied_delays(rows) == {"catch": [8, 16]}
+    # equal solve rates from different episodes are no tie
+    flipped = _row("naive", 8, 0.6) | {"outcomes": claims.outcomes_to_hex(np.arange(N) >= N - round(0.6 * N))}
+    rows = [r for r in rows if not (r["method"] == "naive" and r["d"] == 8 and r["task"] == "catch")] + [flipped]
+    assert tied_delays(rows) == {"catch": [16]}

@@ -301,7 +301,8 @@ def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findi
 
     folder = tmp_path / "follow-ups"
     shutil.copytree(pages.FOLLOW_UPS, folder)
-    shutil.rmtree(folder / "long16", ignore_errors=True)
+    for preset in pages.LONG_CHUNK_PRESETS:
+        shutil.rmtree(folder / preset, ignore_errors=True)
     assert "## Long chunks" not in pages.follow_ups_page(folder)
     (folder / "long16").mkdir()
     shutil.copy(folder / "results-cpu.csv", folder / "long16" / "results-long16.csv")
@@ -312,3 +313,20 @@ def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findi
     for finding in ("A2C2 stays above 0.9", "lead over naive shrinks", "most robust over its trained delays"):
         line = next(line for line in page.splitlines() if finding in line)
         assert any(f"| {v} |" in line for v in ("holds", "does not hold", "inconclusive", "not run")), line
+    assert "ran the same episodes" not in page  # the stand-in's RTC and naive differ at every delay
+    import csv
+
+    path = folder / "long16" / "results-long16.csv"
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    naive = next(r for r in rows if (r["task"], r["method"], r["d"], r["s"]) == ("obstacle", "naive", "4", "4"))
+    for r in rows:
+        if (r["task"], r["method"], r["d"], r["s"], r["beta"]) == ("obstacle", "rtc", "4", "4", naive["beta"]):
+            r["outcomes"], r["successes"], r["solve_rate"] = naive["outcomes"], naive["successes"], naive["solve_rate"]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    assert "Naive and RTC ran the same episodes, outcome for outcome, at obstacle d = 4:" in pages.follow_ups_page(
+        folder
+    )

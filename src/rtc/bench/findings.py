@@ -19,6 +19,11 @@ LIBERO) reports, at chunk lengths H = 16 and 30 with delays up to H / 2:
    inference is left out: it pauses instead of executing stale actions, so its solve rate does
    not fall with the delay by construction.
 
+A caveat read from the same rows (``tied_delays``): where a task's episodes are shorter than a
+chunk plus its delay, every action executed at the largest delays comes from chunks planned on the
+first observations, so naive and RTC execute the same episodes there; those delays say nothing
+about either method, and the findings that average over delays include them.
+
 Pure: rows in (as ``rtc.bench.report.load`` parses them), verdicts out.
 """
 
@@ -138,3 +143,18 @@ def training_time_most_robust(rows: list[dict[str, Any]], horizon: int) -> Findi
         "each other method's drop minus it (below 0: more robust): " + ", ".join(parts)
     )
     return Finding(claim, claims.combine(verdicts), evidence)
+
+
+def tied_delays(rows: list[dict[str, Any]], a: str = "rtc", b: str = "naive") -> dict[str, list[int]]:
+    """Per task, the delays (s = max(1, d)) at which ``a`` and ``b`` had the same outcome in every
+    rollout: with shared initial states and noise, the sign that no action either method chose
+    differently reached an outcome (e.g. the episode ended before a chunk planned after the first
+    observations executed). Tasks without such a delay are left out."""
+    out = claims.Outcomes(rows)
+    ties: dict[str, list[int]] = {}
+    for task in sorted({k[0] for k in out.success}):
+        for d in _delays(rows):
+            x, y = _outcome(out, task, a, d), _outcome(out, task, b, d)
+            if x is not None and y is not None and np.array_equal(x, y):
+                ties.setdefault(task, []).append(d)
+    return ties

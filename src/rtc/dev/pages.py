@@ -616,6 +616,7 @@ def _long_chunk_section(folder: Path) -> list[str]:
             bench_report.summary_table([r for r in rows if r["task"] in headline]),
             "Every method against naive, paired over the same rollouts, 95% interval:",
             bench_report.paired_table(rows, "naive", methods, groups),
+            *_tied_part([r for r in rows if r["task"] in headline], h),
         ]
         checked += [findings.a2c2_floor(rows, h), findings.training_time_most_robust(rows, h)]
         if short:
@@ -628,6 +629,25 @@ def _long_chunk_section(folder: Path) -> list[str]:
         _table(["finding (the peer's)", "here", "evidence"], table),
     ]
     return parts
+
+
+def _tied_part(rows: list[dict[str, Any]], horizon: int) -> list[str]:
+    """The delays at which naive and RTC ran the same episodes (``rtc.bench.findings.tied_delays``),
+    with the tasks' episode lengths that explain them; empty when there are none."""
+    from rtc.bench import findings
+
+    ties = findings.tied_delays(rows)
+    if not ties:
+        return []
+    lengths = {r["task"]: r["elapsed_mean"] for r in rows if r["method"] == "naive" and r["d"] == 0 and r["s"] == 1}
+    where = "; ".join(f"{task} d = {', '.join(map(str, ds))}" for task, ds in ties.items())
+    steps = ", ".join(f"{task} {lengths[task]:.1f}" for task in ties if task in lengths)
+    return [
+        f"Naive and RTC ran the same episodes, outcome for outcome, at {where}: no action the two chose differently "
+        "changed an outcome there, so those cells measure neither method, and the findings that average over the "
+        f"delays include them. For scale: a chunk is {horizon} control steps, an episode {steps} on average "
+        "(naive, d = 0)."
+    ]
 
 
 def _method_cost_section(folder: Path) -> list[str]:
