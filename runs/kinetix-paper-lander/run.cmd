@@ -1,11 +1,11 @@
 #!/bin/bash
 # hard_lunar_lander at the paper's data size (issue 45 item 1); resumable: rerun this file.
-# The first command collects 1,015,808 paper-protocol transitions (~40 min of a core) and trains
-# the policy, 16,000 steps of batch 512 (~2.3 h; its resume state is written after every epoch:
-# copy checkpoints/<folder>/policy-training.msgpack here before a session ends, see
-# runs/README.md). The 42 cells then run as two shards side by side, the second pinned to core 0
-# (each skips the cells already in its own file), and are merged; the last commands add A2C2's
-# head and the training-time twin (one collection for both) and the modes.
+# The policy is trained (1,022,235 paper-protocol transitions, 16,000 steps of batch 512: this
+# folder's policy/weak files, copied into the checkpoint folder resume-to.txt names, see
+# runs/README.md), so the first command only loads it. The 42 cells run as two shards side by
+# side, the second pinned to core 0 (each skips the cells already in its own file: out/ keeps
+# them across machines), and are merged; the last commands add A2C2's head and the training-time
+# twin (one collection for both) and the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels hard_lunar_lander --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_lander --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512"
