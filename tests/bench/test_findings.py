@@ -39,6 +39,9 @@ def test_rtcs_lead_shrinking_with_the_chunk_length_is_read_from_both_lengths_row
     long = [_row(m, d, v) for d in (0, 2, 4) for m, v in (("rtc", 0.6), ("naive", 0.5))]
     shrank = rtc_lead_shrinks(short, long, (8, 16))
     assert shrank.verdict == claims.HOLDS and "shrink +0.400" in shrank.evidence  # 0.5 -> 0.1
+    assert (
+        "at the delays both ran (d = 2): H = 8 +0.500 [" in shrank.evidence and ", H = 16 +0.100 [" in shrank.evidence
+    )
     assert rtc_lead_shrinks(long, short, (16, 8)).verdict == claims.FAILS  # it grew
     assert rtc_lead_shrinks(short, [], (8, 16)).verdict == claims.NOT_RUN
 

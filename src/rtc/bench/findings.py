@@ -11,7 +11,8 @@ LIBERO) reports, at chunk lengths H = 16 and 30 with delays up to H / 2:
    cells, so the average is paired), at H = 8 and at the longest H on the tasks both have; their
    difference is across two policies, so unpaired (standard errors added in quadrature). Holds
    when the lead at the longest H is below H = 8's (the interval of the shrink above 0), does not
-   hold when above.
+   hold when above. The evidence adds both leads over the delays both lengths ran: the long
+   chunks' larger delays alone can make the average shrink.
 3. Training-time RTC is the most robust over the delays it was trained for. Per method at the
    longest H, the drop from d = 0 to the largest d at s = max(1, d), per rollout (paired across
    d); holds when training-time RTC's drop is below every other asynchronous method's (each
@@ -86,10 +87,12 @@ def _lead_tasks(rows: list[dict[str, Any]]) -> set[str]:
     return set(_tasks_with(out, "rtc", delays)) & set(_tasks_with(out, "naive", delays)) if delays else set()
 
 
-def _lead(rows: list[dict[str, Any]], tasks: list[str]) -> tuple[claims.Estimate, list[str]] | None:
-    """RTC - naive per rollout averaged over d >= 1, pooled over ``tasks``."""
+def _lead(
+    rows: list[dict[str, Any]], tasks: list[str], delays: Sequence[int] | None = None
+) -> tuple[claims.Estimate, list[str]] | None:
+    """RTC - naive per rollout averaged over ``delays`` (default: every d >= 1), pooled over ``tasks``."""
     out = claims.Outcomes(rows)
-    delays = [d for d in _delays(rows) if d >= 1]
+    delays = [d for d in _delays(rows) if d >= 1] if delays is None else list(delays)
     if not tasks or not delays:
         return None
     diffs = [
@@ -114,6 +117,12 @@ def rtc_lead_shrinks(short: list[dict[str, Any]], long: list[dict[str, Any]], ho
         f"RTC - naive over d >= 1: H = {h_short} {lead_short} ({', '.join(tasks_short)}), H = {h_long} {lead_long} "
         f"({', '.join(tasks_long)}); shrink {shrink}"
     )
+    # the long chunks' delays reach H / 2: at the delays both lengths ran, the lead compares like for like
+    common = sorted(set(_delays(short)) & set(_delays(long)) - {0})
+    if common and (a := _lead(short, tasks, common)) and (b := _lead(long, tasks, common)):
+        evidence += (
+            f"; at the delays both ran (d = {', '.join(map(str, common))}): H = {h_short} {a[0]}, H = {h_long} {b[0]}"
+        )
     return Finding(claim, claims.verdict("positive", shrink), evidence)
 
 
