@@ -20,10 +20,11 @@ LIBERO) reports, at chunk lengths H = 16 and 30 with delays up to H / 2:
    inference is left out: it pauses instead of executing stale actions, so its solve rate does
    not fall with the delay by construction.
 
-A caveat read from the same rows (``tied_delays``): where a task's episodes are shorter than a
-chunk plus its delay, every action executed at the largest delays comes from chunks planned on the
-first observations, so naive and RTC execute the same episodes there; those delays say nothing
-about either method, and the findings that average over delays include them.
+A caveat read from the same rows (``tied_delays``): where a task's episodes end soon after its
+first chunks (at a long chunk's largest delays), the actions that decide an episode can all come
+from chunks planned on the first observations, and naive and RTC then execute the same episodes;
+those delays say nothing about either method, and the findings that average over delays include
+them.
 
 Pure: rows in (as ``rtc.bench.report.load`` parses them), verdicts out.
 """

@@ -633,7 +633,7 @@ def _long_chunk_section(folder: Path) -> list[str]:
 
 def _tied_part(rows: list[dict[str, Any]], horizon: int) -> list[str]:
     """The delays at which naive and RTC ran the same episodes (``rtc.bench.findings.tied_delays``),
-    with the tasks' episode lengths that explain them; empty when there are none."""
+    with the tasks' mean episode lengths for scale; empty when there are none."""
     from rtc.bench import findings
 
     ties = findings.tied_delays(rows)
