@@ -275,7 +275,10 @@ def test_a_change_made_on_several_levels_gets_claim_a_per_level_and_pooled(tmp_p
         (protocol / f"{level}-bigger").mkdir(parents=True)
         (protocol / f"{level}-bigger" / "results-kinetix-cpu-bigger.csv").write_text(rows)
     (protocol / "mjc_swimmer-alone").mkdir()  # a change on one level only: nothing to pool
-    (protocol / "mjc_swimmer-alone" / "results-kinetix-cpu-alone.csv").write_text(rows)
+    shutil.copy(
+        pages.KINETIX_RESULTS / "mjc_swimmer" / "results-kinetix-cpu.csv",
+        protocol / "mjc_swimmer-alone" / "results-kinetix-cpu-alone.csv",
+    )
     page = pages.kinetix_page(main, protocol)
     assert "## Claim (a) at `alone`" not in page
     section = page.split("## Claim (a) at `bigger`, per level and pooled (protocol)")[1].split("\n## ")[0]

@@ -184,10 +184,18 @@ def protocol_comparison(
         groups[ones[0]["task"]] = (ones[0]["task"],)
         groups[theirs[0]["task"]] = (theirs[0]["task"],)
     for label, group_rows in pooled.items():
-        if ranking := bench_report.ranking_tasks(group_rows):
-            names = ", ".join(t.removeprefix("kinetix-").removesuffix(PROTOCOL_SUFFIX) for t in ranking)
-            groups[f"pooled, {label} (the levels that rank: {names})"] = ranking
+        groups |= _pooled_group(group_rows, f"pooled, {label}")
     return rows, groups
+
+
+def _pooled_group(rows: list[dict[str, Any]], label: str) -> dict[str, tuple[str, ...]]:
+    """``{"<label> (the levels that rank: ...)": tasks}`` for the levels of ``rows`` that rank
+    (``bench_report.ranking_tasks``); empty when none does."""
+    ranking = bench_report.ranking_tasks(rows)
+    if not ranking:
+        return {}
+    names = ", ".join(t.removeprefix("kinetix-").removesuffix(PROTOCOL_SUFFIX) for t in ranking)
+    return {f"{label} (the levels that rank: {names})": ranking}
 
 
 def claim_a_table(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]) -> str:
@@ -381,10 +389,7 @@ def _pooled_change_parts(root: Path) -> list[str]:
     parts = []
     for change, folders in _changes_on_several_levels(root).items():
         rows = [row for folder in folders for row in _ablation_rows(folder)[0]]
-        groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)}
-        if ranking := bench_report.ranking_tasks(rows):
-            names = ", ".join(t.removeprefix("kinetix-") for t in ranking)
-            groups[f"pooled (the levels that rank: {names})"] = ranking
+        groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)} | _pooled_group(rows, "pooled")
         parts += [
             f"## Claim (a) at `{change}`, per level and pooled ({root.name})",
             f"The ablation folders {', '.join(f'`{f.name}`' for f in folders)} made the same change on "
@@ -635,11 +640,16 @@ def _tied_part(rows: list[dict[str, Any]], horizon: int) -> list[str]:
     """The delays at which naive and RTC ran the same episodes (``rtc.bench.findings.tied_delays``),
     with the tasks' mean episode lengths for scale; empty when there are none."""
     from rtc.bench import findings
+    from rtc.timeline import headline_horizon
 
     ties = findings.tied_delays(rows)
     if not ties:
         return []
-    lengths = {r["task"]: r["elapsed_mean"] for r in rows if r["method"] == "naive" and r["d"] == 0 and r["s"] == 1}
+    lengths = {
+        r["task"]: r["elapsed_mean"]
+        for r in rows
+        if r["method"] == "naive" and r["d"] == 0 and r["s"] == headline_horizon(0)
+    }
     where = "; ".join(f"{task} d = {', '.join(map(str, ds))}" for task, ds in ties.items())
     steps = ", ".join(f"{task} {lengths[task]:.1f}" for task in ties if task in lengths)
     return [

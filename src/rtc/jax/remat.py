@@ -9,9 +9,9 @@ of its blocks, ``rtc.models.flow``) under ``GUIDANCE_REMAT``: a block keeps its 
 matmuls' outputs (recomputing one would cost a matmul) and recomputes the rest. Per block, not
 around the whole field: each block's checkpoint is a fusion boundary of its own, and a single
 checkpoint around the field gained less (``docs/notes/2026-12-24-exact-rtc-against-the-official.md``
-has the ablation). The recomputed values
-are the same operations on the same inputs, so the chunk is the same; training's gradients are
-never rematerialised (their numbers, and the committed results, stay as they were).
+has the ablation). The recomputed values are the same operations on the same inputs, so the chunk
+is the same; training's gradients are never rematerialised (their numbers, and the committed
+results, stay as they were).
 ``benchmarks/official_rtc_speed.py`` measures the result.
 """
 
