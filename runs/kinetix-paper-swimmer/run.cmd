@@ -3,8 +3,9 @@
 # The policy is trained (this folder's policy/weak files) and part of the sweep is done (out/:
 # the whole run's first cells and each shard's own, which every command below skips); copy both
 # in first (runs/README.md). One core: the two shards one after the other, then the merge (all
-# three done), then one collection for A2C2's head (issue 47) and the training-time twin (a second
-# 16k-step training, resumable: twin/ holds its state, copied as resume-to-twin.txt says) and their
+# three done), then A2C2's head (issue 47; trained, its collection and head in the checkpoint
+# folder) and its cells, then the training-time twin (a second 16k-step training, resumable by
+# epoch from the --out's checkpoints; not kept here, a fresh machine trains it again) and its
 # cells, then the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
@@ -14,5 +15,6 @@ METHODS=naive,rtc,hard,bid,te_sparse,synchronous
 rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 0/2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 1/2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --merge \
+  && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2,training_time \
   && rtc kinetix modes $FLAGS
