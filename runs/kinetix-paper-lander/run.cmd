@@ -4,8 +4,8 @@
 # folder's policy/weak files, copied into the checkpoint folder resume-to.txt names, see
 # runs/README.md), so the first command only loads it. The 42 cells run as two shards side by
 # side, the second pinned to core 0 (each skips the cells already in its own file: out/ keeps
-# them across machines), and are merged; the last commands add A2C2's head and the training-time
-# twin (one collection for both) and the modes.
+# them across machines), and are merged; then A2C2's head (its own collection of the policy's
+# chunks) and its cells, the training-time twin and its cells, and the modes.
 cd "$(dirname "$0")/../.."  # the checkout
 source .venv/bin/activate
 FLAGS="--preset cpu-paper-data --levels hard_lunar_lander --levels-dir ../shared/kinetix_levels --devices 1 --out ../sweeps/paper_lander --bench-transitions 1015808 --bench-train-steps 16000 --bench-train-batch-size 512"
@@ -17,5 +17,6 @@ other=$!
 rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --shard 0/2 \
   && wait $other \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS --merge \
+  && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2 \
   && rtc kinetix run $FLAGS $SWEEP --bench-methods $METHODS,a2c2,rtc_a2c2,training_time \
   && rtc kinetix modes $FLAGS
