@@ -280,8 +280,8 @@ def test_a_change_made_on_several_levels_gets_claim_a_per_level_and_pooled(tmp_p
         protocol / "mjc_swimmer-alone" / "results-kinetix-cpu-alone.csv",
     )
     page = pages.kinetix_page(main, protocol)
-    assert "## Claim (a) at `alone`" not in page
-    section = page.split("## Claim (a) at `bigger`, per level and pooled (protocol)")[1].split("\n## ")[0]
+    assert "## The paper's claims at `alone`" not in page
+    section = page.split("## The paper's claims at `bigger`, per level and pooled (protocol)")[1].split("\n## ")[0]
     table = [line for line in section.splitlines() if line.startswith("| kinetix-") or line.startswith("| pooled")]
     assert [line.split(" | ")[0] for line in table] == [
         "| kinetix-hard_lunar_lander",
@@ -295,6 +295,16 @@ def test_a_change_made_on_several_levels_gets_claim_a_per_level_and_pooled(tmp_p
     )
     assert next(line for line in alone.splitlines() if line.startswith("| kinetix-mjc_swimmer")) == table[1]
     assert table[2] != table[0] and table[2] != table[1]
+    # every claim the rows can read, each level's column as that level's rows alone read it
+    header = next(line for line in section.splitlines() if line.startswith("| claim |"))
+    assert header == "| claim | kinetix-hard_lunar_lander | kinetix-mjc_swimmer | pooled |"
+    claim_rows = [line.strip("| ").split(" | ") for line in section.splitlines() if line.startswith("| (")]
+    swimmer_rows = pages._level_rows(protocol / "mjc_swimmer-bigger", "kinetix-cpu-bigger")[0]
+    own = {r.claim: r.verdict for r in claims.check_all(claims.Outcomes(swimmer_rows), ["kinetix-mjc_swimmer"])}
+    assert claim_rows[0][0] == "(a) RTC >= naive at every d, ahead at d >= 1"
+    assert all(row[2] == own[row[0]] for row in claim_rows)
+    assert all(set(row[1:]) != {claims.NOT_RUN} for row in claim_rows)  # a claim no sweep ran is left out
+    assert len(claim_rows) < len(claims.CLAIMS)
 
 
 def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findings(tmp_path):

@@ -401,6 +401,16 @@ def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
+def verdict_table(results: dict[str, list[claims.ClaimResult]]) -> str:
+    """Markdown: one row per claim, one column per group of tasks (``claims.check_all``'s results,
+    e.g. each level and the levels pooled)."""
+    columns = list(results)
+    lines = ["| claim | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
+    for i, first in enumerate(results[columns[0]]):
+        lines.append(f"| {first.claim} | " + " | ".join(results[c][i].verdict for c in columns) + " |")
+    return "\n".join(lines)
+
+
 def claims_section(rows: list[dict[str, Any]], headline: tuple[str, ...], control: tuple[str, ...]) -> str:
     """The paper's claims per headline task and pooled over them (verdict table, then every
     paired difference behind it), and the control tasks' equality check."""
@@ -408,13 +418,10 @@ def claims_section(rows: list[dict[str, Any]], headline: tuple[str, ...], contro
     tasks = [t for t in headline if any(k[0] == t for k in out.success)]
     if not tasks:
         return "No per-rollout outcomes in the CSV: claims not checked."
-    columns = [*tasks, "pooled"] if len(tasks) > 1 else tasks
-    results = {t: claims.check_all(out, [t]) for t in tasks}
-    if len(tasks) > 1:
-        results["pooled"] = claims.check_all(out, tasks)
-    lines = ["| claim | " + " | ".join(columns) + " |", "|" + " --- |" * (len(columns) + 1)]
-    for i, first in enumerate(results[columns[0]]):
-        lines.append(f"| {first.claim} | " + " | ".join(results[c][i].verdict for c in columns) + " |")
+    groups = {t: (t,) for t in tasks} | ({"pooled": tuple(tasks)} if len(tasks) > 1 else {})
+    results = {label: claims.check_all(out, group) for label, group in groups.items()}
+    columns = list(results)
+    lines = verdict_table(results).splitlines()
     details = []
     for c in columns:
         details.append(f"{c}:")

@@ -383,19 +383,26 @@ def _changes_on_several_levels(root: Path) -> dict[str, list[Path]]:
 
 
 def _pooled_change_parts(root: Path) -> list[str]:
-    """Claim (a) per level and pooled over the levels that rank, for each change (a budget, a data
-    size) ablated on several levels under ``root``: the paper's claims are pooled statements, and a
-    level's own interval is often too wide to decide them."""
+    """Claim (a) per level and pooled over the levels that rank, then every claim's verdict the
+    same way, for each change (a budget, a data size) ablated on several levels under ``root``:
+    the paper's claims are pooled statements, and a level's own interval is often too wide to
+    decide them."""
     parts = []
     for change, folders in _changes_on_several_levels(root).items():
         rows = [row for folder in folders for row in _ablation_rows(folder)[0]]
         groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)} | _pooled_group(rows, "pooled")
+        out = claims.Outcomes(rows)
+        verdicts = {label.split(" (")[0]: claims.check_all(out, tasks) for label, tasks in groups.items()}
+        run = [i for i in range(len(claims.CLAIMS)) if any(v[i].verdict != claims.NOT_RUN for v in verdicts.values())]
         parts += [
-            f"## Claim (a) at `{change}`, per level and pooled ({root.name})",
+            f"## The paper's claims at `{change}`, per level and pooled ({root.name})",
             f"The ablation folders {', '.join(f'`{f.name}`' for f in folders)} made the same change on "
             f"{len(folders)} levels; RTC - naive paired over each level's episodes (s = max(d, 1), 95% intervals), "
             "pooled over the levels whose spread reaches the margin:",
             claim_a_table(rows, groups),
+            "Every claim these sweeps can read, on the same rows, per level and pooled over the same levels "
+            "(`rtc.bench.claims`):",
+            bench_report.verdict_table({label: [v[i] for i in run] for label, v in verdicts.items()}),
         ]
     return parts
 
