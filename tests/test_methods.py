@@ -101,6 +101,12 @@ def test_the_methods_defaults_are_written_once():
     assert not found, found
 
 
+def test_the_follow_up_methods_are_the_later_papers_ones():
+    later = {m for m in METHODS if get_method(m).follow_up}
+    assert {"a2c2", "rtc_a2c2", "training_time", "vlash"} <= later
+    assert not later & {"naive", "rtc", "rtc_identity", "hard", "bid", "bid_weak", "te_sparse", "synchronous"}
+
+
 def test_a_corrected_method_runs_its_base_methods_chunks():
     for name, base in (("a2c2", "naive"), ("rtc_a2c2", "rtc")):
         spec, plain = get_method(name), get_method(base)

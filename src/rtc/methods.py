@@ -78,6 +78,12 @@ class Method:
         return self.corrects is not None
 
     @property
+    def follow_up(self) -> bool:
+        """Not one of the paper's methods: a later paper's (A2C2's head, training-time RTC, VLASH),
+        each needing a model of its own beside the policy."""
+        return self.corrected or self.model != "base"
+
+    @property
     def needs_training_time(self) -> bool:
         return self.model == "training_time"
 

@@ -343,3 +343,24 @@ def test_the_long_chunk_section_appears_with_its_rows_and_checks_the_peers_findi
     assert "Naive and RTC ran the same episodes, outcome for outcome, at obstacle d = 4:" in pages.follow_ups_page(
         folder
     )
+
+
+def test_kinetix_rows_with_a_follow_up_method_get_a_section_on_the_follow_ups_page(tmp_path):
+    """Only a Kinetix folder whose rows have a follow-up method (here the fast suite's rows, which
+    have A2C2 and training-time RTC, standing in for one) appears, with each method against naive."""
+    kinetix = tmp_path / "kinetix"
+    (kinetix / "mjc_swimmer-plain").mkdir(parents=True)  # the paper's methods only
+    shutil.copy(
+        pages.KINETIX_RESULTS / "mjc_swimmer" / "results-kinetix-cpu.csv",
+        kinetix / "mjc_swimmer-plain" / "results-kinetix-cpu.csv",
+    )
+    assert "## On the Kinetix levels" not in pages.follow_ups_page(pages.FOLLOW_UPS, kinetix)
+    (kinetix / "suite-follow-ups").mkdir()
+    shutil.copy(pages.FOLLOW_UPS / "results-cpu.csv", kinetix / "suite-follow-ups" / "results-cpu.csv")
+    page = pages.follow_ups_page(pages.FOLLOW_UPS, kinetix)
+    section = page.split("## On the Kinetix levels")[1].split("\n## ")[0]
+    assert "### kinetix/suite-follow-ups" in section and "mjc_swimmer-plain" not in section
+    rows = pages._level_rows(kinetix / "suite-follow-ups", "cpu")[0]
+    gains = report.paired_gains(rows, "a2c2", "naive", ("obstacle",))
+    line = next(line for line in section.splitlines() if line.startswith("| obstacle | a2c2 |"))
+    assert line == "| obstacle | a2c2 | " + " | ".join(str(gains[d]) for d in sorted(gains)) + " |"

@@ -580,6 +580,36 @@ def _follow_up_sweep_section(folder: Path) -> list[str]:
     ]
 
 
+def _kinetix_follow_up_section(root: Path) -> list[str]:
+    """The follow-up methods on the Kinetix levels: every folder under ``root`` whose rows have one
+    (A2C2's head and the training-time twin trained on the same demonstrations as the policy),
+    each method against naive and against RTC on the same episodes."""
+    from rtc.methods import get_method
+
+    parts = []
+    for folder in sorted(p for p in root.iterdir() if any(p.glob("results-*.csv"))) if root.is_dir() else ():
+        rows = _ablation_rows(folder)[0]
+        methods = list(dict.fromkeys(r["method"] for r in bench_report.main_grid(rows)))
+        if not any(get_method(m).follow_up for m in methods):
+            continue
+        groups = {t: (t,) for t in dict.fromkeys(r["task"] for r in rows)}
+        parts += [
+            f"### {root.name}/{folder.name}",
+            _reproduce_line(folder),
+            bench_report.paired_table(rows, "naive", [m for m in methods if m != "naive"], groups),
+            bench_report.paired_table(rows, "rtc", [m for m in methods if m != "rtc"], groups),
+        ]
+    if not parts:
+        return []
+    return [
+        "## On the Kinetix levels",
+        "The same policies as the levels' RTC rows (paper-protocol demonstrations); every method against naive "
+        "and against RTC, paired over the same episodes, 95% normal interval, s = max(d, 1). The full tables "
+        "and claims: the Kinetix results page.",
+        *parts,
+    ]
+
+
 def _anchoring_section(folder: Path) -> list[str]:
     """RTC in a policy's own action space (``benchmarks/action_space_anchoring.py``'s file)."""
     path = folder / "action-space-anchoring.json"
@@ -707,12 +737,14 @@ def _method_cost_section(folder: Path) -> list[str]:
     ]
 
 
-def follow_ups_page(folder: Path = FOLLOW_UPS) -> str:
-    """The follow-up methods (VLASH, A2C2, training-time RTC) in the harness: their rows and ablations."""
+def follow_ups_page(folder: Path = FOLLOW_UPS, kinetix_dir: Path = PROTOCOL_RESULTS) -> str:
+    """The follow-up methods (VLASH, A2C2, training-time RTC) in the harness: their rows and
+    ablations, and their Kinetix rows under ``kinetix_dir``."""
     parts = [
         "# The follow-up methods, and policies in their own action space",
         GENERATED,
         *_follow_up_sweep_section(folder),
+        *_kinetix_follow_up_section(kinetix_dir),
         *_long_chunk_section(folder),
         *_method_cost_section(folder),
         *_pairing_section(folder),
