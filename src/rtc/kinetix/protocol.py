@@ -26,6 +26,13 @@ and our squash for the
 thrusters is ``sigmoid(2x)`` (the official: ``sigmoid(x)``), so a fixed ``action_sample_std``
 means twice the spread on a thruster that it does in the official code. A learned std is
 consistent either way: it was learned under the squash it is used with.
+
+Two more, in how transitions are cut from the episodes (``rtc.training.data``, the same for both
+protocols): the official code steps 128 environments for 7,936 steps each with automatic resets
+and keeps every step (so the episodes cut off at the end count, and the last H - 1 steps of each
+environment start no chunk), ours steps rounds of whole episodes and keeps every step of each; and
+a chunk that runs past its episode's end holds zeros from the action that ended the episode on
+in the official code (that action included), the episode's last action repeated in ours.
 """
 
 from __future__ import annotations
