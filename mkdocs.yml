@@ -89,3 +89,4 @@ nav:
       - "mjc_swimmer at the paper's size": notes/2026-12-23-swimmer-paper-size-first-cells.md
       - "Long chunks and the peer's findings": notes/2026-12-23-long-chunks.md
       - "Exact RTC against the official code": notes/2026-12-24-exact-rtc-against-the-official.md
+      - "Both levels at the paper's data size": notes/2026-12-24-both-levels-at-the-papers-size.md
