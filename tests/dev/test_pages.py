@@ -267,7 +267,7 @@ def test_a_level_ablation_is_set_beside_the_levels_own_rows(tmp_path):
     assert "Beside the level's own rows" not in page.split(f"## Ablation: {protocol.name}/")[1]
 
 
-def test_a_change_made_on_several_levels_gets_claim_a_per_level_and_pooled(tmp_path):
+def test_a_change_made_on_several_levels_gets_the_claims_per_level_and_pooled(tmp_path):
     main, protocol = tmp_path / "main", tmp_path / "protocol"
     shutil.copytree(pages.KINETIX_RESULTS / "mjc_swimmer", main / "mjc_swimmer")
     for level in ("mjc_swimmer", "hard_lunar_lander"):

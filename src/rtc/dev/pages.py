@@ -390,9 +390,12 @@ def _pooled_change_parts(root: Path) -> list[str]:
     parts = []
     for change, folders in _changes_on_several_levels(root).items():
         rows = [row for folder in folders for row in _ablation_rows(folder)[0]]
-        groups = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)} | _pooled_group(rows, "pooled")
+        levels = {task: (task,) for task in dict.fromkeys(r["task"] for r in rows)}
+        pooled = _pooled_group(rows, "pooled")
+        groups = levels | pooled
         out = claims.Outcomes(rows)
-        verdicts = {label.split(" (")[0]: claims.check_all(out, tasks) for label, tasks in groups.items()}
+        columns = levels | ({"pooled": next(iter(pooled.values()))} if pooled else {})  # the short labels
+        verdicts = {label: claims.check_all(out, tasks) for label, tasks in columns.items()}
         run = [i for i in range(len(claims.CLAIMS)) if any(v[i].verdict != claims.NOT_RUN for v in verdicts.values())]
         parts += [
             f"## The paper's claims at `{change}`, per level and pooled ({root.name})",
