@@ -198,10 +198,13 @@ def _pooled_group(rows: list[dict[str, Any]], label: str) -> dict[str, tuple[str
     return {f"{label} (the levels that rank: {names})": ranking}
 
 
-def claim_a_table(rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]]) -> str:
+def claim_a_table(
+    rows: list[dict[str, Any]], groups: dict[str, tuple[str, ...]], outcomes: claims.Outcomes | None = None
+) -> str:
     """Markdown: RTC - naive at every d (paired, s = max(d, 1)) and claim (a)'s verdict, one row
-    per group of tasks (the README's table and the Kinetix page's)."""
-    out = claims.Outcomes(rows)
+    per group of tasks (the README's table and the Kinetix page's); ``outcomes`` as in
+    ``bench_report.paired_gains``, for a caller that reads the same rows again."""
+    out = outcomes if outcomes is not None else claims.Outcomes(rows)
     delays = sorted({r["d"] for r in bench_report.main_grid(rows)})
     body = []
     for label, tasks in groups.items():
@@ -402,7 +405,7 @@ def _pooled_change_parts(root: Path) -> list[str]:
             f"The ablation folders {', '.join(f'`{f.name}`' for f in folders)} made the same change on "
             f"{len(folders)} levels; RTC - naive paired over each level's episodes (s = max(d, 1), 95% intervals), "
             "pooled over the levels whose spread reaches the margin:",
-            claim_a_table(rows, groups),
+            claim_a_table(rows, groups, out),
             "Every claim these sweeps can read, on the same rows, per level and pooled over the same levels "
             "(`rtc.bench.claims`):",
             bench_report.verdict_table({label: [v[i] for i in run] for label, v in verdicts.items()}),
