@@ -90,3 +90,4 @@ nav:
       - "Long chunks and the peer's findings": notes/2026-12-23-long-chunks.md
       - "Exact RTC against the official code": notes/2026-12-24-exact-rtc-against-the-official.md
       - "Both levels at the paper's data size": notes/2026-12-24-both-levels-at-the-papers-size.md
+      - "Kinetix batches that shrink": notes/2026-12-24-kinetix-batches-that-shrink.md

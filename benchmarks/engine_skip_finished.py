@@ -50,7 +50,10 @@ def main() -> None:
     _, weak_flow = as_velocity_fn(weak)
     n = preset.bench.rollouts
     fns = {
-        skip: make_rollout_fn(task, apply, args.method, preset.bench.horizon, task.action_dim, n, 8, skip_finished=skip)
+        # compact=False: the one-program engine this measures (benchmarks/engine_compaction.py: compacted)
+        skip: make_rollout_fn(
+            task, apply, args.method, preset.bench.horizon, task.action_dim, n, 8, skip_finished=skip, compact=False
+        )
         for skip in (False, True)
     }
     compiled = {}

@@ -19,51 +19,29 @@ older plan, not executing fewer actions.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
 from rtc.bench.claims import paired
 from rtc.bench.engine import make_rollout_fn
-from rtc.bench.pipeline import policies_for
 from rtc.bench.stats import wilson_interval
+from rtc.dev.kinetix_run import add_run_arguments, load_run, run_settings
 from rtc.dev.timing import add_json_argument, write_json
-from rtc.kinetix.levels import levels_dir
-from rtc.kinetix.ppo_experts import demonstrator_task
-from rtc.kinetix.presets import PRESETS
 from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True, help="the rtc kinetix run's --out (its cached policy)")
-    parser.add_argument("--levels-dir", default=None)
-    parser.add_argument("--level", default="mjc_swimmer")
-    parser.add_argument("--preset", default="cpu-paper-data")
-    parser.add_argument("--transitions", type=int, default=1_015_808)
-    parser.add_argument("--train-steps", type=int, default=16_000)
-    parser.add_argument("--batch-size", type=int, default=512)
-    parser.add_argument("--rollouts", type=int, default=512)
+    add_run_arguments(parser, level="mjc_swimmer")
     parser.add_argument("--delay", type=int, default=1, help="d; the execution horizon is max(d, 1)")
     parser.add_argument("--overlaps", type=int, nargs="+", default=None, help="k values (default: 0..H-d-1)")
     parser.add_argument("--betas", type=float, nargs="+", default=[1.0, 2.0], help="swept at the paper's overlap")
     add_json_argument(parser)
     args = parser.parse_args()
-
-    base = PRESETS[args.preset]
-    train = dataclasses.replace(base.bench.train, steps=args.train_steps, batch_size=args.batch_size)
-    bench = dataclasses.replace(
-        base.bench, transitions=args.transitions, train=train, rollouts=args.rollouts, measure_experts=False
-    )
-    preset = dataclasses.replace(base, levels=(args.level,), bench=bench)
-    task, _ = demonstrator_task(args.level, preset, levels_dir(args.levels_dir), args.out, progress=False)
-    if task is None:
-        raise SystemExit(f"{args.level}: no demonstrators at the {args.preset} preset")
-    models = policies_for(bench, task, args.out, {"rtc"}, progress=False)
+    task, bench, models = load_run(args, {"rtc"})
     apply, params = as_velocity_fn(models.strong, models.cfg.train.noise_schedule())
     weak = as_velocity_fn(models.weak, models.cfg.train.noise_schedule())[1]
     h = bench.horizon
@@ -109,12 +87,7 @@ def main() -> None:
         args.json,
         "overlap_sweep",
         rows,
-        level=args.level,
-        preset=args.preset,
-        transitions=args.transitions,
-        train_steps=args.train_steps,
-        batch_size=args.batch_size,
-        rollouts=args.rollouts,
+        **run_settings(args),
         d=d,
         s=s,
         horizon=h,

@@ -15,6 +15,7 @@ from rtc.models.correction import CorrectionConfig, CorrectionHead, as_correctio
 from rtc.runtime import simulate
 from rtc.runtime.forecast import forecaster
 from rtc.tasks import Obstacle
+from rtc.tasks.base import COMPACT_MIN, compacted_size
 from rtc.testing import chunk_atol, perturb
 from rtc.timeline import first_start, inference_interval
 
@@ -199,6 +200,59 @@ def test_engine_skips_the_steps_after_every_rollout_has_ended(policy):
     per_step = calls[False] / ShortEpisodes.max_steps
     assert per_step >= 1
     assert calls[True] == per_step * int(np.max(results[True].elapsed)) < calls[False]
+
+
+class UnevenEpisodes(ShortEpisodes):
+    """One rollout in eight lives to step 40 of 48, the others end by step 5: most of a batch
+    has ended long before its last rollout, as on Kinetix."""
+
+    max_steps = 48
+
+    def reset(self, key):
+        k_long, k_life = jax.random.split(key)
+        life = jnp.where(jax.random.uniform(k_long) < 0.125, 40, 3 + jax.random.randint(k_life, (), 0, 3))
+        return (jnp.int32(0), life), jnp.zeros(self.obs_dim)
+
+
+@pytest.mark.slow
+def test_a_compacted_run_has_the_whole_batchs_statistics_and_steps_fewer_rollouts(policy):
+    """Dropping finished rollouts from the batch changes no rollout's result (each keeps its own
+    noise and keys) and steps only the rollouts still running, halving the batch as they end."""
+    apply, params = policy
+    for method in ("rtc", "bid", "synchronous"):
+        results, calls = {}, {}
+        for compact in (False, True):
+            task = UnevenEpisodes()
+            fn = make_rollout_fn(task, apply, method, H, task.action_dim, 64, bid_samples=4, compact=compact)
+            results[compact] = jax.block_until_ready(fn(params, params, jax.random.key(5), 1, 2, 5.0, 5))
+            calls[compact] = task.calls
+        whole, compacted = results[False], results[True]
+        assert 0 < int(np.sum(whole.elapsed >= 40)) < 16  # a few long episodes: the batch can shrink
+        np.testing.assert_array_equal(compacted.success, whole.success, err_msg=method)
+        np.testing.assert_array_equal(compacted.elapsed, whole.elapsed, err_msg=method)
+        for name in ("vel_rms", "acc_max", "jerk_rms", "jump_max", "jump_mean"):
+            # summed over up to 40 control steps of 5 flow steps each: float rounding, not bits
+            # (XLA may pick other matmul kernels for 16 rows than for 64)
+            value, expected = getattr(compacted, name), getattr(whole, name)
+            np.testing.assert_allclose(value, expected, atol=chunk_atol(expected, 40 * 5), err_msg=name)
+        # the whole batch steps 64 rollouts to the longest episode's end; the compacted one 64 for
+        # the first segment, then at most 16 (the smallest batch), so well under half
+        assert calls[True] < calls[False] / 2, (method, calls)
+
+
+def test_compacted_size_halves_the_batch_while_the_half_holds_the_running_rollouts():
+    assert compacted_size(512, 300) == 512
+    assert compacted_size(512, 256) == 256
+    assert compacted_size(512, 57) == 64
+    assert compacted_size(512, 0) == COMPACT_MIN == 16
+    assert compacted_size(48, 5, devices=3) == 24  # 12 would be below the smallest batch
+    assert compacted_size(40, 3, devices=4) == 20  # 10 is not a multiple of the 4 devices
+
+
+def test_compact_refuses_what_it_cannot_do(policy):
+    apply, _ = policy
+    with pytest.raises(ValueError, match="compact needs"):
+        make_rollout_fn(TASK, apply, "rtc", H, TASK.action_dim, 4, record_actions=True, compact=True)
 
 
 def test_the_mask_horizon_decouples_the_soft_region_from_the_execution_horizon(policy):

@@ -161,6 +161,35 @@ def test_the_timing_pages_follow_their_json(tmp_path, page):
         make(tmp_path / "timing")
 
 
+def test_the_kinetix_engine_section_follows_its_json(tmp_path):
+    """The compaction table's ratios are the rows' own: all cells, and the cells without compilation."""
+    timing = tmp_path / "timing"
+    timing.mkdir()
+    row = {"d": 1, "s": 1, "solve_rate": 0.5, "mean_length": 80.0, "max_length": 256.0, "largest_float_difference": 0.0}
+    rows = [
+        {**row, "method": "naive", "with_compilation": True, "whole_s": 200.0, "compact_s": 200.0, "speedup": 1.0},
+        {**row, "method": "naive", "with_compilation": False, "whole_s": 150.0, "compact_s": 50.0, "speedup": 3.0},
+    ]
+    collection = [
+        {
+            "round": 0,
+            "transitions": 20000,
+            "kept_share_of_the_limit": 0.3,
+            "whole_s": 90.0,
+            "compact_s": 30.0,
+            "speedup": 3.0,
+        }
+    ]
+    settings = {"level": "lvl", "rollouts": 512, "transitions": 1000, "round_episodes": 256, "collection": collection}
+    machine = {"processor": "cpu", "python": "3"}
+    payload = {"benchmark": "engine_compaction", "command": "c", "machine": machine, "settings": settings, "rows": rows}
+    assert pages._kinetix_engine_section(timing) == []  # nothing until the benchmark is committed
+    (timing / "engine_compaction.json").write_text(json.dumps(payload))
+    text = "\n".join(pages._kinetix_engine_section(timing))
+    assert "**1.40x** with compilation, **3.00x** without" in text  # 350 / 250 and 150 / 50
+    assert "**3.00x** over 1 rounds" in text and "| 0 | 20000 | 0.30 | 90.00 | 30.00 | 3.00x |" in text
+
+
 def test_the_fleet_section_follows_the_soak_json(tmp_path):
     shutil.copytree(pages.TIMING_RESULTS, tmp_path / "timing")
     path = tmp_path / "timing" / "fleet_soak.json"

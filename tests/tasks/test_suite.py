@@ -139,3 +139,48 @@ def test_an_interrupted_collection_resumes_to_the_uninterrupted_dataset(tmp_path
     for field in ("obs", "chunks", "episode"):
         np.testing.assert_array_equal(getattr(resumed, field), getattr(whole, field))
     assert (resumed.expert_success, resumed.episodes) == (whole.expert_success, whole.episodes)
+
+
+class UnevenEpisodes:
+    """One episode in eight lives to step 40 of 48, the others end by step 5; the expert's action
+    is a fresh draw from its key, each step of the physics is counted (a host callback per row)."""
+
+    name, obs_dim, action_dim, max_steps, action_noise = "uneven", 2, 1, 48, 0.0
+
+    def __init__(self, compact_batches: bool):
+        self.compact_batches, self.calls = compact_batches, 0
+
+    def _count(self, _):
+        self.calls += 1
+
+    def reset(self, key):
+        k_long, k_life = jax.random.split(key)
+        life = jnp.where(jax.random.uniform(k_long) < 0.125, 40, 3 + jax.random.randint(k_life, (), 0, 3))
+        return (jnp.int32(0), life, jnp.float32(0)), jnp.zeros(self.obs_dim)
+
+    def step(self, key, state, action):
+        jax.debug.callback(self._count, action)
+        t, life, total = state
+        t, total = t + 1, total + action[0]
+        return (t, life, total), jnp.stack([t.astype(jnp.float32), total]), t >= life, total > 0
+
+    def expert(self, key, state):
+        return jax.random.normal(key, (self.action_dim,))
+
+
+@pytest.mark.slow
+def test_a_compacted_collection_collects_the_same_episodes_stepping_fewer():
+    """A task with ``compact_batches`` has its finished episodes dropped from the round's batch
+    as they end (``rtc.tasks.base.compacts``): the same dataset, far fewer steps of the physics."""
+    datasets, calls = {}, {}
+    for compact in (False, True):
+        task = UnevenEpisodes(compact)
+        datasets[compact] = collect(task, jax.random.key(2), horizon=4, transitions=1, round_episodes=64)
+        calls[compact] = task.calls
+    whole, compacted = datasets[False], datasets[True]
+    assert whole.episodes == compacted.episodes == 64 and len(whole.obs) == len(compacted.obs)
+    assert np.max(whole.obs[:, 0]) >= 39  # some episode lived long: the batch could shrink
+    for field in ("obs", "chunks", "episode"):
+        np.testing.assert_array_equal(getattr(compacted, field), getattr(whole, field), err_msg=field)
+    assert compacted.expert_success == whole.expert_success
+    assert calls[True] < calls[False] / 2, calls

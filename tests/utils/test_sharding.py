@@ -49,6 +49,14 @@ SCRIPT = textwrap.dedent(
         # a float diagnostic summed over a rollout (values ~50): XLA picks other matmul kernels for 4
         # rows per device than for 8, so it agrees to float32 rounding (relative), not bit for bit
         np.testing.assert_allclose(split.jump_mean, one.jump_mean, rtol=1e-5, atol=1e-4)
+    # the compacted engine keeps its shrinking batch a multiple of the devices and changes no result
+    args = (params, params, jax.random.key(3), 1, 2, 5.0, 5)
+    long = Obstacle()  # its 60-step limit: the episodes end at very different times
+    whole = make_rollout_fn(long, apply, "rtc", 8, long.action_dim, 64)(*args)
+    compacted = make_rollout_fn(long, apply, "rtc", 8, long.action_dim, 64, mesh=mesh, compact=True)(*args)
+    assert np.mean(whole.elapsed) < 0.5 * np.max(whole.elapsed)  # most episodes end early: the batch shrinks
+    np.testing.assert_array_equal(compacted.success, whole.success)
+    np.testing.assert_array_equal(compacted.elapsed, whole.elapsed)
     cfg = PPOConfig(seeds=2, num_envs=8, rollout_steps=16, total_steps=8 * 16 * 6, minibatches=2, width=16)
     whole = train_experts(Reach(), cfg, progress=False)
     split = train_experts(Reach(), cfg, progress=False, mesh=batch_mesh("seeds", 2))

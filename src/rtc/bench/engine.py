@@ -25,10 +25,12 @@ Noise: inference at step t draws from ``fold_in(policy_key, t)``, the environmen
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import Mesh
 
 from rtc.action_space import ActionSpace, Anchor
@@ -38,7 +40,7 @@ from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.models.correction import Apply as CorrectionApply
 from rtc.models.correction import correct
-from rtc.tasks.base import Task, hold, robot_model
+from rtc.tasks.base import COMPACT_EVERY, Task, compacted_size, compacts, hold, robot_model, take_rows
 from rtc.timeline import executed_action, first_start, inference_interval
 from rtc.utils.sharding import check_divisible, split_leading
 
@@ -92,6 +94,7 @@ class World(NamedTuple):
     done: jax.Array  # [N]
     success: jax.Array  # [N]
     anchor: jax.Array  # [N, S]: the robot state the newest chunk was planned from (an action space's)
+    rows: jax.Array  # [N] int32: each rollout's index in the cell (a compacted run moves rollouts)
 
 
 class Stats(NamedTuple):
@@ -109,6 +112,23 @@ class Carry(NamedTuple):
     schedule: Schedule
     world: World
     stats: Stats
+
+
+class CellArgs(NamedTuple):
+    """What every step of one cell reads: the models, the cell's traced settings, the keys."""
+
+    params: Any
+    weak: Any
+    head_params: Any
+    d: jax.Array
+    every: jax.Array  # steps between inference starts
+    guide_s: jax.Array  # the s a guided method's mask is computed with
+    second: jax.Array  # the step the second inference starts at
+    lands_after: jax.Array  # steps from an inference's start to its chunk landing
+    beta: Any
+    num_steps: Any
+    k_policy: jax.Array
+    k_env: jax.Array
 
 
 def accumulate(
@@ -150,6 +170,7 @@ def make_rollout_fn(
     action_space: ActionSpace | None = None,
     state_of: Callable[[jax.Array], jax.Array] | None = None,
     anchor: Anchor = "new",
+    compact: bool | None = None,
 ) -> Callable[..., Any]:
     """``fn(params, weak_params, key, d, s, beta, num_steps, head_params=None, mask_horizon=None)
     -> RolloutStats`` (jitted); with ``record_actions`` it returns ``(stats, actions [T, N, A],
@@ -165,7 +186,14 @@ def make_rollout_fn(
     ``mesh``: split the rollouts over its devices (``rtc.utils.sharding.batch_mesh``); the schedule
     scalars stay replicated. ``skip_finished``: once every rollout has ended, skip the model and
     the physics for the remaining steps (the same statistics; ``False`` only to measure it,
-    ``benchmarks/engine_skip_finished.py``).
+    ``benchmarks/engine_skip_finished.py``). ``compact`` (None: the task's ``compact_batches``,
+    ``rtc.tasks.base.compacts``, where the run records no trace): go further and drop finished rollouts
+    from the batch as they end (``compacted_size``: the batch halves once half of it has ended),
+    so the steps after most episodes have ended cost only the ones still running. The returned
+    function then drives segments of ``COMPACT_EVERY`` steps from Python (one compilation per batch
+    size it reaches) and its statistics equal the whole batch's (every rollout keeps its own noise
+    and keys: the full batch's rows, gathered); it pays where a step's cost grows with the batch
+    (Kinetix's physics, a paper-size network) and episodes end at very different times.
 
     ``action_space``: the policy samples in that space (``rtc.action_space``), relative to
     ``state_of(obs)`` (unbatched); the world and the buffer stay in robot units. ``anchor`` says
@@ -186,7 +214,7 @@ def make_rollout_fn(
         raise ValueError(
             "method 'vlash' with an action_space is not supported: the chunk's reference state is ambiguous"
         )
-    states = (lambda obs: jnp.zeros((n, 0))) if state_of is None else jax.vmap(state_of)
+    states = (lambda obs: jnp.zeros((_batch(obs), 0))) if state_of is None else jax.vmap(state_of)
 
     def to_robot(chunk: jax.Array, ref: jax.Array) -> jax.Array:
         return chunk if action_space is None else action_space.to_robot(chunk, ref, xp=jnp)
@@ -199,26 +227,29 @@ def make_rollout_fn(
     n, h, a, k_buf = num_rollouts, horizon, action_dim, horizon + 1
     synchronous, ensemble = spec.execution == "synchronous", spec.execution == "ensemble"
 
-    def sample(
-        params: Any, weak: Any, obs: Any, key: jax.Array, prev: jax.Array, d: Any, s: Any, beta: Any, steps: Any
-    ) -> jax.Array:
+    def sample(k: CellArgs, obs: Any, key: jax.Array, prev: jax.Array, rows: jax.Array) -> jax.Array:
         return sample_chunk(
             spec,
-            bind(apply, params),
+            bind(apply, k.params),
             obs,
             key,
             prev,
-            d,
-            s,
-            steps,
+            k.d,
+            k.guide_s,
+            k.num_steps,
             (n, h, a),
-            max_guidance_weight=beta,
+            max_guidance_weight=k.beta,
             bid_samples=bid_samples,
             bid_mode_size=bid_mode_size,
-            weak_velocity_fn=bind(apply, weak),
+            weak_velocity_fn=bind(apply, k.weak),
+            rows=rows,
         )
 
-    def run(
+    def split(c: Carry) -> Carry:
+        """The per-rollout parts over the devices; the schedule stays replicated."""
+        return Carry(c.schedule, split_leading(c.world, mesh), split_leading(c.stats, mesh))
+
+    def start(
         params: Any,
         weak: Any,
         key: jax.Array,
@@ -228,22 +259,30 @@ def make_rollout_fn(
         num_steps: Any,
         head_params: Any = None,
         mask_horizon: Any = None,
-    ) -> RolloutStats:
+    ) -> tuple[CellArgs, Carry]:
+        """The cell's constants and the carry after step 0's chunk (every rollout reset)."""
         d = jnp.asarray(d, jnp.int32)
         every = inference_interval(spec.dense, d, jnp.asarray(s, jnp.int32), xp=jnp)
-        # the s the guided methods' mask is computed with: its soft region ends at H - mask_horizon
-        guide_s = every if mask_horizon is None else jnp.asarray(mask_horizon, jnp.int32)
-        second = jnp.asarray(first_start(spec.dense, every), jnp.int32)  # the inference after step 0's
-        lands_after = jnp.int32(0) if synchronous else d
         k_reset, k_policy, k_env = jax.random.split(key, 3)
+        cell = CellArgs(
+            params=params,
+            weak=weak,
+            head_params=head_params,
+            d=d,
+            every=every,
+            # the s the guided methods' mask is computed with: its soft region ends at H - mask_horizon
+            guide_s=every if mask_horizon is None else jnp.asarray(mask_horizon, jnp.int32),
+            second=jnp.asarray(first_start(spec.dense, every), jnp.int32),  # the inference after step 0's
+            lands_after=jnp.int32(0) if synchronous else d,
+            beta=beta,
+            num_steps=num_steps,
+            k_policy=k_policy,
+            k_env=k_env,
+        )
         state, obs = jax.vmap(task.reset)(jax.random.split(k_reset, n))
         ref = states(obs)
-        first = to_robot(
-            sample_flow(
-                bind(apply, params), obs, jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a)), num_steps
-            ),
-            ref,
-        )
+        noise = jax.random.normal(jax.random.fold_in(k_policy, 0), (n, h, a))
+        first = to_robot(sample_flow(bind(apply, params), obs, noise, num_steps), ref)
         zeros = jnp.zeros(n)
         carry = Carry(
             Schedule(
@@ -260,88 +299,136 @@ def make_rollout_fn(
                 done=jnp.zeros(n, bool),
                 success=jnp.zeros(n, bool),
                 anchor=ref,
+                rows=jnp.arange(n, dtype=jnp.int32),
             ),
             Stats(Smoothness.init(n, a, xp=jnp), zeros, zeros, zeros, zeros, zeros),
         )
+        return cell, split(carry)
 
-        def split(c: Carry) -> Carry:
-            """The per-rollout parts over the devices; the schedule stays replicated."""
-            return Carry(c.schedule, split_leading(c.world, mesh), split_leading(c.stats, mesh))
-
-        def infer(c: Carry, t: jax.Array) -> Carry:
-            sched, world = c.schedule, c.world
-            prev = shift_chunk(world.buf[:, sched.newest], t - sched.starts[sched.newest])
-            obs = world.obs if robot is None else roll_forward(robot.robot_step, world.obs, prev, d)
-            ref = states(world.obs)
-            prev_m = to_model(prev, ref, world.anchor)
-            new = sample(params, weak, obs, jax.random.fold_in(k_policy, t), prev_m, d, guide_s, beta, num_steps)
-            new = to_robot(new, ref)
-            slot = (sched.newest + 1) % k_buf
-            sched = sched._replace(
-                starts=sched.starts.at[slot].set(t), lands=sched.lands.at[slot].set(t + lands_after), newest=slot
-            )
-            return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new), anchor=ref))
-
-        def act(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
-            inferring = (t >= second) & ((t - second) % every == 0)
-            c = jax.lax.cond(inferring & ~jnp.all(c.world.done), infer, lambda c_, _t: c_, c, t)
-            sched, world = c.schedule, c.world
-            offset = t - sched.starts  # [K]
-            live = (offset >= 0) & (offset < h) & (sched.lands <= t)
-            index = jnp.clip(offset, 0, h - 1)[None, :, None, None]
-            at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
-            action, newest_live = executed_action(at_t, live, sched.starts, ensemble, ensemble_decay, xp=jnp)
-            if spec.corrected:  # A2C2: the latest observation adjusts the base action
-                position, first = t - sched.starts[newest_live], sched.starts[newest_live] == 0
-                full = lambda x: jnp.full((n,), x, jnp.int32)  # noqa: E731
-                delay = full(jnp.where(first, 0, d))  # the episode's first chunk had no delay
-                action = correct(correction, head_params, world.obs, action, full(position), delay)
-            any_live = jnp.any(live)
-            action = jnp.where(any_live, action, world.last)
-            shown = jnp.where(any_live, newest_live, sched.shown)
-            switched = (shown != sched.shown) & (t > 0)
-            old_plan = at_t[:, sched.shown]  # the old chunk's plan for t (its last action once it has run out)
-            jump = jnp.linalg.norm(action - old_plan, axis=-1)
-            running = ~world.done
-            new_state, new_obs, ended, succeeded = jax.vmap(task.step)(
-                jax.random.split(jax.random.fold_in(k_env, t), n), world.state, action
-            )
-            world = world._replace(
-                state=hold(world.done, world.state, new_state),
-                obs=hold(world.done, world.obs, new_obs),
-                last=action,
-                done=world.done | ended,
-                success=world.success | (succeeded & running),
-            )
-            pause = jnp.where(inferring & synchronous, d, 0).astype(jnp.float32)
-            stats = accumulate(c.stats, action, t, running, switched, jump, pause)
-            c = Carry(sched._replace(shown=shown), world, stats)
-            return split(c), (action, running) if record_actions else None
-
-        def idle(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
-            return c, (c.world.last, ~c.world.done) if record_actions else None
-
-        def step(c: Carry, t: jax.Array) -> tuple[Carry, Any]:
-            # Once every rollout has ended no step can change a statistic: skip the model and the
-            # physics. Episodes end long before the time limit on most tasks (Kinetix: ~55 of 256
-            # steps), so this is most of a sweep's time; the results are the same.
-            return jax.lax.cond(skip_finished & jnp.all(c.world.done), idle, act, c, t)
-
-        c, trace = jax.lax.scan(step, split(carry), jnp.arange(task.max_steps))
-        smooth, st = c.stats.smooth.result(xp=jnp), c.stats
-        stats = RolloutStats(
-            success=c.world.success,
-            elapsed=st.elapsed,
-            pauses=st.pauses,
-            vel_max=smooth["vel_max"],
-            vel_rms=smooth["vel_rms"],
-            acc_max=smooth["acc_max"],
-            acc_rms=smooth["acc_rms"],
-            jerk_max=smooth["jerk_max"],
-            jerk_rms=smooth["jerk_rms"],
-            jump_max=st.jump_max,
-            jump_mean=st.jump_sum / jnp.maximum(st.jump_count, 1),
+    def infer(k: CellArgs, c: Carry, t: jax.Array) -> Carry:
+        sched, world = c.schedule, c.world
+        prev = shift_chunk(world.buf[:, sched.newest], t - sched.starts[sched.newest])
+        obs = world.obs if robot is None else roll_forward(robot.robot_step, world.obs, prev, k.d)
+        ref = states(world.obs)
+        prev_m = to_model(prev, ref, world.anchor)
+        new = to_robot(sample(k, obs, jax.random.fold_in(k.k_policy, t), prev_m, world.rows), ref)
+        slot = (sched.newest + 1) % k_buf
+        sched = sched._replace(
+            starts=sched.starts.at[slot].set(t), lands=sched.lands.at[slot].set(t + k.lands_after), newest=slot
         )
+        return c._replace(schedule=sched, world=world._replace(buf=world.buf.at[:, slot].set(new), anchor=ref))
+
+    def act(k: CellArgs, c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+        inferring = (t >= k.second) & ((t - k.second) % k.every == 0)
+        c = jax.lax.cond(inferring & ~jnp.all(c.world.done), partial(infer, k), lambda c_, _t: c_, c, t)
+        sched, world = c.schedule, c.world
+        offset = t - sched.starts  # [K]
+        live = (offset >= 0) & (offset < h) & (sched.lands <= t)
+        index = jnp.clip(offset, 0, h - 1)[None, :, None, None]
+        at_t = jnp.take_along_axis(world.buf, index, axis=2)[:, :, 0]  # [N, K, A]
+        action, newest_live = executed_action(at_t, live, sched.starts, ensemble, ensemble_decay, xp=jnp)
+        if spec.corrected:  # A2C2: the latest observation adjusts the base action
+            position, first = t - sched.starts[newest_live], sched.starts[newest_live] == 0
+            full = lambda x: jnp.full(world.rows.shape, x, jnp.int32)  # noqa: E731
+            delay = full(jnp.where(first, 0, k.d))  # the episode's first chunk had no delay
+            action = correct(correction, k.head_params, world.obs, action, full(position), delay)
+        any_live = jnp.any(live)
+        action = jnp.where(any_live, action, world.last)
+        shown = jnp.where(any_live, newest_live, sched.shown)
+        switched = (shown != sched.shown) & (t > 0)
+        old_plan = at_t[:, sched.shown]  # the old chunk's plan for t (its last action once it has run out)
+        jump = jnp.linalg.norm(action - old_plan, axis=-1)
+        running = ~world.done
+        # every rollout's key is its own row of the full batch's split, wherever compaction moved it
+        env_keys = jax.random.split(jax.random.fold_in(k.k_env, t), n)[world.rows]
+        new_state, new_obs, ended, succeeded = jax.vmap(task.step)(env_keys, world.state, action)
+        world = world._replace(
+            state=hold(world.done, world.state, new_state),
+            obs=hold(world.done, world.obs, new_obs),
+            last=action,
+            done=world.done | ended,
+            success=world.success | (succeeded & running),
+        )
+        pause = jnp.where(inferring & synchronous, k.d, 0).astype(jnp.float32)
+        stats = accumulate(c.stats, action, t, running, switched, jump, pause)
+        c = Carry(sched._replace(shown=shown), world, stats)
+        return split(c), (action, running) if record_actions else None
+
+    def idle(k: CellArgs, c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+        return c, (c.world.last, ~c.world.done) if record_actions else None
+
+    def step(k: CellArgs, c: Carry, t: jax.Array) -> tuple[Carry, Any]:
+        # Once every rollout has ended no step can change a statistic: skip the model and the
+        # physics. Episodes end long before the time limit on most tasks (Kinetix: ~55 of 256
+        # steps), so this is most of a sweep's time; the results are the same. A compacted
+        # run's last segment may also reach past the time limit: those steps are idle too.
+        skip = (skip_finished & jnp.all(c.world.done)) | (t >= task.max_steps)
+        return jax.lax.cond(skip, partial(idle, k), partial(act, k), c, t)
+
+    def run(*cell: Any, **named: Any) -> RolloutStats | tuple[RolloutStats, jax.Array, jax.Array]:
+        k, carry = start(*cell, **named)  # start's arguments: the cell's (see the docstring)
+        c, trace = jax.lax.scan(partial(step, k), carry, jnp.arange(task.max_steps))
+        stats = rollout_stats(c.world, c.stats)
         return (stats, *trace) if record_actions else stats
 
-    return jax.jit(run)
+    if compact is None:
+        compact = compacts(task) and skip_finished and not record_actions
+    if not compact:
+        return jax.jit(run)
+    if record_actions or not skip_finished:
+        raise ValueError("compact needs skip_finished=True and record_actions=False (a trace is per step and rollout)")
+
+    @jax.jit
+    def segment(k: CellArgs, c: Carry, t0: jax.Array) -> Carry:
+        return jax.lax.scan(partial(step, k), c, t0 + jnp.arange(COMPACT_EVERY))[0]
+
+    devices = 1 if mesh is None else mesh.size
+    start_jit, stats_jit = jax.jit(start), jax.jit(rollout_stats)
+
+    def run_compacted(*cell: Any, **named: Any) -> RolloutStats:
+        k, carry = start_jit(*cell, **named)
+        full = carry  # every rollout's world and statistics, by row: finished rows are copied here
+        for t0 in range(0, task.max_steps, COMPACT_EVERY):
+            carry = segment(k, carry, jnp.int32(t0))
+            done = np.asarray(carry.world.done)
+            if done.all():
+                break
+            size = compacted_size(done.size, int((~done).sum()), devices)
+            if size < done.size:
+                full = _scatter_rows(full, carry)
+                keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])[:size]
+                carry = Carry(carry.schedule, take_rows(carry.world, keep), take_rows(carry.stats, keep))
+        full = _scatter_rows(full, carry)
+        return stats_jit(full.world, full.stats)
+
+    return run_compacted
+
+
+def _batch(tree: Any) -> int:
+    """The batch a pytree of rollouts holds (its leaves' leading axis): it shrinks when compacted."""
+    return jax.tree.leaves(tree)[0].shape[0]
+
+
+def _scatter_rows(full: Carry, part: Carry) -> Carry:
+    """``full`` with the rows ``part`` holds (``part.world.rows`` says which) written back."""
+    rows = part.world.rows
+    put = lambda f, p: f.at[rows].set(p)  # noqa: E731
+    return Carry(part.schedule, jax.tree.map(put, full.world, part.world), jax.tree.map(put, full.stats, part.stats))
+
+
+def rollout_stats(world: World, st: Stats) -> RolloutStats:
+    """The per-rollout results of a finished run."""
+    smooth = st.smooth.result(xp=jnp)
+    return RolloutStats(
+        success=world.success,
+        elapsed=st.elapsed,
+        pauses=st.pauses,
+        vel_max=smooth["vel_max"],
+        vel_rms=smooth["vel_rms"],
+        acc_max=smooth["acc_max"],
+        acc_rms=smooth["acc_rms"],
+        jerk_max=smooth["jerk_max"],
+        jerk_rms=smooth["jerk_rms"],
+        jump_max=st.jump_max,
+        jump_mean=st.jump_sum / jnp.maximum(st.jump_count, 1),
+    )

@@ -836,6 +836,7 @@ def cost_page(timing_dir: Path = TIMING_RESULTS, bench_dir: Path = BENCH_RESULTS
                 ),
                 *_official_section(timing_dir),
                 *_headline_job_section(timing_dir),
+                *_kinetix_engine_section(timing_dir),
                 *_method_cost_section(FOLLOW_UPS),
             ]
         )
@@ -888,6 +889,87 @@ def _headline_job_section(timing_dir: Path) -> list[str]:
             [[r["task"], r["stage"], f"{r['seconds']:.1f}", f"{r['seconds'] / total:.0%}"] for r in rows],
         ),
     ]
+
+
+def _kinetix_engine_section(timing_dir: Path) -> list[str]:
+    """What a Kinetix step costs against the number of environments (``kinetix_step.json``) and
+    what dropping finished rollouts saves a sweep cell (``engine_compaction.json``); each table
+    only once its benchmark has been committed."""
+    parts = []
+    if (timing_dir / "kinetix_step.json").exists():
+        step = _timing("kinetix_step", timing_dir)
+        parts += [
+            "### One environment step against the batch",
+            f"{step['settings']['level']}: {step['settings']['steps']} engine steps of N vmapped environments in one "
+            f"scan, on {step['settings']['cores']} core; median of {step['settings']['repeats']} interleaved repeats. "
+            + _measured(step),
+            _table(
+                ["XLA setting", "environments", "ms per environment step"],
+                [[r["xla"], r["envs"], 1000 / r["env_steps_per_s"]] for r in step["rows"]],
+            ),
+        ]
+    if (timing_dir / "engine_compaction.json").exists():
+        comp = _timing("engine_compaction", timing_dir)
+        settings, rows = comp["settings"], comp["rows"]
+        steady = [r for r in rows if not r["with_compilation"]]
+        ratio = sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
+        parts += [
+            "### Finished rollouts dropped from the batch",
+            f"Sweep cells on {settings['level']} ({settings['rollouts']} rollouts, the policy of its "
+            f"{settings['transitions']:,}-transition run): the whole batch stepped until its last episode ends against "
+            "the compacted engine (`make_rollout_fn(compact=True)`, what `rtc kinetix run` sweeps with), the two in "
+            "turn; a method's first cell includes its compilations (one program for the whole batch, one per batch "
+            "size for the compacted engine). Successes and episode lengths are equal in every cell. All cells: "
+            f"**{ratio:.2f}x** with compilation"
+            + (
+                f", **{sum(r['whole_s'] for r in steady) / sum(r['compact_s'] for r in steady):.2f}x** without"
+                if steady
+                else ""
+            )
+            + ". "
+            + _measured(comp),
+            _table(
+                ["method", "d", "s", "compilation", "solve", "mean length", "max length", "whole s", "compact s", "x"],
+                [
+                    [
+                        r["method"],
+                        r["d"],
+                        r["s"],
+                        "yes" if r["with_compilation"] else "no",
+                        f"{r['solve_rate']:.3f}",
+                        f"{r['mean_length']:.1f}",
+                        f"{r['max_length']:.0f}",
+                        r["whole_s"],
+                        r["compact_s"],
+                        f"{r['speedup']:.2f}x",
+                    ]
+                    for r in rows
+                ],
+            ),
+        ]
+        rounds = settings.get("collection", [])
+        if rounds:
+            ratio = sum(r["whole_s"] for r in rounds) / sum(r["compact_s"] for r in rounds)
+            parts += [
+                f"The level's expert collection ({settings['round_episodes']} episodes a round, the paper protocol's "
+                f"demonstrators), the same way: **{ratio:.2f}x** over {len(rounds)} rounds after one untimed round "
+                "of each, the same transitions.",
+                _table(
+                    ["round", "transitions", "kept share of the time limit", "whole s", "compact s", "x"],
+                    [
+                        [
+                            r["round"],
+                            r["transitions"],
+                            r["kept_share_of_the_limit"],
+                            r["whole_s"],
+                            r["compact_s"],
+                            f"{r['speedup']:.2f}x",
+                        ]
+                        for r in rounds
+                    ],
+                ),
+            ]
+    return ["## Kinetix: one step, and batches that shrink as episodes end", *parts] if parts else []
 
 
 def _fleet_section(soak: dict[str, Any]) -> list[str]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 from rtc.jax.bid import sample_bid
 from rtc.jax.sampling import VelocityFn, sample_flow, sample_inpaint, sample_rtc
@@ -31,12 +32,16 @@ def sample_chunk(
     bid_samples: int = BID_SAMPLES,
     bid_mode_size: int = BID_MODE_SIZE,
     weak_velocity_fn: VelocityFn | None = None,
+    rows: jax.Array | None = None,
 ) -> jax.Array:
     """``[batch, horizon, action_dim]`` (``shape``) from the noise ``normal(key, shape)``
-    (BID: ``[bid_samples, *shape]``); the dispatch is ``rtc.methods.sample_chunk_with``'s."""
+    (BID: ``[bid_samples, *shape]``); the dispatch is ``rtc.methods.sample_chunk_with``'s.
+    ``rows``: sample only these rows of that batch (their noise is the full draw's rows, so a
+    batch that dropped some rollouts samples the others exactly as the whole batch would)."""
 
     def noise(*lead: int) -> jax.Array:
-        return jax.random.normal(key, (*lead, *shape))
+        draw = jax.random.normal(key, (*lead, *shape))
+        return draw if rows is None else jnp.take(draw, rows, axis=len(lead))
 
     return sample_chunk_with(
         SAMPLERS,

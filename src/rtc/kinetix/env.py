@@ -134,6 +134,10 @@ class KinetixTask:
 
     action_dim = 6
     max_steps = MAX_STEPS
+    # a level's episodes end anywhere from a few dozen steps to the time limit and the physics of
+    # every episode still in a batch is most of a step: batches shrink as episodes end
+    # (rtc.tasks.base.compacts; benchmarks/engine_compaction.py measures what it saves)
+    compact_batches = True
     # what the engine clips to: motors in [-1, 1], then thrusters in [0, 1] (PPO's ``squash`` reads it)
     action_bounds = (
         (-1.0,) * STATIC_PARAMS["num_motor_bindings"] + (0.0,) * STATIC_PARAMS["num_thruster_bindings"],

@@ -20,6 +20,11 @@ rest (the environment, as last observed) as it is. A task without them cannot ru
 Optionally, ``action_state``: per action dimension, the observation entry a *relative* action
 space makes it relative to (or None: absolute), for ``rtc bench --action-space relative``
 (``rtc.action_space``); a task without it runs only the robot's and the normalised spaces.
+
+Optionally, ``compact_batches = True``: the engine and the expert collection drop finished
+episodes from their batch as they end (``compacts``), which pays where a step's cost grows with
+the batch and episodes end at very different times (Kinetix: a few dozen steps to the time limit);
+the results are the same, at the price of one compilation per batch size.
 """
 
 from __future__ import annotations
@@ -63,6 +68,31 @@ def robot_model(task: Any) -> RobotModel:
     if not dims or any(not 0 <= i < task.obs_dim for i in dims):
         raise ValueError(f"robot_obs must be indices in [0, obs_dim = {task.obs_dim}), got {dims}")
     return task
+
+
+def compacts(task: Any) -> bool:
+    """Whether batches of ``task``'s episodes shrink as episodes end (``compact_batches``, module doc)."""
+    return bool(getattr(task, "compact_batches", False))
+
+
+COMPACT_EVERY = 8  # steps between a compacted run's checks of how many rollouts still run
+COMPACT_MIN = 16  # the smallest batch a compacted run shrinks to
+
+
+def compacted_size(size: int, running: int, devices: int = 1) -> int:
+    """The batch a compacted run continues with when ``running`` of its ``size`` rollouts still
+    run: ``size`` halved while the half still holds them (each size is one compilation of the
+    segment program, so halving, not the exact count), never below ``COMPACT_MIN`` and always
+    a multiple of ``devices``."""
+    while size // 2 >= max(running, COMPACT_MIN) and (size // 2) % devices == 0:
+        size //= 2
+    return size
+
+
+def take_rows(tree: Any, index: Any) -> Any:
+    """Every leaf's rows ``index`` (its leading axis): a batch of episodes, compacted."""
+    index = jnp.asarray(index)
+    return jax.tree.map(lambda x: jnp.take(x, index, axis=0), tree)
 
 
 def action_state_of(task: Any) -> tuple[int | None, ...]:

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rtc.tasks.base import Task, episode_keys, hold
+from rtc.tasks.base import COMPACT_EVERY, Task, compacted_size, compacts, episode_keys, hold, take_rows
 from rtc.utils.progress import progress_bar
 
 
@@ -47,49 +47,86 @@ class Dataset:
 
 
 def _expert_episodes(
-    task: Task, record: Callable[[Any], jax.Array] | None = None
-) -> Callable[[jax.Array], tuple[jax.Array, ...]]:
-    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``, jitted;
-    with ``record`` (a task state -> array), ``record(state) [E, T, ...]`` at every step as a fifth.
+    task: Task, record: Callable[[Any], jax.Array] | None = None, compact: bool | None = None
+) -> Callable[[jax.Array], tuple[Any, ...]]:
+    """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``; with
+    ``record`` (a task state -> array), ``record(state) [E, T, ...]`` at every step as a fifth.
+    Entries where ``valid`` is False are not data (whatever the batch held there).
 
     The episodes step together (``lax.scan`` over time, the task ``vmap``ped over episodes), so
     once every one of them has ended the rest of the time limit is skipped behind a ``lax.cond``
     (Kinetix episodes end after ~55 of 256 steps); a ``vmap`` over whole episodes would run every
-    step of every episode."""
+    step of every episode. ``compact`` (None: the task's ``compact_batches``,
+    ``rtc.tasks.base.compacts``): also drop finished episodes from the batch as they end, in
+    segments of ``COMPACT_EVERY`` steps driven from Python (the same episodes: each keeps its own
+    keys), returning NumPy arrays."""
+    n_actions = task.action_dim
 
-    def run(keys: jax.Array) -> tuple[jax.Array, ...]:
+    def recorded(state: Any) -> tuple[jax.Array, ...]:
+        return () if record is None else (jax.vmap(record)(state),)
+
+    def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
+        state, obs, done, success = carry
+        action = jax.vmap(task.expert)(kk, state)
+        new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
+        carry = (
+            hold(done, state, new_state),
+            hold(done, obs, new_obs),
+            done | new_done,
+            success | (new_success & ~done),
+        )
+        return carry, (obs, action, ~done, *recorded(state))
+
+    def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
+        state, obs, done, _ = carry
+        return carry, (obs, jnp.zeros((done.shape[0], n_actions)), ~done, *recorded(state))
+
+    def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
+        return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
+
+    def start(keys: jax.Array) -> tuple[Any, jax.Array]:
         reset_keys, step_keys = episode_keys(keys, task.max_steps)
         state, obs = jax.vmap(task.reset)(reset_keys)
         n = keys.shape[0]
+        return (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool)), step_keys
 
-        def recorded(state: Any) -> tuple[jax.Array, ...]:
-            return () if record is None else (jax.vmap(record)(state),)
-
-        def act(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
-            state, obs, done, success = carry
-            action = jax.vmap(task.expert)(kk, state)
-            new_state, new_obs, new_done, new_success = jax.vmap(task.step)(kk, state, action)
-            carry = (
-                hold(done, state, new_state),
-                hold(done, obs, new_obs),
-                done | new_done,
-                success | (new_success & ~done),
-            )
-            return carry, (obs, action, ~done, *recorded(state))
-
-        def idle(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
-            state, obs, done, _ = carry
-            return carry, (obs, jnp.zeros((n, task.action_dim)), ~done, *recorded(state))
-
-        def body(carry: Any, kk: jax.Array) -> tuple[Any, tuple[jax.Array, ...]]:
-            return jax.lax.cond(jnp.all(carry[2]), idle, act, carry, kk)
-
-        init = (state, obs, jnp.zeros(n, bool), jnp.zeros(n, bool))
+    def run(keys: jax.Array) -> tuple[jax.Array, ...]:
+        init, step_keys = start(keys)
         (_, _, _, success), trace = jax.lax.scan(body, init, step_keys)
         obs_seq, act_seq, valid, *extra = (jnp.swapaxes(x, 0, 1) for x in trace)  # [T, E, ...] -> [E, T, ...]
         return obs_seq, act_seq, valid, success, *extra
 
-    return jax.jit(run)
+    if not (compacts(task) if compact is None else compact):
+        return jax.jit(run)
+    start_jit = jax.jit(start)
+    segment = jax.jit(lambda carry, keys: jax.lax.scan(body, carry, keys))
+
+    def run_compacted(keys: jax.Array) -> tuple[np.ndarray, ...]:
+        carry, step_keys = start_jit(keys)
+        rows = np.arange(keys.shape[0])  # which episode each row of the batch is
+        success = np.zeros(keys.shape[0], bool)
+        out: list[np.ndarray] = []  # [E, T, ...] per traced value, made at the first segment
+        for t0 in range(0, task.max_steps, COMPACT_EVERY):
+            carry, trace = segment(carry, step_keys[t0 : t0 + COMPACT_EVERY, rows])
+            trace = [np.swapaxes(np.asarray(x), 0, 1) for x in trace]  # [rows, steps, ...]
+            if not out:
+                out = [np.zeros((len(rows), task.max_steps, *x.shape[2:]), x.dtype) for x in trace]
+            for full, part in zip(out, trace, strict=True):
+                full[rows, t0 : t0 + part.shape[1]] = part
+            done = np.asarray(carry[2])
+            if done.all():
+                break
+            size = compacted_size(done.size, int((~done).sum()))
+            if size < done.size:
+                success[rows] = np.asarray(carry[3])  # final for the rows that ended
+                keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])[:size]
+                carry = take_rows(carry, keep)
+                rows = rows[keep]
+        success[rows] = np.asarray(carry[3])
+        obs_seq, act_seq, valid, *extra = out
+        return obs_seq, act_seq, valid, success, *extra
+
+    return run_compacted
 
 
 def collect(
