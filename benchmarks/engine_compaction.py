@@ -1,7 +1,7 @@
-"""Sweep cells and collection rounds on a Kinetix level with the whole batch stepped to the last
-episode's end against compacted batches (finished episodes dropped as they end:
-``make_rollout_fn(compact=True)``, and ``collect`` on a task with ``compact_batches``, what every
-Kinetix level has), issue 45 item 2.
+"""Sweep cells on a Kinetix level with the whole batch stepped to the last episode's end against
+the compacted engine (``make_rollout_fn(compact=True)``: finished rollouts dropped as they end,
+what every Kinetix level's sweep does), issue 45 item 2; ``benchmarks/collection_compaction.py``
+measures the same for the expert collection.
 
 Run: ``.venv/bin/python benchmarks/engine_compaction.py --out DIR --levels-dir L [--cells
 naive:1:1,naive:3:3,rtc:1:1,rtc:3:3] [--json docs/results/timing/engine_compaction.json]``, where
@@ -11,16 +11,12 @@ naive:1:1,naive:3:3,rtc:1:1,rtc:3:3] [--json docs/results/timing/engine_compacti
 first); a method's first cell includes its compilations (one for the whole batch, one per batch
 size for the compacted engine), the later cells of the same method none, so both the steady
 ratio and the one with compilation are in the table. Every cell's successes and episode lengths
-must be equal between the two (checked), the other statistics equal to float rounding. Then
-``--collect-rounds`` rounds of the level's expert collection (``--round-episodes`` episodes each,
-the paper protocol's demonstrators), each once per way in turn after one untimed round of each
-(their compilations); the two datasets must be equal (checked).
+must be equal between the two (checked), the other statistics equal to float rounding.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import time
 
 import jax
@@ -30,15 +26,12 @@ from rtc.bench.engine import make_rollout_fn
 from rtc.dev.kinetix_run import add_run_arguments, load_run, run_settings
 from rtc.dev.timing import add_json_argument, write_json
 from rtc.models import as_velocity_fn
-from rtc.training import collect
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_arguments(parser)
     parser.add_argument("--cells", default="naive:1:1,naive:3:3,rtc:1:1,rtc:3:3", help="method:d:s, comma-separated")
-    parser.add_argument("--collect-rounds", type=int, default=2, help="timed collection rounds per way (0: none)")
-    parser.add_argument("--round-episodes", type=int, default=256, help="episodes per round (the pipeline's)")
     add_json_argument(parser)
     args = parser.parse_args()
     cells = [(m, int(d), int(s)) for m, d, s in (c.split(":") for c in args.cells.split(","))]
@@ -108,51 +101,12 @@ def main() -> None:
         )
     )
     print("(c): the method's first cell, its compilations included")
-    collection = _collection_rounds(task, bench.horizon, args.collect_rounds, args.round_episodes)
     write_json(
         args.json,
         "engine_compaction",
         rows,
         **run_settings(args),
-        round_episodes=args.round_episodes,
-        collection=collection,
     )
-
-
-def _collection_rounds(task: object, horizon: int, rounds: int, episodes: int) -> list[dict[str, float]]:
-    """``rounds`` expert collection rounds with the whole batch and compacted, in turn (round k
-    draws from key k, so both ways collect the same episodes); one untimed round of each first."""
-    ways = {}
-    for compact in (False, True):
-        ways[compact] = copy.copy(task)
-        ways[compact].compact_batches = compact
-    out = []
-    for k in range(-1, rounds):  # round -1: compilation, not timed
-        seconds, data = {}, {}
-        for compact in (False, True) if k % 2 else (True, False):
-            t0 = time.perf_counter()
-            data[compact] = collect(ways[compact], jax.random.key(k + 1), horizon, 1, round_episodes=episodes)
-            seconds[compact] = time.perf_counter() - t0
-        for field in ("obs", "chunks", "episode"):
-            np.testing.assert_array_equal(getattr(data[True], field), getattr(data[False], field), err_msg=field)
-        if k < 0:
-            continue
-        kept = len(data[True].obs) / (episodes * task.max_steps)
-        row = {
-            "round": k,
-            "transitions": len(data[True].obs),
-            "kept_share_of_the_limit": kept,
-            "whole_s": seconds[False],
-            "compact_s": seconds[True],
-            "speedup": seconds[False] / seconds[True],
-        }
-        out.append(row)
-        print(
-            f"collection round {k}: {row['transitions']} transitions, whole {row['whole_s']:.1f}s, compacted "
-            f"{row['compact_s']:.1f}s: {row['speedup']:.2f}x",
-            flush=True,
-        )
-    return out
 
 
 if __name__ == "__main__":

@@ -73,11 +73,11 @@ def _waste(level: str, levels_dir: str | None, episodes: int) -> dict[str, float
 
     from rtc.kinetix.ppo_experts import demonstrator_task
     from rtc.kinetix.presets import PRESETS
-    from rtc.training.data import _expert_episodes
+    from rtc.training.data import expert_episodes
 
     # the cpu-paper-data preset's shipped demonstrators (no PPO runs: they ship with the package)
     task, _ = demonstrator_task(level, PRESETS["cpu-paper-data"], levels_dir, Path(tempfile.mkdtemp()), progress=False)
-    run = jax.jit(_expert_episodes(task))
+    run = expert_episodes(task, compact=False)  # the whole round, as this note's measurement stepped it
     valid = run(jax.random.split(jax.random.key(0), episodes))[2]
     lengths = valid.sum(axis=1)
     return {

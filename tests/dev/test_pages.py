@@ -170,24 +170,32 @@ def test_the_kinetix_engine_section_follows_its_json(tmp_path):
         {**row, "method": "naive", "with_compilation": True, "whole_s": 200.0, "compact_s": 200.0, "speedup": 1.0},
         {**row, "method": "naive", "with_compilation": False, "whole_s": 150.0, "compact_s": 50.0, "speedup": 3.0},
     ]
-    collection = [
-        {
-            "round": 0,
-            "transitions": 20000,
-            "kept_share_of_the_limit": 0.3,
-            "whole_s": 90.0,
-            "compact_s": 30.0,
-            "speedup": 3.0,
-        }
-    ]
-    settings = {"level": "lvl", "rollouts": 512, "transitions": 1000, "round_episodes": 256, "collection": collection}
+    settings = {"level": "lvl", "rollouts": 512, "transitions": 1000}
     machine = {"processor": "cpu", "python": "3"}
     payload = {"benchmark": "engine_compaction", "command": "c", "machine": machine, "settings": settings, "rows": rows}
     assert pages._kinetix_engine_section(timing) == []  # nothing until the benchmark is committed
     (timing / "engine_compaction.json").write_text(json.dumps(payload))
     text = "\n".join(pages._kinetix_engine_section(timing))
     assert "**1.40x** with compilation, **3.00x** without" in text  # 350 / 250 and 150 / 50
-    assert "**3.00x** over 1 rounds" in text and "| 0 | 20000 | 0.30 | 90.00 | 30.00 | 3.00x |" in text
+    assert "expert collection" not in text
+    rounds = [
+        {
+            "round": r,
+            "transitions": 20000,
+            "mean_length": 78.0,
+            "max_length": 256,
+            "kept_share": 0.3,
+            "whole_s": w,
+            "compact_s": c,
+            "speedup": w / c,
+        }
+        for r, (w, c) in enumerate([(90.0, 30.0), (60.0, 40.0)])
+    ]
+    collection = {**payload, "benchmark": "collection_compaction", "settings": {"level": "lvl", "episodes": 256}}
+    (timing / "collection_compaction.json").write_text(json.dumps({**collection, "rows": rounds}))
+    text = "\n".join(pages._kinetix_engine_section(timing))
+    assert "All rounds: **2.14x**" in text  # 150 / 70
+    assert "| 0 | 20000 | 78.0 | 256 | 0.30 | 90.00 | 30.00 | 3.00x |" in text
 
 
 def test_the_fleet_section_follows_the_soak_json(tmp_path):

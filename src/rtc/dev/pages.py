@@ -893,8 +893,9 @@ def _headline_job_section(timing_dir: Path) -> list[str]:
 
 def _kinetix_engine_section(timing_dir: Path) -> list[str]:
     """What a Kinetix step costs against the number of environments (``kinetix_step.json``) and
-    what dropping finished rollouts saves a sweep cell (``engine_compaction.json``); each table
-    only once its benchmark has been committed."""
+    what dropping finished episodes saves a sweep cell (``engine_compaction.json``) and a
+    collection round (``collection_compaction.json``); each table only once its benchmark has
+    been committed."""
     parts = []
     if (timing_dir / "kinetix_step.json").exists():
         step = _timing("kinetix_step", timing_dir)
@@ -947,28 +948,32 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
                 ],
             ),
         ]
-        rounds = settings.get("collection", [])
-        if rounds:
-            ratio = sum(r["whole_s"] for r in rounds) / sum(r["compact_s"] for r in rounds)
-            parts += [
-                f"The level's expert collection ({settings['round_episodes']} episodes a round, the paper protocol's "
-                f"demonstrators), the same way: **{ratio:.2f}x** over {len(rounds)} rounds after one untimed round "
-                "of each, the same transitions.",
-                _table(
-                    ["round", "transitions", "kept share of the time limit", "whole s", "compact s", "x"],
+    if (timing_dir / "collection_compaction.json").exists():
+        coll = _timing("collection_compaction", timing_dir)
+        rounds, cfg = coll["rows"], coll["settings"]
+        ratio = sum(r["whole_s"] for r in rounds) / sum(r["compact_s"] for r in rounds)
+        parts += [
+            "### The expert collection, the same way",
+            f"Rounds of {cfg['episodes']} episodes of {cfg['level']}'s paper-protocol demonstrators (what `collect` "
+            "steps per round), the whole round's batch against the compacted one, each compiled once and run once "
+            f"untimed first, then in turn; the same transitions. All rounds: **{ratio:.2f}x**. " + _measured(coll),
+            _table(
+                ["round", "transitions", "mean length", "longest", "kept share", "whole s", "compact s", "x"],
+                [
                     [
-                        [
-                            r["round"],
-                            r["transitions"],
-                            r["kept_share_of_the_limit"],
-                            r["whole_s"],
-                            r["compact_s"],
-                            f"{r['speedup']:.2f}x",
-                        ]
-                        for r in rounds
-                    ],
-                ),
-            ]
+                        r["round"],
+                        r["transitions"],
+                        f"{r['mean_length']:.1f}",
+                        r["max_length"],
+                        r["kept_share"],
+                        r["whole_s"],
+                        r["compact_s"],
+                        f"{r['speedup']:.2f}x",
+                    ]
+                    for r in rounds
+                ],
+            ),
+        ]
     return ["## Kinetix: one step, and batches that shrink as episodes end", *parts] if parts else []
 
 

@@ -46,7 +46,7 @@ class Dataset:
         )
 
 
-def _expert_episodes(
+def expert_episodes(
     task: Task, record: Callable[[Any], jax.Array] | None = None, compact: bool | None = None
 ) -> Callable[[jax.Array], tuple[Any, ...]]:
     """``keys [E] -> (obs [E, T, O], actions [E, T, A], valid [E, T], success [E])``; with
@@ -150,7 +150,7 @@ def collect(
         round_episodes = min(256, -(-transitions // task.max_steps))
     if transitions < 1 or round_episodes < 1:
         raise ValueError(f"transitions and round_episodes must be >= 1, got {transitions} and {round_episodes}")
-    run = _expert_episodes(task)
+    run = expert_episodes(task)
     parts: list[tuple[np.ndarray, ...]] = []
     total, rounds = 0, 0
     bar = progress_bar(transitions, f"collect {task.name}", progress)
@@ -210,5 +210,5 @@ def expert_visits(
     expert episodes (the states the demonstrations come from; ``collect`` keeps the same ones)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    obs, _, valid, _, extra = (np.asarray(x) for x in _expert_episodes(task, record)(jax.random.split(key, episodes)))
+    obs, _, valid, _, extra = (np.asarray(x) for x in expert_episodes(task, record)(jax.random.split(key, episodes)))
     return obs[valid], extra[valid]
