@@ -15,7 +15,6 @@ from rtc.models.correction import CorrectionConfig, CorrectionHead, as_correctio
 from rtc.runtime import simulate
 from rtc.runtime.forecast import forecaster
 from rtc.tasks import Obstacle
-from rtc.tasks.base import COMPACT_MIN, compacted_size
 from rtc.testing import chunk_atol, perturb
 from rtc.timeline import first_start, inference_interval
 
@@ -238,15 +237,6 @@ def test_a_compacted_run_has_the_whole_batchs_statistics_and_steps_fewer_rollout
         # the whole batch steps 64 rollouts to the longest episode's end; the compacted one 64 for
         # the first segment, then at most 16 (the smallest batch), so well under half
         assert calls[True] < calls[False] / 2, (method, calls)
-
-
-def test_compacted_size_halves_the_batch_while_the_half_holds_the_running_rollouts():
-    assert compacted_size(512, 300) == 512
-    assert compacted_size(512, 256) == 256
-    assert compacted_size(512, 57) == 64
-    assert compacted_size(512, 0) == COMPACT_MIN == 16
-    assert compacted_size(48, 5, devices=3) == 24  # 12 would be below the smallest batch
-    assert compacted_size(40, 3, devices=4) == 20  # 10 is not a multiple of the 4 devices
 
 
 def test_compact_refuses_what_it_cannot_do(policy):

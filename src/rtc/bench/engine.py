@@ -40,7 +40,7 @@ from rtc.metrics import Smoothness
 from rtc.models import bind
 from rtc.models.correction import Apply as CorrectionApply
 from rtc.models.correction import correct
-from rtc.tasks.base import COMPACT_EVERY, Task, compacted_size, compacts, hold, robot_model, take_rows
+from rtc.tasks.base import COMPACT_EVERY, Task, compacts, hold, kept_rows, robot_model, take_rows
 from rtc.timeline import executed_action, first_start, inference_interval
 from rtc.utils.sharding import check_divisible, split_leading
 
@@ -368,7 +368,7 @@ def make_rollout_fn(
     def run(*cell: Any, **named: Any) -> RolloutStats | tuple[RolloutStats, jax.Array, jax.Array]:
         k, carry = start(*cell, **named)  # start's arguments: the cell's (see the docstring)
         c, trace = jax.lax.scan(partial(step, k), carry, jnp.arange(task.max_steps))
-        stats = rollout_stats(c.world, c.stats)
+        stats = rollout_stats(c.world.success, c.stats)
         return (stats, *trace) if record_actions else stats
 
     if compact is None:
@@ -387,19 +387,18 @@ def make_rollout_fn(
 
     def run_compacted(*cell: Any, **named: Any) -> RolloutStats:
         k, carry = start_jit(*cell, **named)
-        full = carry  # every rollout's world and statistics, by row: finished rows are copied here
+        # what the result reads of every rollout, by row: a finished row is written here when dropped
+        success, stats = carry.world.success, carry.stats
         for t0 in range(0, task.max_steps, COMPACT_EVERY):
             carry = segment(k, carry, jnp.int32(t0))
             done = np.asarray(carry.world.done)
             if done.all():
                 break
-            size = compacted_size(done.size, int((~done).sum()), devices)
-            if size < done.size:
-                full = _scatter_rows(full, carry)
-                keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])[:size]
+            keep = kept_rows(done, devices)
+            if keep is not None:
+                success, stats = _written_back(success, stats, carry)
                 carry = Carry(carry.schedule, take_rows(carry.world, keep), take_rows(carry.stats, keep))
-        full = _scatter_rows(full, carry)
-        return stats_jit(full.world, full.stats)
+        return stats_jit(*_written_back(success, stats, carry))
 
     return run_compacted
 
@@ -409,18 +408,18 @@ def _batch(tree: Any) -> int:
     return jax.tree.leaves(tree)[0].shape[0]
 
 
-def _scatter_rows(full: Carry, part: Carry) -> Carry:
-    """``full`` with the rows ``part`` holds (``part.world.rows`` says which) written back."""
+def _written_back(success: jax.Array, stats: Stats, part: Carry) -> tuple[jax.Array, Stats]:
+    """``success`` and ``stats`` (the whole batch's) with the rows ``part`` holds written back."""
     rows = part.world.rows
-    put = lambda f, p: f.at[rows].set(p)  # noqa: E731
-    return Carry(part.schedule, jax.tree.map(put, full.world, part.world), jax.tree.map(put, full.stats, part.stats))
+    put = lambda whole, p: whole.at[rows].set(p)  # noqa: E731
+    return put(success, part.world.success), jax.tree.map(put, stats, part.stats)
 
 
-def rollout_stats(world: World, st: Stats) -> RolloutStats:
+def rollout_stats(success: jax.Array, st: Stats) -> RolloutStats:
     """The per-rollout results of a finished run."""
     smooth = st.smooth.result(xp=jnp)
     return RolloutStats(
-        success=world.success,
+        success=success,
         elapsed=st.elapsed,
         pauses=st.pauses,
         vel_max=smooth["vel_max"],

@@ -891,6 +891,11 @@ def _headline_job_section(timing_dir: Path) -> list[str]:
     ]
 
 
+def _speedup(rows: list[dict[str, Any]]) -> float:
+    """The whole batch's seconds over the compacted one's, summed over ``rows``."""
+    return sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
+
+
 def _kinetix_engine_section(timing_dir: Path) -> list[str]:
     """What a Kinetix step costs against the number of environments (``kinetix_step.json``) and
     what dropping finished episodes saves a sweep cell (``engine_compaction.json``) and a
@@ -913,7 +918,6 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
         comp = _timing("engine_compaction", timing_dir)
         settings, rows = comp["settings"], comp["rows"]
         steady = [r for r in rows if not r["with_compilation"]]
-        ratio = sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
         parts += [
             "### Finished rollouts dropped from the batch",
             f"Sweep cells on {settings['level']} ({settings['rollouts']} rollouts, the policy of its "
@@ -921,12 +925,8 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
             "the compacted engine (`make_rollout_fn(compact=True)`, what `rtc kinetix run` sweeps with), the two in "
             "turn; a method's first cell includes its compilations (one program for the whole batch, one per batch "
             "size for the compacted engine). Successes and episode lengths are equal in every cell. All cells: "
-            f"**{ratio:.2f}x** with compilation"
-            + (
-                f", **{sum(r['whole_s'] for r in steady) / sum(r['compact_s'] for r in steady):.2f}x** without"
-                if steady
-                else ""
-            )
+            f"**{_speedup(rows):.2f}x** with compilation"
+            + (f", **{_speedup(steady):.2f}x** without" if steady else "")
             + ". "
             + _measured(comp),
             _table(
@@ -951,12 +951,12 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
     if (timing_dir / "collection_compaction.json").exists():
         coll = _timing("collection_compaction", timing_dir)
         rounds, cfg = coll["rows"], coll["settings"]
-        ratio = sum(r["whole_s"] for r in rounds) / sum(r["compact_s"] for r in rounds)
         parts += [
             "### The expert collection, the same way",
             f"Rounds of {cfg['episodes']} episodes of {cfg['level']}'s paper-protocol demonstrators (what `collect` "
             "steps per round), the whole round's batch against the compacted one, each compiled once and run once "
-            f"untimed first, then in turn; the same transitions. All rounds: **{ratio:.2f}x**. " + _measured(coll),
+            f"untimed first, then in turn; the same transitions. All rounds: **{_speedup(rounds):.2f}x**. "
+            + _measured(coll),
             _table(
                 ["round", "transitions", "mean length", "longest", "kept share", "whole s", "compact s", "x"],
                 [

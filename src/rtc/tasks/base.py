@@ -35,6 +35,7 @@ from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Task(Protocol):
@@ -87,6 +88,16 @@ def compacted_size(size: int, running: int, devices: int = 1) -> int:
     while size // 2 >= max(running, COMPACT_MIN) and (size // 2) % devices == 0:
         size //= 2
     return size
+
+
+def kept_rows(done: np.ndarray, devices: int = 1) -> np.ndarray | None:
+    """The positions a compacted batch keeps after a segment that left ``done`` ``[batch]``: the
+    running rollouts first, padded with finished ones to ``compacted_size``; None where the batch
+    stays as it is."""
+    size = compacted_size(done.size, int((~done).sum()), devices)
+    if size == done.size:
+        return None
+    return np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])[:size]
 
 
 def take_rows(tree: Any, index: Any) -> Any:

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rtc.tasks.base import COMPACT_EVERY, Task, compacted_size, compacts, episode_keys, hold, take_rows
+from rtc.tasks.base import COMPACT_EVERY, Task, compacts, episode_keys, hold, kept_rows, take_rows
 from rtc.utils.progress import progress_bar
 
 
@@ -116,10 +116,9 @@ def expert_episodes(
             done = np.asarray(carry[2])
             if done.all():
                 break
-            size = compacted_size(done.size, int((~done).sum()))
-            if size < done.size:
+            keep = kept_rows(done)
+            if keep is not None:
                 success[rows] = np.asarray(carry[3])  # final for the rows that ended
-                keep = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])[:size]
                 carry = take_rows(carry, keep)
                 rows = rows[keep]
         success[rows] = np.asarray(carry[3])
