@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rtc.dev.timing import add_json_argument, write_json
+from rtc.dev.timing import add_json_argument, summed_speedup, write_json
 from rtc.kinetix.levels import levels_dir
 from rtc.kinetix.ppo_experts import demonstrator_task
 from rtc.kinetix.presets import PRESETS
@@ -76,8 +76,7 @@ def main() -> None:
             f"{row['max_length']}), whole {row['whole_s']:.1f}s, compacted {row['compact_s']:.1f}s: {row['speedup']:.2f}x",
             flush=True,
         )
-    total = sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
-    print(f"all rounds: {total:.2f}x")
+    print(f"all rounds: {summed_speedup(rows):.2f}x")
     write_json(args.json, "collection_compaction", rows, level=args.level, episodes=args.episodes, rounds=args.rounds)
 
 

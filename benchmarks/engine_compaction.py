@@ -24,7 +24,8 @@ import numpy as np
 
 from rtc.bench.engine import make_rollout_fn
 from rtc.dev.kinetix_run import add_run_arguments, load_run, run_settings
-from rtc.dev.timing import add_json_argument, write_json
+from rtc.dev.timing import add_json_argument, summed_speedup, write_json
+from rtc.methods import GUIDANCE_LIMIT
 from rtc.models import as_velocity_fn
 
 
@@ -44,6 +45,7 @@ def main() -> None:
     print(f"{'cell':>12} {'solve':>6} {'mean len':>8} {'max len':>7} {'whole s':>8} {'compact s':>9} {'speedup':>8}")
     for i, (method, d, s) in enumerate(cells):
         first = not any(key[0] == method for key in fns)
+        cell_args = (params, weak, jax.random.key(bench.seed), d, s, GUIDANCE_LIMIT, bench.num_flow_steps)
         seconds, stats = {}, {}
         for compact in (False, True) if i % 2 == 0 else (True, False):
             key = (method, compact)
@@ -59,7 +61,6 @@ def main() -> None:
                     compact=compact,
                 )
             t0 = time.perf_counter()
-            cell_args = (params, weak, jax.random.key(bench.seed), d, s, 5.0, bench.num_flow_steps)
             stats[compact] = jax.block_until_ready(fns[key](*cell_args))
             seconds[compact] = time.perf_counter() - t0
         whole, compacted = stats[False], stats[True]
@@ -91,14 +92,9 @@ def main() -> None:
             flush=True,
         )
     steady = [r for r in rows if not r["with_compilation"]]
-    total = sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
     print(
-        f"all cells, compilation included: {total:.2f}x"
-        + (
-            f"; without compilation: {sum(r['whole_s'] for r in steady) / sum(r['compact_s'] for r in steady):.2f}x"
-            if steady
-            else ""
-        )
+        f"all cells, compilation included: {summed_speedup(rows):.2f}x"
+        + (f"; without compilation: {summed_speedup(steady):.2f}x" if steady else "")
     )
     print("(c): the method's first cell, its compilations included")
     write_json(

@@ -30,3 +30,11 @@ def test_a_result_file_says_what_made_it(tmp_path):
     data = json.loads(path.read_text())
     assert data["benchmark"] == "demo" and data["rows"] == [{"ms": 1.5}] and data["settings"] == {"repeats": 3}
     assert data["command"].startswith("python ") and timing.write_json(None, "demo", []) is None
+
+
+def test_summed_speedup_weighs_each_row_by_its_time():
+    rows = [{"whole_s": 10.0, "compact_s": 5.0}, {"whole_s": 1.0, "compact_s": 1.0}]
+    assert timing.summed_speedup(rows) == pytest.approx(11.0 / 6.0)  # not the mean ratio, 1.5
+    assert timing.summed_speedup([{"a": 3.0, "b": 2.0}], base="a", candidate="b") == pytest.approx(1.5)
+    with pytest.raises(ValueError, match="rows"):
+        timing.summed_speedup([])

@@ -26,6 +26,7 @@ from typing import Any
 
 from rtc.bench import claims
 from rtc.bench import report as bench_report
+from rtc.dev.timing import summed_speedup
 
 ROOT = Path(__file__).resolve().parents[3]
 DOCS = ROOT / "docs"
@@ -891,11 +892,6 @@ def _headline_job_section(timing_dir: Path) -> list[str]:
     ]
 
 
-def _speedup(rows: list[dict[str, Any]]) -> float:
-    """The whole batch's seconds over the compacted one's, summed over ``rows``."""
-    return sum(r["whole_s"] for r in rows) / sum(r["compact_s"] for r in rows)
-
-
 def _kinetix_engine_section(timing_dir: Path) -> list[str]:
     """What a Kinetix step costs against the number of environments (``kinetix_step.json``) and
     what dropping finished episodes saves a sweep cell (``engine_compaction.json``) and a
@@ -925,8 +921,8 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
             "the compacted engine (`make_rollout_fn(compact=True)`, what `rtc kinetix run` sweeps with), the two in "
             "turn; a method's first cell includes its compilations (one program for the whole batch, one per batch "
             "size for the compacted engine). Successes and episode lengths are equal in every cell. All cells: "
-            f"**{_speedup(rows):.2f}x** with compilation"
-            + (f", **{_speedup(steady):.2f}x** without" if steady else "")
+            f"**{summed_speedup(rows):.2f}x** with compilation"
+            + (f", **{summed_speedup(steady):.2f}x** without" if steady else "")
             + ". "
             + _measured(comp),
             _table(
@@ -955,7 +951,7 @@ def _kinetix_engine_section(timing_dir: Path) -> list[str]:
             "### The expert collection, the same way",
             f"Rounds of {cfg['episodes']} episodes of {cfg['level']}'s paper-protocol demonstrators (what `collect` "
             "steps per round), the whole round's batch against the compacted one, each compiled once and run once "
-            f"untimed first, then in turn; the same transitions. All rounds: **{_speedup(rounds):.2f}x**. "
+            f"untimed first, then in turn; the same transitions. All rounds: **{summed_speedup(rounds):.2f}x**. "
             + _measured(coll),
             _table(
                 ["round", "transitions", "mean length", "longest", "kept share", "whole s", "compact s", "x"],

@@ -86,6 +86,15 @@ def percentiles(seconds: np.ndarray | Sequence[float], unit: str = "ms") -> dict
     return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max())}
 
 
+def summed_speedup(rows: Sequence[dict[str, Any]], base: str = "whole_s", candidate: str = "compact_s") -> float:
+    """The baseline's seconds over the candidate's, each summed over ``rows`` (a result file's):
+    several cells or rounds as one ratio, each weighted by its time (a mean of per-row ratios
+    would weigh a short row as much as a long one)."""
+    if not rows:
+        raise ValueError("rows must not be empty")
+    return sum(r[base] for r in rows) / sum(r[candidate] for r in rows)
+
+
 def add_json_argument(parser: argparse.ArgumentParser) -> None:
     """``--json PATH``: also write the rows as a result file (``write_json``)."""
     parser.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
